@@ -1,0 +1,358 @@
+//! SAH kd-tree construction in O(N log N).
+//!
+//! Large nodes choose their split from binned counts (one pass over the references for
+//! all three axes, then a sweep over the bin boundaries); nodes of at most
+//! `exact_below` references sort their split events and sweep every candidate plane, as
+//! Wald and Havran (2006, "On building fast kd-trees for ray tracing") do for the whole
+//! tree. Each level touches every reference a constant number of times, so the build is
+//! O(N log N). References that straddle a split have their bounds clipped to each side's box.
+
+use std::time::Instant;
+
+use glam::Vec3;
+
+use crate::tree::{split_box, BuildStats, KdNode, KdTree, MAX_TREE_DEPTH};
+use crate::{Aabb, Mesh, WaldTriangle};
+
+/// Settings of the SAH builder. The costs are relative: only their ratio matters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KdSettings {
+    /// Cost of visiting one inner node.
+    pub traversal_cost: f32,
+    /// Cost of one ray-triangle test.
+    pub intersection_cost: f32,
+    /// Fraction taken off a split's cost when one side is empty (0..1): cutting off empty
+    /// space early lets rays skip it in one step.
+    pub empty_bonus: f32,
+    /// Deepest leaf allowed; 0 means `8 + 1.3 log2(N)`. Never more than [`MAX_TREE_DEPTH`].
+    pub max_depth: u32,
+    /// Nodes with at most this many triangles become leaves without trying a split.
+    pub leaf_size: u32,
+    /// Bins per axis for nodes too large for the exact sweep (2..=256).
+    pub bins: u32,
+    /// Nodes with at most this many references use the exact event sweep.
+    pub exact_below: u32,
+}
+
+impl KdSettings {
+    /// The default: binned SAH at the top, exact sweep near the leaves.
+    pub const BALANCED: KdSettings = KdSettings {
+        traversal_cost: 1.0,
+        intersection_cost: 1.5,
+        empty_bonus: 0.2,
+        max_depth: 0,
+        leaf_size: 1,
+        bins: 32,
+        exact_below: 256,
+    };
+    /// Quicker builds for meshes rebuilt every frame: fewer bins, no exact sweep.
+    pub const FAST: KdSettings = KdSettings { bins: 16, exact_below: 0, leaf_size: 2, ..Self::BALANCED };
+    /// Slower builds, better trees: more bins and a wider exact sweep.
+    pub const QUALITY: KdSettings = KdSettings { bins: 128, exact_below: 2048, ..Self::BALANCED };
+
+    /// The depth limit for a mesh of `n` triangles.
+    pub fn depth_limit(&self, n: usize) -> u32 {
+        let auto = (8.0 + 1.3 * (n.max(1) as f32).log2()).round() as u32;
+        let d = if self.max_depth == 0 { auto } else { self.max_depth };
+        d.min(MAX_TREE_DEPTH)
+    }
+}
+
+impl Default for KdSettings {
+    fn default() -> Self {
+        Self::BALANCED
+    }
+}
+
+/// A triangle reference with its bounds clipped to the current node.
+#[derive(Clone, Copy)]
+struct Ref {
+    tri: u32,
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+struct Split {
+    axis: usize,
+    pos: f32,
+    cost: f32,
+}
+
+struct Builder<'a> {
+    s: &'a KdSettings,
+    nodes: Vec<KdNode>,
+    leaf_tris: Vec<u32>,
+    max_depth_seen: u32,
+    leaves: usize,
+    empty_leaves: usize,
+    depth_limit: u32,
+    events: Vec<(f32, u8)>,
+}
+
+impl KdTree {
+    /// Builds a tree over `mesh` with the default settings.
+    pub fn build(mesh: &Mesh) -> KdTree {
+        Self::build_with(mesh, &KdSettings::default())
+    }
+
+    /// Builds a tree over `mesh`.
+    ///
+    /// Triangles with zero area or a NaN or infinite corner are dropped and counted in
+    /// [`BuildStats::dropped_triangles`]; they are never traversed. An empty mesh gives a tree
+    /// of one empty leaf. Invalid settings are clamped into range.
+    pub fn build_with(mesh: &Mesh, settings: &KdSettings) -> KdTree {
+        let start = Instant::now();
+        let mut s = *settings;
+        s.bins = s.bins.clamp(2, 256);
+        s.traversal_cost = if s.traversal_cost.is_finite() && s.traversal_cost > 0.0 { s.traversal_cost } else { 1.0 };
+        s.intersection_cost =
+            if s.intersection_cost.is_finite() && s.intersection_cost > 0.0 { s.intersection_cost } else { 1.5 };
+        s.empty_bonus = if s.empty_bonus.is_finite() { s.empty_bonus.clamp(0.0, 0.99) } else { 0.0 };
+
+        // Step 1: precompute the Wald records; keep the triangles that can be hit.
+        let n = mesh.triangle_count();
+        let mut tris = Vec::with_capacity(n);
+        let mut refs = Vec::with_capacity(n);
+        let mut bounds = Aabb::EMPTY;
+        let mut non_finite = 0;
+        for i in 0..n {
+            let [a, b, c] = mesh.triangle(i);
+            match WaldTriangle::new(a, b, c) {
+                Some(rec) => {
+                    tris.push(rec);
+                    let lo = a.min(b).min(c);
+                    let hi = a.max(b).max(c);
+                    bounds.grow(lo);
+                    bounds.grow(hi);
+                    refs.push(Ref { tri: i as u32, lo: lo.to_array(), hi: hi.to_array() });
+                }
+                None => {
+                    if !(a.is_finite() && b.is_finite() && c.is_finite()) {
+                        non_finite += 1;
+                    }
+                    tris.push(WaldTriangle::DEGENERATE);
+                }
+            }
+        }
+        let kept = refs.len();
+
+        // Step 2: recursive SAH subdivision.
+        let mut bld = Builder {
+            s: &s,
+            nodes: vec![KdNode::leaf(0, 0)],
+            leaf_tris: Vec::with_capacity(kept * 2),
+            max_depth_seen: 0,
+            leaves: 0,
+            empty_leaves: 0,
+            depth_limit: s.depth_limit(n),
+            events: Vec::new(),
+        };
+        if kept == 0 {
+            bld.leaves = 1;
+            bld.empty_leaves = 1;
+        } else {
+            bld.subdivide(0, bounds, refs, 0);
+        }
+
+        let Builder { nodes, leaf_tris, max_depth_seen, leaves, empty_leaves, .. } = bld;
+        let bytes = nodes.len() * 8 + leaf_tris.len() * 4 + tris.len() * std::mem::size_of::<WaldTriangle>();
+        let mut tree = KdTree {
+            stats: BuildStats {
+                triangles: n,
+                dropped_triangles: n - kept,
+                non_finite_triangles: non_finite,
+                nodes: nodes.len(),
+                leaves,
+                empty_leaves,
+                max_depth: max_depth_seen,
+                refs_per_triangle: if kept == 0 { 0.0 } else { leaf_tris.len() as f32 / kept as f32 },
+                sah_cost: 0.0,
+                bytes,
+                build_ms: 0.0,
+            },
+            nodes,
+            leaf_tris,
+            tris,
+            bounds: if kept == 0 { Aabb::EMPTY } else { bounds },
+            settings: s,
+        };
+        tree.stats.build_ms = start.elapsed().as_secs_f64() * 1e3;
+        tree.stats.sah_cost = tree.compute_sah();
+        tree
+    }
+}
+
+impl Builder<'_> {
+    fn make_leaf(&mut self, node: usize, refs: &[Ref], depth: u32) {
+        let off = self.leaf_tris.len() as u32;
+        self.leaf_tris.extend(refs.iter().map(|r| r.tri));
+        self.nodes[node] = KdNode::leaf(off, refs.len() as u32);
+        self.leaves += 1;
+        if refs.is_empty() {
+            self.empty_leaves += 1;
+        }
+        self.max_depth_seen = self.max_depth_seen.max(depth);
+    }
+
+    fn subdivide(&mut self, node: usize, bounds: Aabb, refs: Vec<Ref>, depth: u32) {
+        let n = refs.len();
+        if n <= self.s.leaf_size as usize || depth >= self.depth_limit {
+            self.make_leaf(node, &refs, depth);
+            return;
+        }
+        let split = if n <= self.s.exact_below as usize { self.exact_split(&refs, &bounds) } else { self.binned_split(&refs, &bounds) };
+        let leaf_cost = self.s.intersection_cost * n as f32;
+        let Some(split) = split.filter(|sp| sp.cost < leaf_cost) else {
+            self.make_leaf(node, &refs, depth);
+            return;
+        };
+
+        // Partition: a reference goes to each side its clipped bounds reach; one lying in the
+        // plane goes to both, so no ray along the plane can miss it.
+        let (a, pos) = (split.axis, split.pos);
+        let mut left = Vec::with_capacity(n / 2 + 8);
+        let mut right = Vec::with_capacity(n / 2 + 8);
+        for r in refs {
+            let planar = r.lo[a] == pos && r.hi[a] == pos;
+            if r.lo[a] < pos || planar {
+                let mut l = r;
+                l.hi[a] = l.hi[a].min(pos);
+                left.push(l);
+            }
+            if r.hi[a] > pos || planar {
+                let mut rr = r;
+                rr.lo[a] = rr.lo[a].max(pos);
+                right.push(rr);
+            }
+        }
+        let child = self.nodes.len();
+        self.nodes.push(KdNode::leaf(0, 0));
+        self.nodes.push(KdNode::leaf(0, 0));
+        self.nodes[node] = KdNode::inner(a, pos, child as u32);
+        let (lb, rb) = split_box(&bounds, a, pos);
+        self.subdivide(child, lb, left, depth + 1);
+        self.subdivide(child + 1, rb, right, depth + 1);
+    }
+
+    /// SAH cost of cutting `b` at `pos` on `axis` with `nl` and `nr` triangles on each side.
+    #[inline]
+    fn cost(&self, b: &Aabb, inv_sa: f32, axis: usize, pos: f32, nl: usize, nr: usize) -> f32 {
+        let e = b.max - b.min;
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let cross = e[u] * e[v];
+        let perim = e[u] + e[v];
+        let wl = pos - b.min[axis];
+        let wr = b.max[axis] - pos;
+        let sal = 2.0 * (cross + wl * perim);
+        let sar = 2.0 * (cross + wr * perim);
+        let mut c = self.s.traversal_cost + self.s.intersection_cost * (sal * nl as f32 + sar * nr as f32) * inv_sa;
+        if nl == 0 || nr == 0 {
+            c *= 1.0 - self.s.empty_bonus;
+        }
+        c
+    }
+
+    fn binned_split(&self, refs: &[Ref], b: &Aabb) -> Option<Split> {
+        let sa = b.surface_area();
+        if !(sa > 0.0) {
+            return None;
+        }
+        let inv_sa = 1.0 / sa;
+        let bins = self.s.bins as usize;
+        let mut start = [[0u32; 256]; 3];
+        let mut end = [[0u32; 256]; 3];
+        let e = b.max - b.min;
+        let scale = Vec3::new(
+            if e.x > 0.0 { bins as f32 / e.x } else { 0.0 },
+            if e.y > 0.0 { bins as f32 / e.y } else { 0.0 },
+            if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
+        );
+        let top = bins - 1;
+        for r in refs {
+            for a in 0..3 {
+                let i0 = (((r.lo[a] - b.min[a]) * scale[a]) as usize).min(top);
+                let i1 = (((r.hi[a] - b.min[a]) * scale[a]) as usize).min(top);
+                start[a][i0] += 1;
+                end[a][i1] += 1;
+            }
+        }
+        let n = refs.len();
+        let mut best: Option<Split> = None;
+        for a in 0..3 {
+            if !(e[a] > 0.0) {
+                continue;
+            }
+            let (mut nl, mut ne) = (0usize, 0usize);
+            for i in 1..bins {
+                nl += start[a][i - 1] as usize;
+                ne += end[a][i - 1] as usize;
+                let pos = b.min[a] + e[a] * (i as f32 / bins as f32);
+                if !(pos > b.min[a] && pos < b.max[a]) {
+                    continue;
+                }
+                let c = self.cost(b, inv_sa, a, pos, nl, n - ne);
+                if best.as_ref().is_none_or(|s| c < s.cost) {
+                    best = Some(Split { axis: a, pos, cost: c });
+                }
+            }
+        }
+        best
+    }
+
+    /// The exact sweep over sorted split events (Wald and Havran 2006, per node).
+    fn exact_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
+        let sa = b.surface_area();
+        if !(sa > 0.0) {
+            return None;
+        }
+        let inv_sa = 1.0 / sa;
+        let n = refs.len();
+        let mut best: Option<Split> = None;
+        let mut ev = std::mem::take(&mut self.events);
+        for a in 0..3 {
+            if !(b.max[a] > b.min[a]) {
+                continue;
+            }
+            // Event kinds sort as end (0) < planar (1) < start (2) at equal positions.
+            ev.clear();
+            for r in refs {
+                if r.lo[a] == r.hi[a] {
+                    ev.push((r.lo[a], 1));
+                } else {
+                    ev.push((r.lo[a], 2));
+                    ev.push((r.hi[a], 0));
+                }
+            }
+            ev.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+            let (mut nl, mut nr) = (0usize, n);
+            let mut i = 0;
+            while i < ev.len() {
+                let p = ev[i].0;
+                let (mut pe, mut pp, mut ps) = (0, 0, 0);
+                while i < ev.len() && ev[i].0 == p && ev[i].1 == 0 {
+                    pe += 1;
+                    i += 1;
+                }
+                while i < ev.len() && ev[i].0 == p && ev[i].1 == 1 {
+                    pp += 1;
+                    i += 1;
+                }
+                while i < ev.len() && ev[i].0 == p && ev[i].1 == 2 {
+                    ps += 1;
+                    i += 1;
+                }
+                nr -= pp + pe;
+                if p > b.min[a] && p < b.max[a] {
+                    // Planar references go to both sides (see the partition).
+                    let c = self.cost(b, inv_sa, a, p, nl + pp, nr + pp);
+                    if best.as_ref().is_none_or(|s| c < s.cost) {
+                        best = Some(Split { axis: a, pos: p, cost: c });
+                    }
+                }
+                nl += ps + pp;
+            }
+        }
+        self.events = ev;
+        best
+    }
+}

@@ -1,0 +1,25 @@
+//! quadray's acceleration structure.
+//!
+//! Owns: the triangle [`Mesh`] a tree is built over, the SAH kd-tree builder
+//! ([`KdTree::build`]), its flat 8-byte nodes ([`KdNode`]), the per-triangle data of Wald's
+//! projection test ([`WaldTriangle`]), [`KdTree::validate`] and [`BuildStats`].
+//!
+//! Leaves to other crates: traversal and ray types (`quadray_kernel`), shading
+//! (`quadray_shade`), and ECS systems (the umbrella crate's plugins).
+
+mod aabb;
+mod builder;
+mod mesh;
+mod tree;
+mod wald;
+
+pub use aabb::Aabb;
+pub use builder::KdSettings;
+pub use mesh::{Mesh, MeshError};
+pub use tree::{BuildStats, KdNode, KdTree, ValidateError, MAX_TREE_DEPTH};
+pub use wald::WaldTriangle;
+
+/// The types most users need.
+pub mod prelude {
+    pub use crate::{Aabb, KdSettings, KdTree, Mesh};
+}

@@ -1,0 +1,213 @@
+//! The triangle mesh a tree is built over.
+//!
+//! A mesh carries its shading attributes (normals, UVs, material per triangle) along so one
+//! value travels from the loader to shading; the builder reads only positions and indices.
+
+use glam::{Vec2, Vec3};
+
+/// Why a mesh was refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MeshError {
+    /// A triangle names a vertex that does not exist.
+    IndexOutOfRange {
+        /// Triangle number.
+        triangle: usize,
+        /// The bad index.
+        index: u32,
+        /// Number of vertices.
+        vertices: usize,
+    },
+    /// A per-vertex attribute has a different length from the positions.
+    AttributeLength {
+        /// `"normals"` or `"uvs"`.
+        attribute: &'static str,
+        /// Its length.
+        len: usize,
+        /// Number of vertices.
+        vertices: usize,
+    },
+    /// `material_ids` is neither empty nor one per triangle.
+    MaterialIdsLength {
+        /// Its length.
+        len: usize,
+        /// Number of triangles.
+        triangles: usize,
+    },
+    /// More than 2^30 triangles (the node format's limit).
+    TooManyTriangles(usize),
+}
+
+impl std::fmt::Display for MeshError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MeshError::IndexOutOfRange { triangle, index, vertices } => {
+                write!(f, "triangle {triangle} uses vertex {index}, but the mesh has {vertices} vertices")
+            }
+            MeshError::AttributeLength { attribute, len, vertices } => {
+                write!(f, "{attribute} has {len} entries for {vertices} vertices")
+            }
+            MeshError::MaterialIdsLength { len, triangles } => {
+                write!(f, "material_ids has {len} entries for {triangles} triangles")
+            }
+            MeshError::TooManyTriangles(n) => write!(f, "{n} triangles is more than the 2^30 a tree holds"),
+        }
+    }
+}
+
+impl std::error::Error for MeshError {}
+
+/// An indexed triangle mesh in its own (object) space.
+///
+/// Invariant (checked by [`Mesh::try_new`]): every index is below `positions.len()`, the
+/// attributes are per vertex, `material_ids` is empty or one per triangle. Positions may hold
+/// NaN or infinity; the builder drops such triangles and counts them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions.
+    pub positions: Vec<Vec3>,
+    /// Triangles as three vertex indices, counter-clockwise when front-facing.
+    pub indices: Vec<[u32; 3]>,
+    /// Per-vertex normals, if the source had them (shading falls back to flat normals).
+    pub normals: Option<Vec<Vec3>>,
+    /// Per-vertex texture coordinates (glTF convention: v down), if any.
+    pub uvs: Option<Vec<Vec2>>,
+    /// Material index per triangle; empty means material 0 everywhere.
+    pub material_ids: Vec<u32>,
+}
+
+impl Mesh {
+    /// Checks the invariants and makes the mesh.
+    ///
+    /// # Errors
+    /// [`MeshError`] when an index, attribute length or material list does not fit.
+    pub fn try_new(
+        positions: Vec<Vec3>,
+        indices: Vec<[u32; 3]>,
+        normals: Option<Vec<Vec3>>,
+        uvs: Option<Vec<Vec2>>,
+        material_ids: Vec<u32>,
+    ) -> Result<Mesh, MeshError> {
+        let mesh = Mesh { positions, indices, normals, uvs, material_ids };
+        mesh.check()?;
+        Ok(mesh)
+    }
+
+    /// A mesh with positions and triangles only.
+    ///
+    /// # Errors
+    /// [`MeshError::IndexOutOfRange`] for a bad index.
+    pub fn from_triangles(positions: Vec<Vec3>, indices: Vec<[u32; 3]>) -> Result<Mesh, MeshError> {
+        Self::try_new(positions, indices, None, None, Vec::new())
+    }
+
+    /// A mesh of unshared triangles (a "soup"), three positions each.
+    pub fn from_soup(triangles: &[[Vec3; 3]]) -> Mesh {
+        let positions: Vec<Vec3> = triangles.iter().flatten().copied().collect();
+        let indices = (0..triangles.len() as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+        Mesh { positions, indices, ..Default::default() }
+    }
+
+    /// Re-checks the invariants (after editing the public fields).
+    ///
+    /// # Errors
+    /// The first broken invariant.
+    pub fn check(&self) -> Result<(), MeshError> {
+        let n = self.positions.len();
+        if self.indices.len() >= (1 << 30) {
+            return Err(MeshError::TooManyTriangles(self.indices.len()));
+        }
+        for (t, tri) in self.indices.iter().enumerate() {
+            for &i in tri {
+                if i as usize >= n {
+                    return Err(MeshError::IndexOutOfRange { triangle: t, index: i, vertices: n });
+                }
+            }
+        }
+        if let Some(nr) = &self.normals {
+            if nr.len() != n {
+                return Err(MeshError::AttributeLength { attribute: "normals", len: nr.len(), vertices: n });
+            }
+        }
+        if let Some(uv) = &self.uvs {
+            if uv.len() != n {
+                return Err(MeshError::AttributeLength { attribute: "uvs", len: uv.len(), vertices: n });
+            }
+        }
+        if !self.material_ids.is_empty() && self.material_ids.len() != self.indices.len() {
+            return Err(MeshError::MaterialIdsLength { len: self.material_ids.len(), triangles: self.indices.len() });
+        }
+        Ok(())
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.indices.len()
+    }
+
+    /// The three corners of triangle `i`.
+    ///
+    /// Panics if `i` is out of range (an invariant, not user data).
+    pub fn triangle(&self, i: usize) -> [Vec3; 3] {
+        let [a, b, c] = self.indices[i];
+        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+    }
+
+    /// Material of triangle `i` (0 when the mesh has none).
+    pub fn material_of(&self, i: usize) -> u32 {
+        self.material_ids.get(i).copied().unwrap_or(0)
+    }
+
+    /// Bounds of the finite vertices that triangles use.
+    pub fn bounds(&self) -> crate::Aabb {
+        let mut b = crate::Aabb::EMPTY;
+        for tri in &self.indices {
+            for &i in tri {
+                let p = self.positions[i as usize];
+                if p.is_finite() {
+                    b.grow(p);
+                }
+            }
+        }
+        b
+    }
+
+    /// Appends `other`, transformed by `world_from_object`, with its material ids offset by
+    /// `material_offset` (used to flatten a scene into one world-space mesh).
+    pub fn append_transformed(&mut self, other: &Mesh, world_from_object: &glam::Affine3A, material_offset: u32) {
+        let base = self.positions.len() as u32;
+        let had_tris = self.indices.len();
+        let had_verts = self.positions.len();
+        self.positions.extend(other.positions.iter().map(|p| world_from_object.transform_point3(*p)));
+        self.indices.extend(other.indices.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        // Normals: use the inverse transpose so non-uniform scale keeps them perpendicular.
+        let normal_from_object = glam::Mat3A::from(world_from_object.matrix3).inverse().transpose();
+        match (&mut self.normals, &other.normals) {
+            (Some(dst), Some(src)) => dst.extend(src.iter().map(|n| (normal_from_object * *n).normalize_or_zero())),
+            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec3::ZERO, other.positions.len())),
+            (None, Some(src)) => {
+                let mut v = vec![Vec3::ZERO; had_verts];
+                v.extend(src.iter().map(|n| (normal_from_object * *n).normalize_or_zero()));
+                self.normals = Some(v);
+            }
+            (None, None) => {}
+        }
+        match (&mut self.uvs, &other.uvs) {
+            (Some(dst), Some(src)) => dst.extend_from_slice(src),
+            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec2::ZERO, other.positions.len())),
+            (None, Some(src)) => {
+                let mut v = vec![Vec2::ZERO; had_verts];
+                v.extend_from_slice(src);
+                self.uvs = Some(v);
+            }
+            (None, None) => {}
+        }
+        if !other.material_ids.is_empty() || material_offset != 0 || !self.material_ids.is_empty() {
+            if self.material_ids.is_empty() {
+                self.material_ids = vec![0; had_tris];
+            }
+            for i in 0..other.indices.len() {
+                self.material_ids.push(other.material_of(i) + material_offset);
+            }
+        }
+    }
+}

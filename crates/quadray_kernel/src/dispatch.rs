@@ -1,0 +1,304 @@
+//! Kernel choice and dispatch: the [`Kernel`] a caller asks for, the [`KernelSelection`]
+//! resolved for this CPU, and the batch entry points.
+//!
+//! Following memchr: features beyond the baseline are detected once
+//! ([`KernelSelection::new`] returns `None` where the CPU lacks them), and each SIMD width
+//! has a `#[target_feature]` entry point wrapping the whole batch loop, so the lane methods
+//! inline into code compiled for that feature.
+
+use std::sync::OnceLock;
+
+use crate::packet::{intersect_packet, occluded_packet};
+use crate::simd::portable::Portable;
+use crate::simd::Lanes;
+use crate::{HitBatch, RayBatch, Scene, TraceStats};
+
+/// The ray kernel a caller asks for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Kernel {
+    /// One ray at a time (the seed's fallback kernel).
+    Mono,
+    /// 2x2 rays in 4 lanes (SSE, NEON): the seed's packet kernel.
+    Packet4,
+    /// 4x2 rays in 8 lanes (AVX2).
+    Packet8,
+    /// 4x4 rays in 16 lanes (AVX-512).
+    Packet16,
+    /// The widest packet this CPU runs natively.
+    #[default]
+    Auto,
+}
+
+impl Kernel {
+    /// Every kernel, in the order benchmarks list them.
+    pub const ALL: [Kernel; 5] = [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16, Kernel::Auto];
+
+    /// The name used on command lines and in benchmark output.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Kernel::Mono => "mono",
+            Kernel::Packet4 => "packet4",
+            Kernel::Packet8 => "packet8",
+            Kernel::Packet16 => "packet16",
+            Kernel::Auto => "auto",
+        }
+    }
+
+    /// Parses a [`Kernel::name`].
+    pub fn from_name(s: &str) -> Option<Kernel> {
+        Kernel::ALL.into_iter().find(|k| k.name() == s)
+    }
+
+    /// The next kernel in [`Kernel::ALL`], wrapping (the viewer's K key).
+    pub fn next(&self) -> Kernel {
+        let i = Kernel::ALL.iter().position(|k| k == self).unwrap_or(0);
+        Kernel::ALL[(i + 1) % Kernel::ALL.len()]
+    }
+}
+
+/// The lane implementation a [`KernelSelection`] runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Backend {
+    /// The mono kernel (no lanes).
+    Mono,
+    /// Plain arrays (any CPU; the `force-scalar` path).
+    Portable,
+    /// SSE, 4 lanes.
+    Sse,
+    /// NEON, 4 lanes.
+    Neon,
+    /// AVX2, 8 lanes.
+    Avx2,
+    /// AVX-512F, 16 lanes.
+    Avx512,
+}
+
+impl Backend {
+    /// Lower-case name for output.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::Mono => "scalar",
+            Backend::Portable => "portable",
+            Backend::Sse => "sse2",
+            Backend::Neon => "neon",
+            Backend::Avx2 => "avx2",
+            Backend::Avx512 => "avx512f",
+        }
+    }
+}
+
+/// SIMD features found on this CPU (detected once).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CpuFeatures {
+    /// AVX2 present.
+    pub avx2: bool,
+    /// AVX-512F present.
+    pub avx512f: bool,
+}
+
+/// Detects the CPU's features once.
+pub fn cpu_features() -> CpuFeatures {
+    static F: OnceLock<CpuFeatures> = OnceLock::new();
+    *F.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            CpuFeatures { avx2: is_x86_feature_detected!("avx2"), avx512f: is_x86_feature_detected!("avx512f") }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            CpuFeatures { avx2: false, avx512f: false }
+        }
+    })
+}
+
+/// True when the `force-scalar` feature is on or `QUADRAY_FORCE_SCALAR=1` is set: every
+/// packet width then runs on the portable backend.
+pub fn scalar_forced() -> bool {
+    static F: OnceLock<bool> = OnceLock::new();
+    *F.get_or_init(|| cfg!(feature = "force-scalar") || std::env::var("QUADRAY_FORCE_SCALAR").is_ok_and(|v| v == "1"))
+}
+
+/// A kernel resolved for this CPU: a width and the backend that runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct KernelSelection {
+    kernel: Kernel,
+    backend: Backend,
+}
+
+impl KernelSelection {
+    /// The native backend for `kernel` on this CPU; `None` when the CPU has no SIMD unit of
+    /// that width (Packet8 without AVX2, Packet16 without AVX-512F). `Auto` always resolves.
+    /// With scalar forced (see [`scalar_forced`]) every width runs on the portable backend.
+    pub fn new(kernel: Kernel) -> Option<KernelSelection> {
+        let f = cpu_features();
+        let kernel = match kernel {
+            Kernel::Auto if f.avx512f => Kernel::Packet16,
+            Kernel::Auto if f.avx2 => Kernel::Packet8,
+            Kernel::Auto => Kernel::Packet4,
+            k => k,
+        };
+        if kernel == Kernel::Mono {
+            return Some(KernelSelection { kernel, backend: Backend::Mono });
+        }
+        if scalar_forced() {
+            return Some(Self::portable(kernel));
+        }
+        let backend = match kernel {
+            Kernel::Packet4 if cfg!(target_arch = "x86_64") => Backend::Sse,
+            Kernel::Packet4 if cfg!(target_arch = "aarch64") => Backend::Neon,
+            Kernel::Packet4 => Backend::Portable,
+            Kernel::Packet8 if f.avx2 => Backend::Avx2,
+            Kernel::Packet16 if f.avx512f => Backend::Avx512,
+            _ => return None,
+        };
+        Some(KernelSelection { kernel, backend })
+    }
+
+    /// `kernel` on the portable backend (any CPU): the reference the SIMD backends are
+    /// checked against. `Auto` becomes `Packet4`.
+    pub fn portable(kernel: Kernel) -> KernelSelection {
+        match kernel {
+            Kernel::Mono => KernelSelection { kernel, backend: Backend::Mono },
+            Kernel::Auto => KernelSelection { kernel: Kernel::Packet4, backend: Backend::Portable },
+            k => KernelSelection { kernel: k, backend: Backend::Portable },
+        }
+    }
+
+    /// The best kernel this CPU has.
+    pub fn auto() -> KernelSelection {
+        Self::new(Kernel::Auto).unwrap_or(KernelSelection { kernel: Kernel::Packet4, backend: Backend::Portable })
+    }
+
+    /// The resolved width (never `Auto`).
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+    /// The backend.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+    /// Rays per packet (1 for mono).
+    pub fn lanes(&self) -> usize {
+        match self.kernel {
+            Kernel::Mono => 1,
+            Kernel::Packet4 | Kernel::Auto => 4,
+            Kernel::Packet8 => 8,
+            Kernel::Packet16 => 16,
+        }
+    }
+    /// Pixel footprint `(w, h)` of one packet: 1x1, 2x2, 4x2 or 4x4.
+    pub fn footprint(&self) -> (u32, u32) {
+        match self.lanes() {
+            1 => (1, 1),
+            4 => (2, 2),
+            8 => (4, 2),
+            _ => (4, 4),
+        }
+    }
+}
+
+/// Closest hits of every ray of `rays` into `hits` (resized to match). Packet kernels take
+/// each run of [`KernelSelection::lanes`] consecutive rays as one packet.
+pub fn intersect_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, hits: &mut HitBatch) -> TraceStats {
+    if hits.len() != rays.len() {
+        hits.resize(rays.len());
+    }
+    let mut stats = TraceStats::default();
+    match (sel.backend, sel.lanes()) {
+        (Backend::Mono, _) => {
+            for i in 0..rays.len() {
+                let r = rays.get(i);
+                if r.is_traceable() {
+                    stats.rays += 1;
+                }
+                hits.set(i, &scene.intersect(&r));
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        (Backend::Sse, _) => intersect_loop::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a selection with the AVX2 backend is only made after detecting AVX2.
+        (Backend::Avx2, _) => unsafe { intersect_avx2(scene, rays, hits, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a selection with the AVX-512 backend is only made after detecting AVX-512F.
+        (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, _) => intersect_loop::<crate::simd::neon::Neon>(scene, rays, hits, &mut stats),
+        (_, 4) => intersect_loop::<Portable<4>>(scene, rays, hits, &mut stats),
+        (_, 8) => intersect_loop::<Portable<8>>(scene, rays, hits, &mut stats),
+        (_, _) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
+    }
+    stats
+}
+
+/// Occlusion of every ray of `rays` into `out` (resized to match).
+pub fn occluded_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, out: &mut Vec<bool>) -> TraceStats {
+    out.resize(rays.len(), false);
+    let mut stats = TraceStats::default();
+    match (sel.backend, sel.lanes()) {
+        (Backend::Mono, _) => {
+            for (i, o) in out.iter_mut().enumerate() {
+                let r = rays.get(i);
+                if r.is_traceable() {
+                    stats.rays += 1;
+                }
+                *o = scene.occluded(&r);
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        (Backend::Sse, _) => occluded_loop::<crate::simd::sse::Sse>(scene, rays, out, &mut stats),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: made only after detecting AVX2.
+        (Backend::Avx2, _) => unsafe { occluded_avx2(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: made only after detecting AVX-512F.
+        (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, _) => occluded_loop::<crate::simd::neon::Neon>(scene, rays, out, &mut stats),
+        (_, 4) => occluded_loop::<Portable<4>>(scene, rays, out, &mut stats),
+        (_, 8) => occluded_loop::<Portable<8>>(scene, rays, out, &mut stats),
+        (_, _) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),
+    }
+    stats
+}
+
+#[inline(always)]
+fn intersect_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+    debug_assert!(rays.len() % L::N == 0);
+    let mut base = 0;
+    while base + L::N <= rays.len() {
+        intersect_packet::<L>(scene, rays, base, hits, stats);
+        base += L::N;
+    }
+}
+
+#[inline(always)]
+fn occluded_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
+    debug_assert!(rays.len() % L::N == 0);
+    let mut base = 0;
+    while base + L::N <= rays.len() {
+        occluded_packet::<L>(scene, rays, base, out, stats);
+        base += L::N;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn intersect_avx2(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+    intersect_loop::<crate::simd::avx2::Avx2>(scene, rays, hits, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn occluded_avx2(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
+    occluded_loop::<crate::simd::avx2::Avx2>(scene, rays, out, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn intersect_avx512(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+    intersect_loop::<crate::simd::avx512::Avx512>(scene, rays, hits, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn occluded_avx512(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
+    occluded_loop::<crate::simd::avx512::Avx512>(scene, rays, out, stats)
+}

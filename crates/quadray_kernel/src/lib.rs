@@ -1,0 +1,31 @@
+//! quadray's ray kernels.
+//!
+//! Owns: [`Ray`] and [`Hit`], the camera's primary rays ([`Camera`]), the two-level
+//! [`Scene`] of kd-trees and instances, the mono kernel ([`Scene::intersect`],
+//! [`Scene::occluded`]), the brute-force reference, and the SIMD packet kernels behind
+//! [`intersect_batch`] and [`occluded_batch`], chosen by a [`Kernel`] value.
+//!
+//! Leaves to other crates: building trees (`quadray_accel`), shading (`quadray_shade`),
+//! tiles and threads (`quadray_sched`).
+//!
+//! NaN policy: a ray with a NaN or infinite component, or `tmin > tmax`, hits nothing.
+//! Triangles with zero area or non-finite corners are never in a tree. A ray parallel to a
+//! split plane uses a large finite reciprocal, so no kernel makes a NaN.
+
+mod camera;
+mod dispatch;
+mod mono;
+mod packet;
+mod ray;
+mod scene;
+mod simd;
+
+pub use camera::{Camera, CameraError, PrimaryRays};
+pub use dispatch::{cpu_features, intersect_batch, occluded_batch, scalar_forced, Backend, CpuFeatures, Kernel, KernelSelection};
+pub use ray::{safe_rcp, Hit, HitBatch, Ray, RayBatch, TraceStats};
+pub use scene::{Instance, Scene, SceneError};
+
+/// The types most users need.
+pub mod prelude {
+    pub use crate::{Camera, Hit, Kernel, KernelSelection, Ray, Scene};
+}

@@ -1,0 +1,460 @@
+//! The packet kernel, written once over [`Lanes`]: the seed's masked kd-tree traversal of a
+//! whole packet and its SIMD Wald test, plus the two-level scene loop.
+//!
+//! A node is visited when any active lane needs it; lanes are masked; near and far children
+//! come from the packet's shared direction signs; the stack holds (node, tnear, tfar, mask).
+//! A packet whose signs differ is traced by the mono kernel, lane by lane, and counted.
+//! Every step uses the mono kernel's operation order, so each lane's `t`, `u`, `v` and
+//! triangle id equal the mono kernel's (exact ties aside).
+
+use quadray_accel::{KdTree, MAX_TREE_DEPTH};
+
+use crate::mono::{self, MonoRay};
+use crate::ray::{RCP_BIG, RCP_TINY};
+use crate::scene::{InstanceData, Scene, Xform};
+use crate::simd::Lanes;
+use crate::{HitBatch, RayBatch, TraceStats};
+
+const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
+const STACK: usize = MAX_TREE_DEPTH as usize + 4;
+const NO_ID: u32 = u32::MAX;
+
+#[derive(Clone, Copy)]
+struct Packet<L: Lanes> {
+    o: [L::F; 3],
+    d: [L::F; 3],
+    rcp: [L::F; 3],
+    tmin: L::F,
+}
+
+#[derive(Clone, Copy)]
+struct PacketHit<L: Lanes> {
+    t: L::F,
+    u: L::F,
+    v: L::F,
+    prim: L::F,
+    inst: L::F,
+}
+
+#[inline(always)]
+fn rcp_lanes<L: Lanes>(d: L::F) -> L::F {
+    let tiny = L::and(L::lt(d, L::splat(RCP_TINY)), L::gt(d, L::splat(-RCP_TINY)));
+    let big = L::select(L::lt(d, L::splat(0.0)), L::splat(-RCP_BIG), L::splat(RCP_BIG));
+    L::select(tiny, big, L::div(L::splat(1.0), d))
+}
+
+/// Lanes whose ray is traceable: finite components and `tmin <= tmax`.
+#[inline(always)]
+fn finite<L: Lanes>(v: L::F) -> L::M {
+    L::and(L::le(v, L::splat(f32::MAX)), L::ge(v, L::splat(-f32::MAX)))
+}
+
+/// Negative-direction flags per axis if every live lane agrees (the seed's movemask test).
+#[inline(always)]
+fn coherent_signs<L: Lanes>(rcp: &[L::F; 3], live: u32) -> Option<[usize; 3]> {
+    let mut neg = [0usize; 3];
+    for a in 0..3 {
+        let s = L::sign_bits(rcp[a]) & live;
+        if s != 0 && s != live {
+            return None;
+        }
+        neg[a] = (s != 0) as usize;
+    }
+    Some(neg)
+}
+
+/// Per-lane slab test of a box over `(tmin, tmax)`: the lanes that touch it, with entry and
+/// exit distances (the mono kernel's `clip_root`, lane-wise).
+#[inline(always)]
+fn clip_box<L: Lanes>(b: &quadray_accel::Aabb, p: &Packet<L>, tmax: L::F, active: L::M) -> (L::M, L::F, L::F) {
+    let (mut tn, mut tf) = (p.tmin, tmax);
+    for a in 0..3 {
+        let t0 = L::mul(L::sub(L::splat(b.min[a]), p.o[a]), p.rcp[a]);
+        let t1 = L::mul(L::sub(L::splat(b.max[a]), p.o[a]), p.rcp[a]);
+        tn = L::max(L::min(t0, t1), tn);
+        tf = L::min(L::max(t0, t1), tf);
+    }
+    (L::and(active, L::le(tn, tf)), tn, tf)
+}
+
+/// SIMD Wald test of every lane against one record; returns the lanes hit in
+/// `(tmin, hit.t)` with their `t`, `u`, `v`.
+#[inline(always)]
+fn wald_lanes<L: Lanes>(rec: &quadray_accel::WaldTriangle, p: &Packet<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+    let k = rec.k as usize;
+    if k > 2 {
+        return None;
+    }
+    let (ku, kv) = (MOD3[k + 1], MOD3[k + 2]);
+    let (nu, nv) = (L::splat(rec.nu), L::splat(rec.nv));
+    let den = L::add(L::add(L::mul(L::splat(rec.nu), p.d[ku]), L::mul(nv, p.d[kv])), p.d[k]);
+    let num = L::sub(L::sub(L::sub(L::splat(rec.nd), p.o[k]), L::mul(p.o[ku], nu)), L::mul(p.o[kv], nv));
+    let t = L::div(num, den);
+    let m = L::and(L::gt(tbest, t), L::gt(t, p.tmin));
+    if L::bits(m) == 0 {
+        return None;
+    }
+    let hu = L::sub(L::add(p.o[ku], L::mul(t, p.d[ku])), L::splat(rec.au));
+    let hv = L::sub(L::add(p.o[kv], L::mul(t, p.d[kv])), L::splat(rec.av));
+    let u = L::add(L::mul(hv, L::splat(rec.bnu)), L::mul(hu, L::splat(rec.bnv)));
+    let v = L::add(L::mul(hu, L::splat(rec.cnu)), L::mul(hv, L::splat(rec.cnv)));
+    let zero = L::splat(0.0);
+    let m = L::and(m, L::and(L::ge(u, zero), L::ge(v, zero)));
+    let m = L::and(m, L::le(L::add(u, v), L::splat(1.0)));
+    if L::bits(m) == 0 { None } else { Some((m, t, u, v)) }
+}
+
+/// Closest hits of a coherent packet in one tree; lanes outside `active` do no work.
+#[inline(always)]
+fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, hit: &mut PacketHit<L>, inst: u32) {
+    let (mut active, mut tn, mut tf) = clip_box(&tree.bounds(), p, hit.t, active);
+    let live = L::bits(active);
+    if live == 0 || tree.bounds().is_empty() {
+        return;
+    }
+    let nodes = tree.nodes();
+    let leaf_tris = tree.leaf_triangles();
+    let tris = tree.triangles();
+    let inst_bits = L::splat(f32::from_bits(inst));
+    let mut stack: [(u32, L::F, L::F, L::M); STACK] = [(0, tn, tf, active); STACK];
+    let mut sp = 0usize;
+    let mut done = L::andnot(active, L::all_lanes());
+    let mut node = 0usize;
+    loop {
+        // Descend: a child is visited when any active lane needs it.
+        let mut n = nodes[node];
+        while !n.is_leaf() {
+            let a = n.axis();
+            let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
+            let near = n.first_child() + neg[a];
+            let far = n.first_child() + (1 - neg[a]);
+            if L::bits(L::and(active, L::gt(d, tn))) == 0 {
+                node = far;
+            } else if L::bits(L::and(active, L::lt(d, tf))) == 0 {
+                node = near;
+            } else {
+                let tn_far = L::max(d, tn);
+                stack[sp] = (far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf)));
+                sp += 1;
+                tf = L::min(d, tf);
+                active = L::and(active, L::le(tn, tf));
+                node = near;
+            }
+            n = nodes[node];
+        }
+        // Leaf: masked updates of t, u, v and ids.
+        let (off, cnt) = (n.leaf_offset(), n.leaf_count());
+        for &ti in &leaf_tris[off..off + cnt] {
+            if let Some((m, t, u, v)) = wald_lanes::<L>(&tris[ti as usize], p, hit.t) {
+                hit.t = L::select(m, t, hit.t);
+                hit.u = L::select(m, u, hit.u);
+                hit.v = L::select(m, v, hit.v);
+                hit.prim = L::select(m, L::splat(f32::from_bits(ti)), hit.prim);
+                hit.inst = L::select(m, inst_bits, hit.inst);
+            }
+        }
+        done = L::or(done, L::and(active, L::le(hit.t, tf)));
+        if L::bits(done) & live == live {
+            return;
+        }
+        // Pop the nearest far node that some unfinished lane still needs.
+        loop {
+            if sp == 0 {
+                return;
+            }
+            sp -= 1;
+            let (nn, ntn, ntf, m) = stack[sp];
+            active = L::andnot(L::and(m, L::lt(ntn, hit.t)), done);
+            if L::bits(active) != 0 {
+                node = nn as usize;
+                tn = ntn;
+                tf = ntf;
+                break;
+            }
+        }
+    }
+}
+
+/// Any hit of a coherent packet in one tree over `(tmin, tmax)`; sets lanes of `occ`.
+#[inline(always)]
+fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, tmax: L::F, occ: &mut L::M) {
+    let (mut active, mut tn, mut tf) = clip_box(&tree.bounds(), p, tmax, L::andnot(active, *occ));
+    let live = L::bits(active);
+    if live == 0 || tree.bounds().is_empty() {
+        return;
+    }
+    let nodes = tree.nodes();
+    let leaf_tris = tree.leaf_triangles();
+    let tris = tree.triangles();
+    let mut stack: [(u32, L::F, L::F, L::M); STACK] = [(0, tn, tf, active); STACK];
+    let mut sp = 0usize;
+    let mut node = 0usize;
+    loop {
+        let mut n = nodes[node];
+        while !n.is_leaf() {
+            let a = n.axis();
+            let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
+            let near = n.first_child() + neg[a];
+            let far = n.first_child() + (1 - neg[a]);
+            if L::bits(L::and(active, L::gt(d, tn))) == 0 {
+                node = far;
+            } else if L::bits(L::and(active, L::lt(d, tf))) == 0 {
+                node = near;
+            } else {
+                let tn_far = L::max(d, tn);
+                stack[sp] = (far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf)));
+                sp += 1;
+                tf = L::min(d, tf);
+                active = L::and(active, L::le(tn, tf));
+                node = near;
+            }
+            n = nodes[node];
+        }
+        let (off, cnt) = (n.leaf_offset(), n.leaf_count());
+        for &ti in &leaf_tris[off..off + cnt] {
+            if let Some((m, _, _, _)) = wald_lanes::<L>(&tris[ti as usize], p, tmax) {
+                *occ = L::or(*occ, L::and(m, active));
+                // Stop as soon as every lane that started is blocked.
+                if L::bits(*occ) & live == live {
+                    return;
+                }
+            }
+        }
+        loop {
+            if sp == 0 {
+                return;
+            }
+            sp -= 1;
+            let (nn, ntn, ntf, m) = stack[sp];
+            active = L::andnot(m, *occ);
+            if L::bits(active) != 0 {
+                node = nn as usize;
+                tn = ntn;
+                tf = ntf;
+                break;
+            }
+        }
+    }
+}
+
+/// Loads the packet at `base`; returns it with its traceable lanes and their tmax.
+#[inline(always)]
+fn load_packet<L: Lanes>(rays: &RayBatch, base: usize) -> (Packet<L>, L::M, L::F) {
+    let o = [L::load(&rays.ox[base..]), L::load(&rays.oy[base..]), L::load(&rays.oz[base..])];
+    let d = [L::load(&rays.dx[base..]), L::load(&rays.dy[base..]), L::load(&rays.dz[base..])];
+    let tmin = L::load(&rays.tmin[base..]);
+    let tmax = L::load(&rays.tmax[base..]);
+    let mut ok = L::le(tmin, tmax);
+    for a in 0..3 {
+        ok = L::and(ok, L::and(finite::<L>(o[a]), finite::<L>(d[a])));
+    }
+    let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
+    (Packet { o, d, rcp, tmin }, ok, tmax)
+}
+
+/// The packet taken into an instance's object space (same operation order as the mono
+/// kernel's `xform_point` and `xform_vector`).
+#[inline(always)]
+fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
+    let s = |i: usize| L::splat(m[i]);
+    let mut o = p.o;
+    let mut d = p.d;
+    for r in 0..3 {
+        o[r] = L::add(L::add(L::add(L::mul(s(r), p.o[0]), L::mul(s(3 + r), p.o[1])), L::mul(s(6 + r), p.o[2])), s(9 + r));
+        d[r] = L::add(L::add(L::mul(s(r), p.d[0]), L::mul(s(3 + r), p.d[1])), L::mul(s(6 + r), p.d[2]));
+    }
+    let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
+    Packet { o, d, rcp, tmin: p.tmin }
+}
+
+struct Lanes16 {
+    o: [[f32; 16]; 3],
+    d: [[f32; 16]; 3],
+    tmin: [f32; 16],
+}
+
+#[inline(always)]
+fn spill<L: Lanes>(p: &Packet<L>) -> Lanes16 {
+    let mut s = Lanes16 { o: [[0.0; 16]; 3], d: [[0.0; 16]; 3], tmin: [0.0; 16] };
+    for a in 0..3 {
+        L::store(p.o[a], &mut s.o[a]);
+        L::store(p.d[a], &mut s.d[a]);
+    }
+    L::store(p.tmin, &mut s.tmin);
+    s
+}
+
+/// Mono traversal of the live lanes of a packet that lost coherence in object space.
+#[inline(never)]
+fn instance_fallback<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, hit: &mut PacketHit<L>, inst: u32) {
+    let s = spill(p);
+    let mut t = [0.0f32; 16];
+    let mut u = [0.0f32; 16];
+    let mut v = [0.0f32; 16];
+    let mut prim = [0.0f32; 16];
+    let mut ins = [0.0f32; 16];
+    L::store(hit.t, &mut t);
+    L::store(hit.u, &mut u);
+    L::store(hit.v, &mut v);
+    L::store(hit.prim, &mut prim);
+    L::store(hit.inst, &mut ins);
+    for i in 0..L::N {
+        if live & (1 << i) == 0 {
+            continue;
+        }
+        let r = MonoRay::new([s.o[0][i], s.o[1][i], s.o[2][i]], [s.d[0][i], s.d[1][i], s.d[2][i]], s.tmin[i]);
+        let mut best = crate::Hit { t: t[i], u: u[i], v: v[i], prim: prim[i].to_bits(), inst: ins[i].to_bits() };
+        if mono::intersect_tree(tree, &r, &mut best, inst) {
+            t[i] = best.t;
+            u[i] = best.u;
+            v[i] = best.v;
+            prim[i] = f32::from_bits(best.prim);
+            ins[i] = f32::from_bits(best.inst);
+        }
+    }
+    *hit = PacketHit { t: L::load(&t), u: L::load(&u), v: L::load(&v), prim: L::load(&prim), inst: L::load(&ins) };
+}
+
+#[inline(never)]
+fn instance_fallback_occluded<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, tmax: L::F, occ: &mut u32) {
+    let s = spill(p);
+    let mut tm = [0.0f32; 16];
+    L::store(tmax, &mut tm);
+    for i in 0..L::N {
+        if live & (1 << i) == 0 || *occ & (1 << i) != 0 {
+            continue;
+        }
+        let r = MonoRay::new([s.o[0][i], s.o[1][i], s.o[2][i]], [s.d[0][i], s.d[1][i], s.d[2][i]], s.tmin[i]);
+        if mono::occluded_tree(tree, &r, tm[i]) {
+            *occ |= 1 << i;
+        }
+    }
+}
+
+#[inline(always)]
+fn instance_tree<'a>(scene: &'a Scene, inst: &InstanceData) -> &'a KdTree {
+    &scene.trees[inst.mesh as usize]
+}
+
+/// Closest hits of the packet at `base` of `rays`, written to `hits` at the same slots.
+#[inline(always)]
+pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: usize, hits: &mut HitBatch, stats: &mut TraceStats) {
+    let (p, ok, tmax) = load_packet::<L>(rays, base);
+    let live = L::bits(ok);
+    stats.rays += live.count_ones() as u64;
+    if live == 0 {
+        for i in base..base + L::N {
+            hits.set(i, &crate::Hit::MISS);
+        }
+        return;
+    }
+    let Some(neg) = coherent_signs::<L>(&p.rcp, live) else {
+        // The seed's fallback: signs differ, so trace each lane alone.
+        stats.fallback_packets += 1;
+        for i in 0..L::N {
+            let h = if live & (1 << i) != 0 { scene.intersect(&rays.get(base + i)) } else { crate::Hit::MISS };
+            hits.set(base + i, &h);
+        }
+        return;
+    };
+    stats.packets += 1;
+    let none = L::splat(f32::from_bits(NO_ID));
+    let mut hit = PacketHit::<L> { t: tmax, u: L::splat(0.0), v: L::splat(0.0), prim: none, inst: none };
+    for (idx, inst) in scene.instances.iter().enumerate() {
+        let (act, _, _) = clip_box(&inst.bounds, &p, hit.t, ok);
+        let act_bits = L::bits(act);
+        if act_bits == 0 {
+            continue;
+        }
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            intersect_tree::<L>(tree, &p, neg, act, &mut hit, idx as u32);
+        } else {
+            let q = to_object::<L>(&p, &inst.object_from_world);
+            match coherent_signs::<L>(&q.rcp, act_bits) {
+                Some(qneg) => intersect_tree::<L>(tree, &q, qneg, act, &mut hit, idx as u32),
+                None => instance_fallback::<L>(tree, &q, act_bits, &mut hit, idx as u32),
+            }
+        }
+    }
+    // Store; misses get the canonical miss record.
+    let mut prim = [0.0f32; 16];
+    let mut ins = [0.0f32; 16];
+    L::store(hit.prim, &mut prim);
+    L::store(hit.inst, &mut ins);
+    let missed = L::bits(L::lt(hit.t, tmax)) ^ L::full_bits();
+    let tout = L::select(L::lt(hit.t, tmax), hit.t, L::splat(f32::INFINITY));
+    L::store(tout, &mut hits.t[base..]);
+    L::store(hit.u, &mut hits.u[base..]);
+    L::store(hit.v, &mut hits.v[base..]);
+    for i in 0..L::N {
+        let m = missed & (1 << i) != 0 || prim[i].to_bits() == NO_ID;
+        hits.prim[base + i] = if m { NO_ID } else { prim[i].to_bits() };
+        hits.inst[base + i] = if m { NO_ID } else { ins[i].to_bits() };
+        if m {
+            hits.t[base + i] = f32::INFINITY;
+            hits.u[base + i] = 0.0;
+            hits.v[base + i] = 0.0;
+        }
+    }
+}
+
+/// Occlusion of the packet at `base`; `out[i]` is true when ray `base + i` is blocked.
+#[inline(always)]
+pub(crate) fn occluded_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: usize, out: &mut [bool], stats: &mut TraceStats) {
+    let (p, ok, tmax) = load_packet::<L>(rays, base);
+    let live = L::bits(ok);
+    stats.rays += live.count_ones() as u64;
+    if live == 0 {
+        out[base..base + L::N].fill(false);
+        return;
+    }
+    let Some(neg) = coherent_signs::<L>(&p.rcp, live) else {
+        stats.fallback_packets += 1;
+        for i in 0..L::N {
+            out[base + i] = live & (1 << i) != 0 && scene.occluded(&rays.get(base + i));
+        }
+        return;
+    };
+    stats.packets += 1;
+    let mut occ = L::andnot(ok, ok);
+    for inst in &scene.instances {
+        let (act, _, _) = clip_box(&inst.bounds, &p, tmax, L::andnot(ok, occ));
+        let act_bits = L::bits(act);
+        if act_bits == 0 {
+            continue;
+        }
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            occluded_tree::<L>(tree, &p, neg, act, tmax, &mut occ);
+        } else {
+            let q = to_object::<L>(&p, &inst.object_from_world);
+            match coherent_signs::<L>(&q.rcp, act_bits) {
+                Some(qneg) => occluded_tree::<L>(tree, &q, qneg, act, tmax, &mut occ),
+                None => {
+                    let mut bits = L::bits(occ);
+                    instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
+                    // Lanes newly blocked are folded back in through a compare on a lane index.
+                    occ = L::or(occ, mask_from_bits::<L>(bits));
+                }
+            }
+        }
+        if L::bits(occ) & live == live {
+            break;
+        }
+    }
+    let bits = L::bits(occ) & live;
+    for i in 0..L::N {
+        out[base + i] = bits & (1 << i) != 0;
+    }
+}
+
+/// A lane mask from a bit pattern (rare path: instance fallback).
+#[inline(always)]
+fn mask_from_bits<L: Lanes>(bits: u32) -> L::M {
+    let mut v = [0.0f32; 16];
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = if bits & (1 << i) != 0 { 1.0 } else { 0.0 };
+    }
+    L::gt(L::load(&v), L::splat(0.5))
+}

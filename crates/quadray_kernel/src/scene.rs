@@ -1,0 +1,253 @@
+//! The two-level scene: kd-trees (one per mesh, shared) and instances placing them in the
+//! world. Rays are taken into each instance's object space; `t` is unchanged by the affine
+//! map because directions are not renormalized.
+
+use std::sync::Arc;
+
+use glam::Affine3A;
+use quadray_accel::{Aabb, KdTree};
+
+use crate::mono::{self, MonoRay};
+use crate::{Hit, Ray};
+
+/// Why a scene was refused.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SceneError {
+    /// An instance names a mesh that does not exist.
+    MeshOutOfRange {
+        /// Instance number.
+        instance: usize,
+        /// The bad mesh index.
+        mesh: usize,
+        /// Number of meshes.
+        meshes: usize,
+    },
+    /// An instance's transform is not finite or not invertible.
+    BadTransform {
+        /// Instance number.
+        instance: usize,
+    },
+}
+
+impl std::fmt::Display for SceneError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SceneError::MeshOutOfRange { instance, mesh, meshes } => {
+                write!(f, "instance {instance} uses mesh {mesh}, but there are {meshes} meshes")
+            }
+            SceneError::BadTransform { instance } => {
+                write!(f, "instance {instance} has a transform that is not finite or not invertible")
+            }
+        }
+    }
+}
+impl std::error::Error for SceneError {}
+
+/// One placement of a mesh's tree in the world.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Instance {
+    /// Index of the mesh (its tree) in the scene.
+    pub mesh: usize,
+    /// Object to world.
+    pub world_from_object: Affine3A,
+}
+
+/// Column-major 3x4 matrix, applied in one fixed operation order by every kernel.
+pub(crate) type Xform = [f32; 12];
+
+#[inline(always)]
+pub(crate) fn xform_point(m: &Xform, p: [f32; 3]) -> [f32; 3] {
+    [
+        ((m[0] * p[0] + m[3] * p[1]) + m[6] * p[2]) + m[9],
+        ((m[1] * p[0] + m[4] * p[1]) + m[7] * p[2]) + m[10],
+        ((m[2] * p[0] + m[5] * p[1]) + m[8] * p[2]) + m[11],
+    ]
+}
+#[inline(always)]
+pub(crate) fn xform_vector(m: &Xform, p: [f32; 3]) -> [f32; 3] {
+    [
+        (m[0] * p[0] + m[3] * p[1]) + m[6] * p[2],
+        (m[1] * p[0] + m[4] * p[1]) + m[7] * p[2],
+        (m[2] * p[0] + m[5] * p[1]) + m[8] * p[2],
+    ]
+}
+
+fn to_xform(a: &Affine3A) -> Xform {
+    let m = a.matrix3;
+    let t = a.translation;
+    [m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z, m.z_axis.x, m.z_axis.y, m.z_axis.z, t.x, t.y, t.z]
+}
+
+#[derive(Clone, Debug)]
+pub(crate) struct InstanceData {
+    pub mesh: u32,
+    pub identity: bool,
+    pub object_from_world: Xform,
+    pub world_from_object: Affine3A,
+    pub bounds: Aabb,
+}
+
+/// Trees and their instances: what the kernels trace.
+///
+/// The top level is a flat list of instance boxes: each ray or packet tests every box. That
+/// is the right structure for the tens of instances of a game level's dynamic objects; a
+/// scene of thousands of instances wants a BVH over them (not built yet).
+#[derive(Clone, Debug, Default)]
+pub struct Scene {
+    pub(crate) trees: Vec<Arc<KdTree>>,
+    pub(crate) instances: Vec<InstanceData>,
+    bounds: Aabb,
+}
+
+impl Scene {
+    /// A scene of one tree at the world origin (its triangles are already in world space).
+    pub fn from_tree(tree: Arc<KdTree>) -> Scene {
+        Scene::new(vec![tree], &[Instance { mesh: 0, world_from_object: Affine3A::IDENTITY }])
+            .unwrap_or_default()
+    }
+
+    /// Places `trees` by `instances`.
+    ///
+    /// # Errors
+    /// [`SceneError`] for an instance naming a missing mesh or with a non-invertible or
+    /// non-finite transform.
+    pub fn new(trees: Vec<Arc<KdTree>>, instances: &[Instance]) -> Result<Scene, SceneError> {
+        let mut out = Vec::with_capacity(instances.len());
+        let mut bounds = Aabb::EMPTY;
+        for (i, inst) in instances.iter().enumerate() {
+            if inst.mesh >= trees.len() {
+                return Err(SceneError::MeshOutOfRange { instance: i, mesh: inst.mesh, meshes: trees.len() });
+            }
+            let w = inst.world_from_object;
+            let det = w.matrix3.determinant();
+            if !(w.matrix3.is_finite() && w.translation.is_finite()) || det == 0.0 || !det.is_finite() {
+                return Err(SceneError::BadTransform { instance: i });
+            }
+            let inv = w.inverse();
+            if !(inv.matrix3.is_finite() && inv.translation.is_finite()) {
+                return Err(SceneError::BadTransform { instance: i });
+            }
+            let b = trees[inst.mesh].bounds().transformed(&w);
+            bounds = bounds.union(&b);
+            out.push(InstanceData {
+                mesh: inst.mesh as u32,
+                identity: w == Affine3A::IDENTITY,
+                object_from_world: to_xform(&inv),
+                world_from_object: w,
+                bounds: b,
+            });
+        }
+        Ok(Scene { trees, instances: out, bounds })
+    }
+
+    /// World bounds of every instance.
+    pub fn bounds(&self) -> Aabb {
+        self.bounds
+    }
+    /// The trees, by mesh index.
+    pub fn trees(&self) -> &[Arc<KdTree>] {
+        &self.trees
+    }
+    /// Number of instances.
+    pub fn instance_count(&self) -> usize {
+        self.instances.len()
+    }
+    /// Mesh index of instance `i`.
+    pub fn instance_mesh(&self, i: usize) -> usize {
+        self.instances[i].mesh as usize
+    }
+    /// Object-to-world transform of instance `i`.
+    pub fn instance_transform(&self, i: usize) -> Affine3A {
+        self.instances[i].world_from_object
+    }
+
+    /// Closest hit of one ray (the mono kernel).
+    pub fn intersect(&self, ray: &Ray) -> Hit {
+        let mut best = Hit { t: ray.tmax, ..Hit::MISS };
+        if ray.is_traceable() {
+            self.intersect_into(ray, &mut best, false);
+        }
+        if best.prim == u32::MAX { Hit::MISS } else { best }
+    }
+
+    /// True when anything lies in `(tmin, tmax)` along the ray (the mono kernel).
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        ray.is_traceable() && self.occluded_impl(ray, false)
+    }
+
+    /// Closest hit by testing every triangle of every instance: the reference for tests.
+    pub fn intersect_brute(&self, ray: &Ray) -> Hit {
+        let mut best = Hit { t: ray.tmax, ..Hit::MISS };
+        if ray.is_traceable() {
+            self.intersect_into(ray, &mut best, true);
+        }
+        if best.prim == u32::MAX { Hit::MISS } else { best }
+    }
+
+    /// Any hit by testing every triangle: the reference for tests.
+    pub fn occluded_brute(&self, ray: &Ray) -> bool {
+        ray.is_traceable() && self.occluded_impl(ray, true)
+    }
+
+    /// Mono closest hit into `best` (whose `t` bounds the search).
+    pub(crate) fn intersect_into(&self, ray: &Ray, best: &mut Hit, brute: bool) {
+        let o = ray.origin.to_array();
+        let d = ray.dir.to_array();
+        let world = MonoRay::new(o, d, ray.tmin);
+        for (i, inst) in self.instances.iter().enumerate() {
+            if !brute && !box_hit(&inst.bounds, &world, best.t) {
+                continue;
+            }
+            let tree = &self.trees[inst.mesh as usize];
+            let r = if inst.identity {
+                world
+            } else {
+                MonoRay::new(xform_point(&inst.object_from_world, o), xform_vector(&inst.object_from_world, d), ray.tmin)
+            };
+            if brute {
+                mono::intersect_brute(tree, &r, best, i as u32);
+            } else {
+                mono::intersect_tree(tree, &r, best, i as u32);
+            }
+        }
+    }
+
+    fn occluded_impl(&self, ray: &Ray, brute: bool) -> bool {
+        let o = ray.origin.to_array();
+        let d = ray.dir.to_array();
+        let world = MonoRay::new(o, d, ray.tmin);
+        for inst in &self.instances {
+            if !brute && !box_hit(&inst.bounds, &world, ray.tmax) {
+                continue;
+            }
+            let tree = &self.trees[inst.mesh as usize];
+            let r = if inst.identity {
+                world
+            } else {
+                MonoRay::new(xform_point(&inst.object_from_world, o), xform_vector(&inst.object_from_world, d), ray.tmin)
+            };
+            let hit = if brute { mono::occluded_brute(tree, &r, ray.tmax) } else { mono::occluded_tree(tree, &r, ray.tmax) };
+            if hit {
+                return true;
+            }
+        }
+        false
+    }
+}
+
+/// Slab test of a world box against a ray over `(tmin, tmax)`, touching counts.
+#[inline(always)]
+fn box_hit(b: &Aabb, r: &MonoRay, tmax: f32) -> bool {
+    if b.is_empty() {
+        return false;
+    }
+    let (mut tn, mut tf) = (r.tmin, tmax);
+    for a in 0..3 {
+        let t0 = (b.min[a] - r.o[a]) * r.rcp[a];
+        let t1 = (b.max[a] - r.o[a]) * r.rcp[a];
+        let (lo, hi) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
+        tn = if lo > tn { lo } else { tn };
+        tf = if hi < tf { hi } else { tf };
+    }
+    tn <= tf
+}

@@ -1,1 +1,22 @@
-//! placeholder
+//! quadray's shading.
+//!
+//! Owns: [`Material`], [`Light`], [`Texture`] with its [`Sampler`] (glTF wrap modes,
+//! bilinear and nearest filtering, in linear light), the [`ShadingScene`] that pairs them
+//! with meshes, and Whitted shading of ray batches ([`shade_batch`]): direct light with
+//! shadow rays from every light, mirror reflection, Fresnel refraction and alpha masks.
+//!
+//! Leaves to other crates: tracing (`quadray_kernel`), tiles and threads
+//! (`quadray_sched`), loading files (`quadray_gltf`).
+
+mod material;
+mod shade;
+mod texture;
+
+pub use material::{AlphaMode, Light, LightKind, Material};
+pub use shade::{shade_batch, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint};
+pub use texture::{linear_to_srgb, srgb_to_linear, Filter, Image, Sampler, Texture, TextureError, Wrap, MAX_TEXTURE_SIDE};
+
+/// The types most users need.
+pub mod prelude {
+    pub use crate::{Light, Material, ShadingScene, Texture};
+}

@@ -1,0 +1,572 @@
+//! Reading a glTF document into plain scene data.
+
+use std::collections::HashMap;
+use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
+
+use base64::Engine;
+use glam::{Affine3A, Mat4, Vec2, Vec3, Vec4};
+use gltf::accessor::{DataType, Dimensions};
+use quadray_accel::{Aabb, Mesh};
+use quadray_kernel::Camera;
+use quadray_shade::{AlphaMode, Filter, Image, Light, LightKind, Material, Sampler, Texture, Wrap, MAX_TEXTURE_SIDE};
+
+use crate::{GltfError, GltfErrorKind as K};
+
+/// Extensions a file may require and still load.
+const SUPPORTED_REQUIRED: &[&str] = &[
+    "KHR_lights_punctual",
+    "KHR_materials_transmission",
+    "KHR_materials_ior",
+    "KHR_materials_emissive_strength",
+    "KHR_texture_transform",
+];
+
+/// Deepest node hierarchy accepted; deeper (or cyclic) graphs are refused.
+const MAX_NODE_DEPTH: usize = 128;
+
+/// Loader settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadOptions {
+    /// Follow URIs that leave the file's folder (`../x.bin`, absolute paths). Off by
+    /// default: a downloaded scene must not read the rest of the disk.
+    pub allow_outside_uris: bool,
+    /// Largest buffer accepted, in bytes.
+    pub max_buffer_bytes: u64,
+    /// Largest texture side accepted, in texels.
+    pub max_texture_side: u32,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions { allow_outside_uris: false, max_buffer_bytes: 4 << 30, max_texture_side: MAX_TEXTURE_SIDE }
+    }
+}
+
+/// One placement of a mesh, from a node of the default scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeshInstance {
+    /// Index into [`GltfScene::meshes`].
+    pub mesh: usize,
+    /// The node's world transform (composed down the hierarchy).
+    pub world_from_object: Affine3A,
+    /// Node name, if any.
+    pub name: Option<String>,
+}
+
+/// A camera from the file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GltfCamera {
+    /// The pinhole camera (orthographic cameras are skipped).
+    pub camera: Camera,
+    /// The file's aspect ratio, if it gives one.
+    pub aspect: Option<f32>,
+    /// Camera name, if any.
+    pub name: Option<String>,
+}
+
+/// A loaded scene: plain data, no trees yet.
+#[derive(Clone, Debug, Default)]
+pub struct GltfScene {
+    /// Meshes in object space, one per glTF mesh (its primitives merged; material ids
+    /// index [`GltfScene::materials`]).
+    pub meshes: Vec<Mesh>,
+    /// Placements of meshes by the default scene's nodes.
+    pub instances: Vec<MeshInstance>,
+    /// Materials; the last one is the default for primitives without a material.
+    pub materials: Vec<Material>,
+    /// Textures.
+    pub textures: Vec<Texture>,
+    /// Lights in world space.
+    pub lights: Vec<Light>,
+    /// Perspective cameras in world space.
+    pub cameras: Vec<GltfCamera>,
+    /// Things skipped while loading (points and lines, orthographic cameras, ...).
+    pub warnings: Vec<String>,
+}
+
+impl GltfScene {
+    /// Triangles of every instance.
+    pub fn triangle_count(&self) -> usize {
+        self.instances.iter().map(|i| self.meshes[i.mesh].triangle_count()).sum()
+    }
+
+    /// World-space bounds of every instance.
+    pub fn bounds(&self) -> Aabb {
+        let mut b = Aabb::EMPTY;
+        for i in &self.instances {
+            b = b.union(&self.meshes[i.mesh].bounds().transformed(&i.world_from_object));
+        }
+        b
+    }
+
+    /// All instances as one world-space mesh (for a single-level tree).
+    pub fn flatten(&self) -> Mesh {
+        let mut m = Mesh::default();
+        for i in &self.instances {
+            m.append_transformed(&self.meshes[i.mesh], &i.world_from_object, 0);
+        }
+        if m.material_ids.is_empty() && m.triangle_count() > 0 {
+            m.material_ids = vec![0; m.triangle_count()];
+        }
+        m
+    }
+}
+
+/// Loads a `.gltf` or `.glb` file with default options.
+///
+/// # Errors
+/// [`GltfError`] naming the file and the problem: unreadable, malformed, an unsupported
+/// required extension, out-of-bounds data, a refused URI, an undecodable texture.
+pub fn load(path: impl AsRef<Path>) -> Result<GltfScene, GltfError> {
+    load_with(path.as_ref(), &LoadOptions::default())
+}
+
+/// Loads a file with the given options.
+///
+/// # Errors
+/// As [`load`].
+pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError> {
+    let bytes = std::fs::read(path).map_err(|e| GltfError { path: path.to_path_buf(), kind: K::Io(e) })?;
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    load_from_slice(&bytes, Some(&base), path, opts)
+}
+
+/// Loads a document held in memory. `base` is the folder its relative URIs resolve in
+/// (`None`: only embedded data and `data:` URIs are allowed); `name` names it in errors.
+///
+/// # Errors
+/// As [`load`].
+pub fn load_from_slice(bytes: &[u8], base: Option<&Path>, name: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError> {
+    let err = |kind| GltfError { path: name.to_path_buf(), kind };
+    Loader { base, opts, warnings: Vec::new() }.run(bytes).map_err(err)
+}
+
+struct Loader<'a> {
+    base: Option<&'a Path>,
+    opts: &'a LoadOptions,
+    warnings: Vec<String>,
+}
+
+fn malformed(e: gltf::Error) -> K {
+    match e {
+        gltf::Error::Io(e) => K::Io(e),
+        e => K::Malformed(e.to_string()),
+    }
+}
+
+impl Loader<'_> {
+    fn run(mut self, bytes: &[u8]) -> Result<GltfScene, K> {
+        // Step 1: parse, check required extensions before the validator rejects them
+        // with a less specific message, then validate.
+        let unchecked = gltf::Gltf::from_slice_without_validation(bytes).map_err(malformed)?;
+        for ext in unchecked.extensions_required() {
+            if !SUPPORTED_REQUIRED.contains(&ext) {
+                return Err(K::UnsupportedExtension(ext.to_string()));
+            }
+        }
+        drop(unchecked);
+        let gltf = gltf::Gltf::from_slice(bytes).map_err(malformed)?;
+        let doc = &gltf.document;
+
+        // Step 2: buffers.
+        let mut buffers = Vec::new();
+        for b in doc.buffers() {
+            let declared = b.length() as u64;
+            if declared > self.opts.max_buffer_bytes {
+                return Err(K::BufferSize(format!("buffer {} declares {declared} bytes, over the limit", b.index())));
+            }
+            let data = match b.source() {
+                gltf::buffer::Source::Bin => {
+                    let blob = gltf.blob.as_deref().ok_or_else(|| K::Malformed(format!("buffer {} names a missing GLB BIN chunk", b.index())))?;
+                    blob.to_vec()
+                }
+                gltf::buffer::Source::Uri(uri) => self.read_uri(uri, declared)?,
+            };
+            if (data.len() as u64) < declared {
+                return Err(K::BufferSize(format!("buffer {} declares {declared} bytes but holds {}", b.index(), data.len())));
+            }
+            buffers.push(data);
+        }
+
+        // Step 3: textures and materials.
+        let mut images: HashMap<usize, Arc<Image>> = HashMap::new();
+        let mut textures = Vec::new();
+        for t in doc.textures() {
+            let img_index = t.source().index();
+            let image = match images.get(&img_index) {
+                Some(i) => i.clone(),
+                None => {
+                    let i = Arc::new(self.decode_image(&t.source(), &buffers)?);
+                    images.insert(img_index, i.clone());
+                    i
+                }
+            };
+            let s = t.sampler();
+            let wrap = |w: gltf::texture::WrappingMode| match w {
+                gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+                gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+                gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+            };
+            let filter = match s.mag_filter() {
+                Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
+                _ => Filter::Linear,
+            };
+            textures.push(Texture { image, sampler: Sampler { wrap_u: wrap(s.wrap_s()), wrap_v: wrap(s.wrap_t()), filter } });
+        }
+        let mut materials: Vec<Material> = doc.materials().map(|m| self.material(&m)).collect();
+        let default_material = materials.len() as u32;
+        materials.push(Material { name: "default".into(), ..Default::default() });
+
+        // Step 4: meshes, primitives merged.
+        let mut meshes = Vec::new();
+        for m in doc.meshes() {
+            meshes.push(self.mesh(&m, &buffers, default_material)?);
+        }
+
+        // Step 5: walk the default scene's node graph.
+        let mut scene = GltfScene { meshes, materials, textures, ..Default::default() };
+        let root_scene = doc.default_scene().or_else(|| doc.scenes().next());
+        if let Some(s) = root_scene {
+            let mut stack: Vec<(gltf::Node, Mat4, usize)> = s.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+            while let Some((node, parent, depth)) = stack.pop() {
+                if depth > MAX_NODE_DEPTH {
+                    return Err(K::NodeGraph(format!("node {} is deeper than {MAX_NODE_DEPTH} levels (a cycle?)", node.index())));
+                }
+                let local = Mat4::from_cols_array_2d(&node.transform().matrix());
+                let world = parent * local;
+                if !world.is_finite() {
+                    return Err(K::NodeGraph(format!("node {} has a non-finite transform", node.index())));
+                }
+                let affine = Affine3A::from_mat4(world);
+                if let Some(m) = node.mesh() {
+                    if affine.matrix3.determinant() == 0.0 {
+                        self.warnings.push(format!("node {}: zero-scale transform, mesh skipped", node.index()));
+                    } else {
+                        scene.instances.push(MeshInstance { mesh: m.index(), world_from_object: affine, name: node.name().map(String::from) });
+                    }
+                }
+                if let Some(l) = node.light() {
+                    scene.lights.push(light(&l, &affine));
+                }
+                if let Some(c) = node.camera() {
+                    match c.projection() {
+                        gltf::camera::Projection::Perspective(p) => {
+                            let eye = affine.transform_point3(Vec3::ZERO);
+                            let fwd = affine.transform_vector3(Vec3::NEG_Z).normalize_or_zero();
+                            let up = affine.transform_vector3(Vec3::Y).normalize_or_zero();
+                            let vfov_deg = p.yfov().to_degrees();
+                            if fwd != Vec3::ZERO && up != Vec3::ZERO && vfov_deg > 0.0 && vfov_deg < 180.0 {
+                                scene.cameras.push(GltfCamera {
+                                    camera: Camera { eye, target: eye + fwd, up, vfov_deg },
+                                    aspect: p.aspect_ratio(),
+                                    name: c.name().map(String::from),
+                                });
+                            } else {
+                                self.warnings.push(format!("camera {}: degenerate, skipped", c.index()));
+                            }
+                        }
+                        gltf::camera::Projection::Orthographic(_) => {
+                            self.warnings.push(format!("camera {}: orthographic, skipped", c.index()));
+                        }
+                    }
+                }
+                for child in node.children() {
+                    stack.push((child, world, depth + 1));
+                }
+            }
+        }
+        scene.warnings = self.warnings;
+        Ok(scene)
+    }
+
+    fn read_uri(&self, uri: &str, declared: u64) -> Result<Vec<u8>, K> {
+        if let Some(rest) = uri.strip_prefix("data:") {
+            let Some((_, payload)) = rest.split_once(";base64,") else {
+                return Err(K::RefusedUri("data: URI without base64 payload".into()));
+            };
+            // Bound the decode by what was declared (base64 is 4/3 the size).
+            if payload.len() as u64 / 4 * 3 > self.opts.max_buffer_bytes.max(declared) + 3 {
+                return Err(K::BufferSize("data: URI larger than the limit".into()));
+            }
+            return base64::engine::general_purpose::STANDARD
+                .decode(payload)
+                .map_err(|e| K::Malformed(format!("bad base64 in data: URI: {e}")));
+        }
+        let path = self.resolve(uri)?;
+        let meta = std::fs::metadata(&path).map_err(K::Io)?;
+        if meta.len() > self.opts.max_buffer_bytes {
+            return Err(K::BufferSize(format!("{} is {} bytes, over the limit", path.display(), meta.len())));
+        }
+        std::fs::read(&path).map_err(K::Io)
+    }
+
+    /// A relative URI inside the base folder; anything else is refused unless allowed.
+    fn resolve(&self, uri: &str) -> Result<PathBuf, K> {
+        let decoded = percent_decode(uri).ok_or_else(|| K::RefusedUri(format!("{uri}: bad percent-encoding")))?;
+        if decoded.contains("://") || decoded.starts_with("file:") {
+            return Err(K::RefusedUri(format!("{uri}: only relative paths and data: URIs are read")));
+        }
+        let rel = Path::new(&decoded);
+        let Some(base) = self.base else {
+            return Err(K::RefusedUri(format!("{uri}: no folder to resolve it in")));
+        };
+        let escapes = rel.is_absolute() || rel.components().any(|c| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_)));
+        if escapes && !self.opts.allow_outside_uris {
+            return Err(K::RefusedUri(format!("{uri}: points outside the scene's folder")));
+        }
+        let path = base.join(rel);
+        if !self.opts.allow_outside_uris {
+            // Symbolic links must not lead out either.
+            if let (Ok(b), Ok(p)) = (base.canonicalize(), path.canonicalize()) {
+                if !p.starts_with(&b) {
+                    return Err(K::RefusedUri(format!("{uri}: resolves outside the scene's folder")));
+                }
+            }
+        }
+        Ok(path)
+    }
+
+    fn decode_image(&self, img: &gltf::Image, buffers: &[Vec<u8>]) -> Result<Image, K> {
+        let owned;
+        let bytes: &[u8] = match img.source() {
+            gltf::image::Source::View { view, .. } => view_bytes(&view, buffers)?,
+            gltf::image::Source::Uri { uri, .. } => {
+                owned = self.read_uri(uri, 0).map_err(|e| match e {
+                    K::Io(io) => K::Image(format!("image {} ({uri}): {io}", img.index())),
+                    other => other,
+                })?;
+                &owned
+            }
+        };
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| K::Image(format!("image {}: {e}", img.index())))?;
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(self.opts.max_texture_side);
+        limits.max_image_height = Some(self.opts.max_texture_side);
+        limits.max_alloc = Some(1 << 30);
+        reader.limits(limits);
+        let decoded = reader.decode().map_err(|e| K::Image(format!("image {}: {e}", img.index())))?;
+        let rgba = decoded.to_rgba8();
+        Image::from_srgb8(rgba.width(), rgba.height(), rgba.as_raw()).map_err(|e| K::Image(format!("image {}: {e}", img.index())))
+    }
+
+    fn material(&mut self, m: &gltf::Material) -> Material {
+        let pbr = m.pbr_metallic_roughness();
+        let base_color_texture = pbr.base_color_texture().map(|info| {
+            if info.tex_coord() != 0 {
+                self.warnings.push(format!("material {:?}: texture uses TEXCOORD_{}, read as TEXCOORD_0", m.name(), info.tex_coord()));
+            }
+            info.texture().index()
+        });
+        let alpha_mode = match m.alpha_mode() {
+            gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+            gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
+            gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+        };
+        Material {
+            name: m.name().unwrap_or_default().to_string(),
+            base_color: Vec4::from_array(pbr.base_color_factor()),
+            base_color_texture,
+            metallic: pbr.metallic_factor(),
+            roughness: pbr.roughness_factor(),
+            emissive: Vec3::from_array(m.emissive_factor()),
+            alpha_mode,
+            transmission: m.transmission().map(|t| t.transmission_factor()).unwrap_or(0.0),
+            ior: m.ior().unwrap_or(1.5),
+            double_sided: m.double_sided(),
+        }
+    }
+
+    fn mesh(&mut self, m: &gltf::Mesh, buffers: &[Vec<u8>], default_material: u32) -> Result<Mesh, K> {
+        let mesh_name = m.name().map(String::from).unwrap_or_else(|| m.index().to_string());
+        let mut out = Mesh::default();
+        let mut normals: Vec<Vec3> = Vec::new();
+        let mut uvs: Vec<Vec2> = Vec::new();
+        let (mut any_normals, mut any_uvs) = (false, false);
+        for p in m.primitives() {
+            let mode = p.mode();
+            if !matches!(mode, gltf::mesh::Mode::Triangles | gltf::mesh::Mode::TriangleStrip | gltf::mesh::Mode::TriangleFan) {
+                self.warnings.push(format!("mesh {mesh_name}: primitive of mode {mode:?} skipped"));
+                continue;
+            }
+            let Some(pos_acc) = p.get(&gltf::Semantic::Positions) else {
+                self.warnings.push(format!("mesh {mesh_name}: primitive without POSITION skipped"));
+                continue;
+            };
+            let positions = read_vec3(&pos_acc, buffers, "POSITION")?;
+            let nv = positions.len();
+            let prim_normals = match p.get(&gltf::Semantic::Normals) {
+                Some(a) => Some(read_vec3(&a, buffers, "NORMAL")?),
+                None => None,
+            };
+            let prim_uvs = match p.get(&gltf::Semantic::TexCoords(0)) {
+                Some(a) => Some(read_vec2(&a, buffers)?),
+                None => None,
+            };
+            for (attr, len) in [("NORMAL", prim_normals.as_ref().map(Vec::len)), ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len))] {
+                if let Some(len) = len {
+                    if len != nv {
+                        return Err(K::Malformed(format!("mesh {mesh_name}: {attr} has {len} entries for {nv} positions")));
+                    }
+                }
+            }
+            let list: Vec<u32> = match p.indices() {
+                Some(a) => read_indices(&a, buffers)?,
+                None => (0..nv as u32).collect(),
+            };
+            let tris = assemble(&list, mode);
+            let base = out.positions.len() as u32;
+            for t in &tris {
+                for &i in t {
+                    if i as usize >= nv {
+                        return Err(K::IndexOutOfRange { mesh: mesh_name.clone(), index: i, vertices: nv });
+                    }
+                }
+            }
+            let material = p.material().index().map(|i| i as u32).unwrap_or(default_material);
+            out.positions.extend_from_slice(&positions);
+            out.indices.extend(tris.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+            out.material_ids.extend(std::iter::repeat_n(material, tris.len()));
+            any_normals |= prim_normals.is_some();
+            any_uvs |= prim_uvs.is_some();
+            normals.extend(prim_normals.unwrap_or_else(|| vec![Vec3::ZERO; nv]));
+            uvs.extend(prim_uvs.unwrap_or_else(|| vec![Vec2::ZERO; nv]));
+        }
+        // A zero normal means "none here": shading uses the flat normal.
+        out.normals = any_normals.then_some(normals);
+        out.uvs = any_uvs.then_some(uvs);
+        out.check().map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
+        Ok(out)
+    }
+}
+
+fn light(l: &gltf::khr_lights_punctual::Light, world: &Affine3A) -> Light {
+    let position = world.transform_point3(Vec3::ZERO);
+    let direction = world.transform_vector3(Vec3::NEG_Z).normalize_or_zero();
+    let kind = match l.kind() {
+        gltf::khr_lights_punctual::Kind::Directional => LightKind::Directional { direction },
+        gltf::khr_lights_punctual::Kind::Point => LightKind::Point { position },
+        gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => {
+            LightKind::Spot { position, direction, inner_cone: inner_cone_angle, outer_cone: outer_cone_angle }
+        }
+    };
+    Light { kind, color: Vec3::from_array(l.color()), intensity: l.intensity(), range: l.range() }
+}
+
+/// Triangles from an index list in the primitive's mode (strips and fans converted).
+fn assemble(list: &[u32], mode: gltf::mesh::Mode) -> Vec<[u32; 3]> {
+    match mode {
+        gltf::mesh::Mode::TriangleStrip => (2..list.len())
+            .map(|i| if i % 2 == 0 { [list[i - 2], list[i - 1], list[i]] } else { [list[i - 1], list[i - 2], list[i]] })
+            .collect(),
+        gltf::mesh::Mode::TriangleFan => (2..list.len()).map(|i| [list[0], list[i - 1], list[i]]).collect(),
+        _ => list.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+    }
+}
+
+fn view_bytes<'b>(view: &gltf::buffer::View, buffers: &'b [Vec<u8>]) -> Result<&'b [u8], K> {
+    let buf = buffers.get(view.buffer().index()).ok_or_else(|| K::OutOfBounds(format!("view {} names a missing buffer", view.index())))?;
+    let (off, len) = (view.offset(), view.length());
+    off.checked_add(len)
+        .filter(|&end| end <= buf.len())
+        .map(|end| &buf[off..end])
+        .ok_or_else(|| K::OutOfBounds(format!("buffer view {} ({off}+{len}) past buffer of {} bytes", view.index(), buf.len())))
+}
+
+/// The bytes of an accessor's elements: the view slice, the first element's offset in it,
+/// the stride and the element size; every element is checked to lie inside the view.
+fn accessor_layout<'b>(a: &gltf::Accessor, buffers: &'b [Vec<u8>]) -> Result<(&'b [u8], usize, usize, usize), K> {
+    if a.sparse().is_some() {
+        return Err(K::Unsupported(format!("accessor {} is sparse", a.index())));
+    }
+    let view = a.view().ok_or_else(|| K::Unsupported(format!("accessor {} has no buffer view", a.index())))?;
+    let bytes = view_bytes(&view, buffers)?;
+    let elem = a.size();
+    let stride = view.stride().unwrap_or(elem).max(elem);
+    let count = a.count();
+    if count > 0 {
+        let last = (count - 1)
+            .checked_mul(stride)
+            .and_then(|x| x.checked_add(a.offset()))
+            .and_then(|x| x.checked_add(elem));
+        if last.is_none_or(|end| end > bytes.len()) {
+            return Err(K::OutOfBounds(format!(
+                "accessor {} ({count} elements of {elem} bytes, stride {stride}, offset {}) past its view of {} bytes",
+                a.index(),
+                a.offset(),
+                bytes.len()
+            )));
+        }
+    }
+    Ok((bytes, a.offset(), stride, elem))
+}
+
+fn f32_at(b: &[u8], o: usize) -> f32 {
+    f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+fn read_vec3(a: &gltf::Accessor, buffers: &[Vec<u8>], what: &str) -> Result<Vec<Vec3>, K> {
+    if a.dimensions() != Dimensions::Vec3 || a.data_type() != DataType::F32 {
+        return Err(K::Unsupported(format!("{what} accessor {} is {:?} {:?}, not float VEC3", a.index(), a.data_type(), a.dimensions())));
+    }
+    let (b, off, stride, _) = accessor_layout(a, buffers)?;
+    Ok((0..a.count())
+        .map(|i| {
+            let o = off + i * stride;
+            Vec3::new(f32_at(b, o), f32_at(b, o + 4), f32_at(b, o + 8))
+        })
+        .collect())
+}
+
+fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec2>, K> {
+    if a.dimensions() != Dimensions::Vec2 {
+        return Err(K::Unsupported(format!("TEXCOORD_0 accessor {} is {:?}, not VEC2", a.index(), a.dimensions())));
+    }
+    let (b, off, stride, _) = accessor_layout(a, buffers)?;
+    let read: fn(&[u8], usize) -> f32 = match a.data_type() {
+        DataType::F32 => f32_at,
+        DataType::U8 => |b, o| b[o] as f32 / 255.0,
+        DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as f32 / 65535.0,
+        t => return Err(K::Unsupported(format!("TEXCOORD_0 accessor {} has component type {t:?}", a.index()))),
+    };
+    let cs = a.data_type().size();
+    Ok((0..a.count())
+        .map(|i| {
+            let o = off + i * stride;
+            Vec2::new(read(b, o), read(b, o + cs))
+        })
+        .collect())
+}
+
+fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> {
+    if a.dimensions() != Dimensions::Scalar {
+        return Err(K::Unsupported(format!("index accessor {} is {:?}, not SCALAR", a.index(), a.dimensions())));
+    }
+    let (b, off, stride, _) = accessor_layout(a, buffers)?;
+    let read: fn(&[u8], usize) -> u32 = match a.data_type() {
+        DataType::U8 => |b, o| b[o] as u32,
+        DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as u32,
+        DataType::U32 => |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]),
+        t => return Err(K::Unsupported(format!("index accessor {} has component type {t:?}", a.index()))),
+    };
+    Ok((0..a.count()).map(|i| read(b, off + i * stride)).collect())
+}
+
+fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}

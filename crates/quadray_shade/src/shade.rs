@@ -1,0 +1,308 @@
+//! Whitted shading of traced batches: surface reconstruction from the compact hit, direct
+//! light from every light with one shadow ray each (traced as packets, in the primary
+//! rays' slot order so they stay coherent), mirror reflection and Fresnel refraction
+//! traced as further batches, alpha-mask holes passed through.
+
+use std::sync::Arc;
+
+use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec4};
+use quadray_accel::Mesh;
+use quadray_kernel::{intersect_batch, occluded_batch, Hit, HitBatch, KernelSelection, Ray, RayBatch, Scene, TraceStats};
+
+use crate::{AlphaMode, Light, Material, Texture};
+
+/// Everything shading needs besides the trees: meshes by the scene's mesh index, their
+/// materials and textures, lights, and the ambient and background radiance.
+#[derive(Clone, Debug, Default)]
+pub struct ShadingScene {
+    /// Meshes, indexed like the trees of the [`Scene`].
+    pub meshes: Vec<Arc<Mesh>>,
+    /// Materials; a mesh's material ids index here (out of range uses the default).
+    pub materials: Vec<Material>,
+    /// Textures that materials name.
+    pub textures: Vec<Texture>,
+    /// Lights, world space.
+    pub lights: Vec<Light>,
+    /// Ambient radiance added to every surface, times its albedo.
+    pub ambient: Vec3,
+    /// Radiance of rays that leave the scene.
+    pub background: Vec3,
+}
+
+/// Shading settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShadeSettings {
+    /// Reflection and refraction bounces after the primary hit (0 = direct light only).
+    pub max_depth: u32,
+    /// Scene size `D` (bounding-box diagonal): shadow and secondary rays start `1e-4 D`
+    /// off the surface, as CONVENTIONS.md sets for shadow rays.
+    pub scene_diagonal: f32,
+    /// Cast shadow rays.
+    pub shadows: bool,
+}
+
+impl Default for ShadeSettings {
+    fn default() -> Self {
+        ShadeSettings { max_depth: 3, scene_diagonal: 1.0, shadows: true }
+    }
+}
+
+/// A hit turned into what shading needs.
+#[derive(Clone, Copy, Debug)]
+pub struct SurfacePoint {
+    /// World position.
+    pub p: Vec3,
+    /// Shading normal, unit, facing the incoming ray.
+    pub n: Vec3,
+    /// Geometric normal, unit, facing the incoming ray.
+    pub ng: Vec3,
+    /// True when the ray hit the front face (against the geometric normal).
+    pub front: bool,
+    /// Texture coordinates.
+    pub uv: Vec2,
+    /// Material id.
+    pub material: u32,
+    /// Base colour times texture (linear RGBA).
+    pub albedo: Vec4,
+}
+
+static DEFAULT_MATERIAL: std::sync::LazyLock<Material> = std::sync::LazyLock::new(Material::default);
+
+impl ShadingScene {
+    /// The material of id `m` (the default material when out of range).
+    pub fn material(&self, m: u32) -> &Material {
+        self.materials.get(m as usize).unwrap_or(&DEFAULT_MATERIAL)
+    }
+
+    /// Rebuilds the surface at a hit of `ray`; `None` for a miss or a hit the scene
+    /// does not describe (a mesh index past `meshes`).
+    pub fn surface(&self, scene: &Scene, ray: &Ray, hit: &Hit) -> Option<SurfacePoint> {
+        if !hit.is_hit() || hit.inst as usize >= scene.instance_count() {
+            return None;
+        }
+        let mesh = self.meshes.get(scene.instance_mesh(hit.inst as usize))?;
+        let tri = *mesh.indices.get(hit.prim as usize)?;
+        let w: Affine3A = scene.instance_transform(hit.inst as usize);
+        let normal_from_object: Mat3A = w.matrix3.inverse().transpose();
+        let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
+        let (u, v) = (hit.u, hit.v);
+        let wa = 1.0 - u - v;
+        let p = ray.at(hit.t);
+        let ng_obj = (b - a).cross(c - a);
+        let mut ng = (normal_from_object * ng_obj).normalize_or_zero();
+        if ng == Vec3::ZERO {
+            ng = -ray.dir.normalize_or_zero();
+        }
+        let mut n = ng;
+        if let Some(ns) = &mesh.normals {
+            let [na, nb, nc] = tri.map(|i| ns[i as usize]);
+            let interp = na * wa + nb * u + nc * v;
+            let interp = (normal_from_object * interp).normalize_or_zero();
+            if interp != Vec3::ZERO && interp.is_finite() {
+                n = interp;
+            }
+        }
+        let uv = match &mesh.uvs {
+            Some(uvs) => {
+                let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
+                ta * wa + tb * u + tc * v
+            }
+            None => Vec2::ZERO,
+        };
+        let material = mesh.material_of(hit.prim as usize);
+        let mat = self.material(material);
+        let mut albedo = mat.base_color;
+        if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
+            albedo *= t.sample(uv);
+        }
+        // Face both normals toward the viewer; remember which side was hit.
+        let front = ng.dot(ray.dir) < 0.0;
+        if !front {
+            ng = -ng;
+        }
+        if n.dot(ng) < 0.0 {
+            n = -n;
+        }
+        Some(SurfacePoint { p, n, ng, front, uv, material, albedo })
+    }
+}
+
+/// Reusable buffers of one worker.
+#[derive(Default)]
+pub struct ShadeScratch {
+    hits: HitBatch,
+    shadow: RayBatch,
+    occluded: Vec<bool>,
+}
+
+/// Statistics of one shading call.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ShadeStats {
+    /// Counters of every trace: primary, shadow and secondary.
+    pub trace: TraceStats,
+    /// Shadow rays cast.
+    pub shadow_rays: u64,
+    /// Secondary rays cast (reflection, refraction, mask pass-through).
+    pub secondary_rays: u64,
+}
+
+struct Level {
+    rays: RayBatch,
+    /// Throughput of each slot (zero: inactive).
+    weight: Vec<Vec3>,
+    depth: u32,
+    /// Surfaces passed through (alpha holes, blending), bounded by `MAX_PASSES`.
+    passes: u32,
+}
+
+/// Most transparent layers a ray passes through before it stops.
+const MAX_PASSES: u32 = 16;
+
+/// Traces `rays` (primary rays, in packet order) and adds their shaded radiance into
+/// `out` (one entry per slot). `hits_out`, when given, receives the first hits (for depth
+/// images and picking).
+pub fn shade_batch(
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    settings: &ShadeSettings,
+    rays: &RayBatch,
+    out: &mut [Vec3],
+    mut hits_out: Option<&mut HitBatch>,
+    scratch: &mut ShadeScratch,
+) -> ShadeStats {
+    let mut stats = ShadeStats::default();
+    let eps = 1e-4 * settings.scene_diagonal.max(1e-6);
+    let n = rays.len();
+    let mut pending = vec![Level { rays: rays.clone(), weight: vec![Vec3::ONE; n], depth: 0, passes: 0 }];
+    let mut first = true;
+    while let Some(level) = pending.pop() {
+        stats.trace += intersect_batch(sel, scene, &level.rays, &mut scratch.hits);
+        if first {
+            if let Some(h) = hits_out.as_deref_mut() {
+                *h = scratch.hits.clone();
+            }
+            first = false;
+        }
+        let mut reflect = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
+        let mut refract = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
+        let mut pass = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth, passes: level.passes + 1 };
+        let mut surf: Vec<Option<SurfacePoint>> = vec![None; n];
+        let mut diffuse_w = vec![Vec3::ZERO; n];
+        for i in 0..n {
+            let w = level.weight[i];
+            if w == Vec3::ZERO {
+                continue;
+            }
+            let ray = level.rays.get(i);
+            if !ray.is_traceable() {
+                continue;
+            }
+            let hit = scratch.hits.get(i);
+            let Some(s) = shading.surface(scene, &ray, &hit) else {
+                out[i] += w * shading.background;
+                continue;
+            };
+            let mat = shading.material(s.material);
+            let dir = ray.dir.normalize_or_zero();
+            // Coverage: masked holes and blended transparency continue the ray.
+            let coverage = match mat.alpha_mode {
+                AlphaMode::Opaque => 1.0,
+                AlphaMode::Mask(cut) => {
+                    if s.albedo.w < cut { 0.0 } else { 1.0 }
+                }
+                AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
+            };
+            if coverage < 1.0 && level.passes < MAX_PASSES {
+                pass.rays.set(i, &Ray::new(s.p, dir, eps, f32::INFINITY));
+                pass.weight[i] = w * (1.0 - coverage);
+                stats.secondary_rays += 1;
+            }
+            if coverage <= 0.0 {
+                continue;
+            }
+            let w = w * coverage;
+            let albedo = s.albedo.truncate();
+            out[i] += w * (mat.emissive + albedo * shading.ambient);
+            let metallic = mat.metallic.clamp(0.0, 1.0);
+            let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
+            diffuse_w[i] = w * albedo * ((1.0 - metallic) * (1.0 - transmission));
+            if level.depth < settings.max_depth {
+                let cos_i = (-dir).dot(s.n).clamp(0.0, 1.0);
+                let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
+                if metallic > 0.0 {
+                    reflect.weight[i] += w * albedo * metallic;
+                }
+                if transmission > 0.0 {
+                    let (n1, n2) = if s.front { (1.0, mat.ior.max(1.0)) } else { (mat.ior.max(1.0), 1.0) };
+                    let r0 = ((n1 - n2) / (n1 + n2)).powi(2);
+                    let eta = n1 / n2;
+                    let k = 1.0 - eta * eta * (1.0 - cos_i * cos_i);
+                    if k < 0.0 {
+                        // Total internal reflection.
+                        reflect.weight[i] += w * transmission;
+                    } else {
+                        let cos_t = k.sqrt();
+                        // Schlick with the angle on the denser side.
+                        let c = if n1 > n2 { cos_t } else { cos_i };
+                        let f = r0 + (1.0 - r0) * (1.0 - c).powi(5);
+                        reflect.weight[i] += w * transmission * f;
+                        let t_dir = (eta * dir + (eta * cos_i - cos_t) * s.n).normalize_or_zero();
+                        refract.rays.set(i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
+                        refract.weight[i] = w * albedo * transmission * (1.0 - f);
+                        stats.secondary_rays += 1;
+                    }
+                }
+                if reflect.weight[i] != Vec3::ZERO {
+                    reflect.rays.set(i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY));
+                    stats.secondary_rays += 1;
+                }
+            }
+            surf[i] = Some(s);
+        }
+        // Direct light: one shadow ray per light and lit slot, in slot order.
+        for light in &shading.lights {
+            let mut contrib = vec![Vec3::ZERO; n];
+            scratch.shadow.resize(n);
+            let mut any = false;
+            for i in 0..n {
+                let Some(s) = &surf[i] else { continue };
+                if diffuse_w[i] == Vec3::ZERO {
+                    continue;
+                }
+                let Some((l, dist, radiance)) = light.incident(s.p) else { continue };
+                let cos = s.n.dot(l);
+                if cos <= 0.0 || s.ng.dot(l) <= 0.0 {
+                    continue;
+                }
+                contrib[i] = diffuse_w[i] * radiance * (cos * std::f32::consts::FRAC_1_PI);
+                let tmax = if dist.is_finite() { dist * (1.0 - 1e-4) } else { 1e3 * settings.scene_diagonal.max(1.0) };
+                scratch.shadow.set(i, &Ray::new(s.p, l, eps, tmax));
+                any = true;
+            }
+            if !any {
+                continue;
+            }
+            if settings.shadows {
+                let st = occluded_batch(sel, scene, &scratch.shadow, &mut scratch.occluded);
+                stats.shadow_rays += st.rays;
+                stats.trace += st;
+                for i in 0..n {
+                    if !scratch.occluded[i] {
+                        out[i] += contrib[i];
+                    }
+                }
+            } else {
+                for i in 0..n {
+                    out[i] += contrib[i];
+                }
+            }
+        }
+        for next in [reflect, refract, pass] {
+            if next.weight.iter().any(|w| *w != Vec3::ZERO) {
+                pending.push(next);
+            }
+        }
+    }
+    stats
+}

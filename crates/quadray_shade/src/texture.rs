@@ -1,0 +1,204 @@
+//! Textures: decoded images in linear light, samplers with glTF's wrap modes and filters.
+
+use std::sync::Arc;
+
+use glam::{Vec2, Vec4};
+
+/// Largest texture side accepted (a guard against decompression bombs).
+pub const MAX_TEXTURE_SIDE: u32 = 16384;
+
+/// Why an image was refused.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum TextureError {
+    /// Zero width or height.
+    Empty,
+    /// A side beyond [`MAX_TEXTURE_SIDE`].
+    TooLarge {
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+    /// The pixel data is not `width * height * 4` bytes.
+    WrongLength {
+        /// Bytes given.
+        len: usize,
+        /// Bytes expected.
+        expected: usize,
+    },
+}
+
+impl std::fmt::Display for TextureError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TextureError::Empty => write!(f, "image has zero width or height"),
+            TextureError::TooLarge { width, height } => {
+                write!(f, "image of {width}x{height} pixels is larger than {MAX_TEXTURE_SIDE} on a side")
+            }
+            TextureError::WrongLength { len, expected } => write!(f, "image data is {len} bytes, expected {expected}"),
+        }
+    }
+}
+impl std::error::Error for TextureError {}
+
+/// An RGBA image in linear light (colour channels decoded from sRGB; alpha linear).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    width: u32,
+    height: u32,
+    texels: Vec<Vec4>,
+}
+
+/// sRGB transfer function, decode (0..1 to linear).
+pub fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+}
+
+/// sRGB transfer function, encode (linear to 0..1), clamped.
+pub fn linear_to_srgb(c: f32) -> f32 {
+    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+    if c <= 0.0031308 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
+}
+
+impl Image {
+    /// An image from 8-bit sRGB-encoded RGBA rows, top row first.
+    ///
+    /// # Errors
+    /// [`TextureError`] for a zero or oversized image or data of the wrong length.
+    pub fn from_srgb8(width: u32, height: u32, rgba: &[u8]) -> Result<Image, TextureError> {
+        Self::check(width, height)?;
+        let expected = width as usize * height as usize * 4;
+        if rgba.len() != expected {
+            return Err(TextureError::WrongLength { len: rgba.len(), expected });
+        }
+        let lut: Vec<f32> = (0..256).map(|i| srgb_to_linear(i as f32 / 255.0)).collect();
+        let texels = rgba
+            .chunks_exact(4)
+            .map(|p| Vec4::new(lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize], p[3] as f32 / 255.0))
+            .collect();
+        Ok(Image { width, height, texels })
+    }
+
+    /// An image from linear texels, top row first.
+    ///
+    /// # Errors
+    /// As [`Image::from_srgb8`].
+    pub fn from_linear(width: u32, height: u32, texels: Vec<Vec4>) -> Result<Image, TextureError> {
+        Self::check(width, height)?;
+        let expected = width as usize * height as usize;
+        if texels.len() != expected {
+            return Err(TextureError::WrongLength { len: texels.len() * 16, expected: expected * 16 });
+        }
+        Ok(Image { width, height, texels })
+    }
+
+    fn check(width: u32, height: u32) -> Result<(), TextureError> {
+        if width == 0 || height == 0 {
+            return Err(TextureError::Empty);
+        }
+        if width > MAX_TEXTURE_SIDE || height > MAX_TEXTURE_SIDE {
+            return Err(TextureError::TooLarge { width, height });
+        }
+        Ok(())
+    }
+
+    /// Width in texels.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+    /// Height in texels.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+    /// Texel `(x, y)`, both in range.
+    #[inline]
+    pub fn texel(&self, x: u32, y: u32) -> Vec4 {
+        self.texels[(y * self.width + x) as usize]
+    }
+}
+
+/// How coordinates outside [0, 1] map back in (glTF sampler wrap modes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Wrap {
+    /// Tile.
+    #[default]
+    Repeat,
+    /// Tile, flipping every other copy.
+    MirroredRepeat,
+    /// Hold the edge texel.
+    ClampToEdge,
+}
+
+/// Magnification filter.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Filter {
+    /// Bilinear between the four nearest texels.
+    #[default]
+    Linear,
+    /// The nearest texel.
+    Nearest,
+}
+
+/// Wrap modes and filter of a texture.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sampler {
+    /// Horizontal wrap.
+    pub wrap_u: Wrap,
+    /// Vertical wrap.
+    pub wrap_v: Wrap,
+    /// Filter.
+    pub filter: Filter,
+}
+
+/// An image with its sampler.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Texture {
+    /// Texels (shared between textures that use the same image).
+    pub image: Arc<Image>,
+    /// How to read them.
+    pub sampler: Sampler,
+}
+
+#[inline]
+fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
+    let n = n as i64;
+    match mode {
+        Wrap::Repeat => i.rem_euclid(n) as u32,
+        Wrap::ClampToEdge => i.clamp(0, n - 1) as u32,
+        Wrap::MirroredRepeat => {
+            let p = i.rem_euclid(2 * n);
+            (if p < n { p } else { 2 * n - 1 - p }) as u32
+        }
+    }
+}
+
+impl Texture {
+    /// The filtered texel at `uv` (glTF convention: (0, 0) is the top-left of the image,
+    /// texel centres at half-integers). A non-finite `uv` reads texel (0, 0).
+    pub fn sample(&self, uv: Vec2) -> Vec4 {
+        let img = &self.image;
+        let uv = if uv.is_finite() { uv } else { Vec2::ZERO };
+        let x = uv.x as f64 * img.width as f64;
+        let y = uv.y as f64 * img.height as f64;
+        match self.sampler.filter {
+            Filter::Nearest => {
+                let ix = wrap_index(x.floor() as i64, img.width, self.sampler.wrap_u);
+                let iy = wrap_index(y.floor() as i64, img.height, self.sampler.wrap_v);
+                img.texel(ix, iy)
+            }
+            Filter::Linear => {
+                let (fx, fy) = (x - 0.5, y - 0.5);
+                let (x0, y0) = (fx.floor(), fy.floor());
+                let (tx, ty) = ((fx - x0) as f32, (fy - y0) as f32);
+                let (x0, y0) = (x0 as i64, y0 as i64);
+                let xa = wrap_index(x0, img.width, self.sampler.wrap_u);
+                let xb = wrap_index(x0 + 1, img.width, self.sampler.wrap_u);
+                let ya = wrap_index(y0, img.height, self.sampler.wrap_v);
+                let yb = wrap_index(y0 + 1, img.height, self.sampler.wrap_v);
+                let top = img.texel(xa, ya).lerp(img.texel(xb, ya), tx);
+                let bottom = img.texel(xa, yb).lerp(img.texel(xb, yb), tx);
+                top.lerp(bottom, ty)
+            }
+        }
+    }
+}

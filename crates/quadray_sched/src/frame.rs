@@ -1,0 +1,298 @@
+//! Frames: the throughput passes of CONVENTIONS.md and the shaded render.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use glam::Vec3;
+use quadray_kernel::{intersect_batch, occluded_batch, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
+use quadray_shade::{linear_to_srgb, shade_batch, ShadeScratch, ShadeSettings, ShadingScene};
+
+use crate::tiles::{fill_primary, packet_order, tiles, Tile};
+use crate::{PoolError, WorkerPool};
+
+/// The primary hits of one tile, in packet order.
+#[derive(Clone, Debug)]
+pub struct TileHits {
+    /// The tile.
+    pub tile: Tile,
+    /// Pixel of each slot (`None`: padding).
+    pub order: Vec<Option<(u32, u32)>>,
+    /// The primary rays.
+    pub rays: RayBatch,
+    /// Their hits.
+    pub hits: HitBatch,
+    /// Counters.
+    pub stats: TraceStats,
+}
+
+/// All primary hits of a frame.
+#[derive(Clone, Debug)]
+pub struct PrimaryPass {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per tile.
+    pub tiles: Vec<TileHits>,
+    /// Wall time of the pass, seconds.
+    pub seconds: f64,
+}
+
+/// Counters and time of a shadow pass.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ShadowPass {
+    /// Shadow rays cast (one per primary hit).
+    pub rays: u64,
+    /// Rays blocked.
+    pub blocked: u64,
+    /// Trace counters.
+    pub stats: TraceStats,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+impl PrimaryPass {
+    /// Summed counters.
+    pub fn stats(&self) -> TraceStats {
+        let mut s = TraceStats::default();
+        for t in &self.tiles {
+            s += t.stats;
+        }
+        s
+    }
+
+    /// Depth image, rows from the top: `t` per pixel, `+inf` for a miss.
+    pub fn depth(&self) -> Vec<f32> {
+        let mut d = vec![f32::INFINITY; self.width as usize * self.height as usize];
+        for t in &self.tiles {
+            for (i, p) in t.order.iter().enumerate() {
+                if let Some((x, y)) = p {
+                    d[(*y * self.width + *x) as usize] = t.hits.t[i];
+                }
+            }
+        }
+        d
+    }
+
+    /// Triangle and instance id per pixel (`u32::MAX` for a miss), rows from the top.
+    pub fn ids(&self) -> Vec<(u32, u32)> {
+        let mut d = vec![(u32::MAX, u32::MAX); self.width as usize * self.height as usize];
+        for t in &self.tiles {
+            for (i, p) in t.order.iter().enumerate() {
+                if let Some((x, y)) = p {
+                    d[(*y * self.width + *x) as usize] = (t.hits.prim[i], t.hits.inst[i]);
+                }
+            }
+        }
+        d
+    }
+}
+
+/// Traces every primary ray of `camera` in tiles of `tile_side` on the pool.
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn trace_primary(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, camera: &PrimaryRays, tile_side: u32) -> Result<PrimaryPass, PoolError> {
+    let list = tiles(camera.width(), camera.height(), tile_side);
+    let start = Instant::now();
+    let out = pool.map(list.len(), |i| {
+        let tile = list[i];
+        let order = packet_order(&tile, sel.footprint());
+        let mut rays = RayBatch::default();
+        fill_primary(&mut rays, camera, &tile, &order);
+        let mut hits = HitBatch::default();
+        let stats = intersect_batch(sel, scene, &rays, &mut hits);
+        TileHits { tile, order, rays, hits, stats }
+    })?;
+    Ok(PrimaryPass { width: camera.width(), height: camera.height(), tiles: out, seconds: start.elapsed().as_secs_f64() })
+}
+
+/// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
+#[inline]
+pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ray {
+    let p = primary.origin + t * primary.dir;
+    let to = light - p;
+    let dist = to.length();
+    Ray::new(p, to / dist, 1e-4 * scene_diagonal, dist * (1.0 - 1e-4))
+}
+
+/// Casts one shadow ray per primary hit toward `light`, in the primary slot order so
+/// packets stay coherent; returns the counts and, per tile, which slots are blocked.
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn trace_shadows(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    primary: &PrimaryPass,
+    light: Vec3,
+    scene_diagonal: f32,
+) -> Result<(ShadowPass, Vec<Vec<bool>>), PoolError> {
+    let start = Instant::now();
+    let out = pool.map(primary.tiles.len(), |i| {
+        let th = &primary.tiles[i];
+        let mut rays = RayBatch::new(th.rays.len());
+        let mut cast = 0u64;
+        for s in 0..th.order.len() {
+            if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
+                rays.set(s, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
+                cast += 1;
+            }
+        }
+        let mut occ = Vec::new();
+        let stats = occluded_batch(sel, scene, &rays, &mut occ);
+        (cast, occ, stats)
+    })?;
+    let mut pass = ShadowPass { seconds: start.elapsed().as_secs_f64(), ..Default::default() };
+    let mut blocked = Vec::with_capacity(out.len());
+    for (cast, occ, stats) in out {
+        pass.rays += cast;
+        pass.blocked += occ.iter().filter(|b| **b).count() as u64;
+        pass.stats += stats;
+        blocked.push(occ);
+    }
+    Ok((pass, blocked))
+}
+
+/// A shaded frame.
+#[derive(Clone, Debug, Default)]
+pub struct Frame {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// sRGB RGBA8 pixels, rows from the top.
+    pub rgba8: Vec<u8>,
+    /// Primary `t` per pixel (`+inf` for a miss), rows from the top, when asked for.
+    pub depth: Option<Vec<f32>>,
+    /// Counters of every ray traced.
+    pub stats: TraceStats,
+    /// Shadow rays cast.
+    pub shadow_rays: u64,
+    /// Secondary rays cast.
+    pub secondary_rays: u64,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// Settings of a shaded render.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// Tile side in pixels.
+    pub tile: u32,
+    /// Shading settings.
+    pub shade: ShadeSettings,
+    /// Samples per pixel along each axis (1: one ray through the centre; n: n x n
+    /// stratified sub-pixel positions).
+    pub samples_axis: u32,
+    /// Keep the depth image.
+    pub depth: bool,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings { tile: crate::DEFAULT_TILE, shade: ShadeSettings::default(), samples_axis: 1, depth: false }
+    }
+}
+
+/// Renders a shaded frame: tiles on the pool, each traced and shaded in packet order.
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn render_frame(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    camera: &PrimaryRays,
+    settings: &RenderSettings,
+) -> Result<Frame, PoolError> {
+    render_frame_with_progress(pool, sel, scene, shading, camera, settings, &AtomicUsize::new(0))
+}
+
+/// Number of tiles [`render_frame`] cuts a `width x height` image into.
+pub fn tile_count(width: u32, height: u32, tile_side: u32) -> usize {
+    tiles(width, height, tile_side).len()
+}
+
+/// [`render_frame`], counting finished tiles in `tiles_done` (for progress display).
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn render_frame_with_progress(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    camera: &PrimaryRays,
+    settings: &RenderSettings,
+    tiles_done: &AtomicUsize,
+) -> Result<Frame, PoolError> {
+    let start = Instant::now();
+    let (w, h) = (camera.width(), camera.height());
+    let list = tiles(w, h, settings.tile);
+    let spp = settings.samples_axis.clamp(1, 16);
+    let out = pool.map(list.len(), |i| {
+        let tile = list[i];
+        let order = packet_order(&tile, sel.footprint());
+        let mut rays = RayBatch::default();
+        let mut scratch = ShadeScratch::default();
+        let mut color = vec![Vec3::ZERO; order.len()];
+        let mut hits = HitBatch::default();
+        let mut stats = quadray_shade::ShadeStats::default();
+        let mut depth = Vec::new();
+        for sy in 0..spp {
+            for sx in 0..spp {
+                if spp == 1 {
+                    fill_primary(&mut rays, camera, &tile, &order);
+                } else {
+                    // Stratified: one sample in each cell of an spp x spp grid.
+                    rays.resize(order.len());
+                    for (s, slot) in order.iter().enumerate() {
+                        let (x, y) = slot.unwrap_or((tile.x0, tile.y0));
+                        let px = x as f32 + (sx as f32 + 0.5) / spp as f32;
+                        let py = y as f32 + (sy as f32 + 0.5) / spp as f32;
+                        rays.set(s, &Ray::new(camera.eye(), camera.dir_at(px, py), 0.0, f32::INFINITY));
+                    }
+                }
+                let first = sx == 0 && sy == 0 && settings.depth;
+                let st = shade_batch(sel, scene, shading, &settings.shade, &rays, &mut color, if first { Some(&mut hits) } else { None }, &mut scratch);
+                if first {
+                    depth = hits.t.clone();
+                }
+                stats.trace += st.trace;
+                stats.shadow_rays += st.shadow_rays;
+                stats.secondary_rays += st.secondary_rays;
+            }
+        }
+        let inv = 1.0 / (spp * spp) as f32;
+        for c in &mut color {
+            *c *= inv;
+        }
+        tiles_done.fetch_add(1, Ordering::Relaxed);
+        (tile, order, color, depth, stats)
+    })?;
+    let mut frame = Frame { width: w, height: h, rgba8: vec![0; (w * h * 4) as usize], ..Default::default() };
+    let mut depth = if settings.depth { Some(vec![f32::INFINITY; (w * h) as usize]) } else { None };
+    for (_, order, color, d, st) in out {
+        for (s, slot) in order.iter().enumerate() {
+            let Some((x, y)) = slot else { continue };
+            let idx = (y * w + x) as usize;
+            let c = color[s];
+            frame.rgba8[idx * 4] = (linear_to_srgb(c.x) * 255.0 + 0.5) as u8;
+            frame.rgba8[idx * 4 + 1] = (linear_to_srgb(c.y) * 255.0 + 0.5) as u8;
+            frame.rgba8[idx * 4 + 2] = (linear_to_srgb(c.z) * 255.0 + 0.5) as u8;
+            frame.rgba8[idx * 4 + 3] = 255;
+            if let Some(dd) = depth.as_mut() {
+                dd[idx] = d[s];
+            }
+        }
+        frame.stats += st.trace;
+        frame.shadow_rays += st.shadow_rays;
+        frame.secondary_rays += st.secondary_rays;
+    }
+    frame.depth = depth;
+    frame.seconds = start.elapsed().as_secs_f64();
+    Ok(frame)
+}

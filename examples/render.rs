@@ -1,0 +1,133 @@
+//! Renders one shaded frame headless to a PNG (and optionally a depth PFM).
+//!
+//! `cargo run --release --example render -- [--scene FILE] [--camera ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov]
+//!  [--light x,y,z] [--size 800x600] [--threads N] [--kernel auto] [--out frame.png] [--depth depth.pfm]`
+
+mod common;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use quadray::kernel::{Kernel, KernelSelection};
+use quadray::sched::{render_frame_with_progress, tile_count, write_pfm, write_png, RenderSettings, WorkerPool};
+use quadray::{prepare, Layout};
+
+#[derive(Parser)]
+#[command(about = "Render one frame of a glTF scene (default: the built-in scene) to PNG")]
+struct Args {
+    /// glTF or GLB scene (default: assets/default.glb)
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Camera as ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov (default: the file's camera, else a framing view)
+    #[arg(long, value_parser = common::parse_camera)]
+    camera: Option<quadray::kernel::Camera>,
+    /// Point light position (default: the file's lights, else one above the camera)
+    #[arg(long, value_parser = common::parse_vec3)]
+    light: Option<glam::Vec3>,
+    /// Image size WxH
+    #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
+    size: (u32, u32),
+    /// Worker threads
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Kernel: mono, packet4, packet8, packet16 or auto
+    #[arg(long, default_value = "auto")]
+    kernel: String,
+    /// Samples per pixel along each axis (n x n stratified)
+    #[arg(long, default_value_t = 1)]
+    spp: u32,
+    /// Reflection and refraction depth
+    #[arg(long, default_value_t = 3)]
+    max_depth: u32,
+    /// Output PNG (an existing file is replaced only when named here)
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write the primary-ray depth as PFM (CONVENTIONS.md)
+    #[arg(long)]
+    depth: Option<PathBuf>,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let out = match &args.out {
+        Some(p) => p.clone(),
+        None => {
+            let p = PathBuf::from("frame.png");
+            if p.exists() {
+                return Err("frame.png exists; name it with --out frame.png to replace it, or pick another --out".into());
+            }
+            p
+        }
+    };
+    let kernel = Kernel::from_name(&args.kernel).ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?;
+    let sel = KernelSelection::new(kernel).ok_or_else(|| format!("this CPU cannot run {} natively", kernel.name()))?;
+    let path = common::scene_path(args.scene.as_deref());
+    let data = quadray::gltf::load(&path).map_err(|e| e.to_string())?;
+    for w in &data.warnings {
+        eprintln!("warning: {w}");
+    }
+    let has_lights = !data.lights.is_empty();
+    let mut prepared = prepare(data, Layout::Flatten, &Default::default()).map_err(|e| e.to_string())?;
+    let camera = args.camera.or(prepared.camera).unwrap_or_else(|| quadray::framing_camera(&prepared.bounds, 45.0));
+    if let Some(l) = args.light {
+        prepared.shading.lights = vec![quadray::scene_light(l, &prepared.bounds)];
+    } else if !has_lights {
+        let above = camera.eye + camera.up.normalize_or_zero() * (0.25 * prepared.bounds.diagonal());
+        prepared.shading.lights = vec![quadray::scene_light(above, &prepared.bounds)];
+    }
+    let rays = camera.primary_rays(args.size.0, args.size.1).map_err(|e| e.to_string())?;
+    let pool = WorkerPool::new(args.threads).map_err(|e| e.to_string())?;
+    let mut settings = RenderSettings { samples_axis: args.spp.max(1), depth: args.depth.is_some(), ..Default::default() };
+    settings.shade.max_depth = args.max_depth;
+    settings.shade.scene_diagonal = prepared.bounds.diagonal();
+    let total = tile_count(args.size.0, args.size.1, settings.tile);
+    let done = AtomicUsize::new(0);
+    let finished = AtomicBool::new(false);
+    let start = Instant::now();
+    let frame = std::thread::scope(|s| {
+        s.spawn(|| {
+            // Progress on stderr once a render takes longer than a second.
+            let mut shown = false;
+            while !finished.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(100));
+                if start.elapsed() > Duration::from_secs(1) && !finished.load(Ordering::Relaxed) {
+                    eprint!("\rrendering: {:>3}% of {total} tiles", done.load(Ordering::Relaxed) * 100 / total.max(1));
+                    shown = true;
+                }
+            }
+            if shown {
+                eprintln!("\rrendering: 100% of {total} tiles");
+            }
+        });
+        let f = render_frame_with_progress(&pool, sel, &prepared.scene, &prepared.shading, &rays, &settings, &done);
+        finished.store(true, Ordering::Relaxed);
+        f
+    })
+    .map_err(|e| e.to_string())?;
+    write_png(&out, frame.width, frame.height, &frame.rgba8).map_err(|e| format!("{}: {e}", out.display()))?;
+    if let (Some(p), Some(d)) = (&args.depth, &frame.depth) {
+        write_pfm(p, frame.width, frame.height, d).map_err(|e| format!("{}: {e}", p.display()))?;
+    }
+    eprintln!(
+        "{}: {} triangles, {}x{} with {} ({}) on {} threads: build {:.0} ms, frame {:.1} ms, wrote {}",
+        path.display(),
+        prepared.build_stats.iter().map(|s| s.triangles).sum::<usize>(),
+        frame.width,
+        frame.height,
+        sel.kernel().name(),
+        sel.backend().name(),
+        pool.workers(),
+        prepared.build_ms,
+        frame.seconds * 1e3,
+        out.display()
+    );
+    Ok(())
+}

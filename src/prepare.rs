@@ -1,0 +1,84 @@
+//! From loaded scene data to what the kernels and shading take: trees built, instances
+//! placed, shading data gathered. Plain functions, no ECS.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use glam::Vec3;
+use quadray_accel::{Aabb, BuildStats, KdSettings, KdTree, Mesh};
+use quadray_gltf::GltfScene;
+use quadray_kernel::{Camera, Instance, Scene, SceneError};
+use quadray_shade::{Light, ShadingScene};
+
+/// How instances become trees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    /// Every instance baked into one world-space mesh and one tree (fastest to trace; what
+    /// the benchmarks use, as Embree's driver does with its triangle soup).
+    Flatten,
+    /// One tree per mesh, placed by instances (what the ECS does).
+    Instanced,
+}
+
+/// A scene ready to trace and shade.
+#[derive(Clone, Debug)]
+pub struct PreparedScene {
+    /// Trees and instances.
+    pub scene: Scene,
+    /// Meshes, materials, textures, lights.
+    pub shading: ShadingScene,
+    /// World bounds.
+    pub bounds: Aabb,
+    /// Build figures of each tree.
+    pub build_stats: Vec<BuildStats>,
+    /// Wall time of all builds, milliseconds.
+    pub build_ms: f64,
+    /// The file's first camera, if any.
+    pub camera: Option<Camera>,
+}
+
+/// Builds the trees of `data` and gathers its shading data.
+///
+/// # Errors
+/// [`SceneError`] if an instance has a transform that is not invertible.
+pub fn prepare(data: GltfScene, layout: Layout, settings: &KdSettings) -> Result<PreparedScene, SceneError> {
+    let start = Instant::now();
+    let bounds = data.bounds();
+    let camera = data.cameras.first().map(|c| c.camera);
+    let (meshes, instances): (Vec<Mesh>, Vec<Instance>) = match layout {
+        Layout::Flatten => (vec![data.flatten()], vec![Instance { mesh: 0, world_from_object: glam::Affine3A::IDENTITY }]),
+        Layout::Instanced => (
+            data.meshes.clone(),
+            data.instances.iter().map(|i| Instance { mesh: i.mesh, world_from_object: i.world_from_object }).collect(),
+        ),
+    };
+    let trees: Vec<Arc<KdTree>> = meshes.iter().map(|m| Arc::new(KdTree::build_with(m, settings))).collect();
+    let build_stats = trees.iter().map(|t| t.stats().clone()).collect();
+    let build_ms = start.elapsed().as_secs_f64() * 1e3;
+    let scene = Scene::new(trees, &instances)?;
+    let shading = ShadingScene {
+        meshes: meshes.into_iter().map(Arc::new).collect(),
+        materials: data.materials,
+        textures: data.textures,
+        lights: data.lights,
+        ambient: Vec3::splat(0.06),
+        background: Vec3::new(0.55, 0.65, 0.8),
+    };
+    Ok(PreparedScene { scene, shading, bounds, build_stats, build_ms, camera })
+}
+
+/// A camera that frames `bounds` from the front, above and to the right.
+pub fn framing_camera(bounds: &Aabb, vfov_deg: f32) -> Camera {
+    let c = if bounds.is_empty() { Vec3::ZERO } else { bounds.center() };
+    let r = (bounds.diagonal() * 0.5).max(1e-3);
+    let dist = r / (vfov_deg.to_radians() * 0.5).tan().max(1e-3) * 1.1;
+    let dir = Vec3::new(0.55, 0.4, 0.75).normalize();
+    Camera { eye: c + dir * dist, target: c, up: Vec3::Y, vfov_deg }
+}
+
+/// A white point light at `position` whose irradiance is about pi (so a white Lambert
+/// surface facing it shows about 1) at the centre of `bounds`.
+pub fn scene_light(position: Vec3, bounds: &Aabb) -> Light {
+    let d2 = (position - bounds.center()).length_squared().max(1e-6);
+    Light::point(position, std::f32::consts::PI * d2)
+}

@@ -80,6 +80,7 @@ struct Split {
 
 struct Builder<'a> {
     s: &'a KdSettings,
+    mesh: &'a Mesh,
     nodes: Vec<KdNode>,
     leaf_tris: Vec<u32>,
     max_depth_seen: u32,
@@ -87,7 +88,14 @@ struct Builder<'a> {
     empty_leaves: usize,
     depth_limit: u32,
     events: Vec<(f32, u8)>,
+    /// Scale of the whole mesh, for the thinnest cell allowed.
+    scale: f32,
 }
+
+/// Cells thinner than this, relative to the coordinate and mesh size, are never made: rays
+/// crossing a sliver cell get entry and exit distances that rounding can swap, and the
+/// traversal would skip it (measured: one leaking pixel per legocar frame without this).
+const MIN_CELL: f32 = 1e-6;
 
 impl KdTree {
     /// Builds a tree over `mesh` with the default settings.
@@ -139,6 +147,7 @@ impl KdTree {
         // Step 2: recursive SAH subdivision.
         let mut bld = Builder {
             s: &s,
+            mesh,
             nodes: vec![KdNode::leaf(0, 0)],
             leaf_tris: Vec::with_capacity(kept * 2),
             max_depth_seen: 0,
@@ -146,6 +155,7 @@ impl KdTree {
             empty_leaves: 0,
             depth_limit: s.depth_limit(n),
             events: Vec::new(),
+            scale: bounds.diagonal(),
         };
         if kept == 0 {
             bld.leaves = 1;
@@ -207,19 +217,35 @@ impl Builder<'_> {
             return;
         };
 
-        // Partition: a reference goes to each side its clipped bounds reach; one lying in the
-        // plane goes to both, so no ray along the plane can miss it.
+        // Partition: a reference goes to each side its clipped bounds reach or touch; one
+        // lying in the plane goes to both, so no ray along the plane can miss it.
         let (a, pos) = (split.axis, split.pos);
         let mut left = Vec::with_capacity(n / 2 + 8);
         let mut right = Vec::with_capacity(n / 2 + 8);
+        let (lb, rb) = split_box(&bounds, a, pos);
         for r in refs {
             let planar = r.lo[a] == pos && r.hi[a] == pos;
-            if r.lo[a] < pos || planar {
+            if r.lo[a] < pos && r.hi[a] > pos {
+                // Straddles: clip the triangle itself to each side ("perfect splits",
+                // Havran; Wald and Havran 2006), which keeps far fewer references than
+                // clamping its box.
+                if let Some(l) = self.clip_ref(&r, &lb) {
+                    left.push(l);
+                }
+                if let Some(rr) = self.clip_ref(&r, &rb) {
+                    right.push(rr);
+                }
+                continue;
+            }
+            // A triangle touching the plane goes to both sides: a ray through its edge on
+            // the plane may cross only the other cell after rounding (measured: leaks on
+            // sibenik without this).
+            if r.lo[a] <= pos || planar {
                 let mut l = r;
                 l.hi[a] = l.hi[a].min(pos);
                 left.push(l);
             }
-            if r.hi[a] > pos || planar {
+            if r.hi[a] >= pos || planar {
                 let mut rr = r;
                 rr.lo[a] = rr.lo[a].max(pos);
                 right.push(rr);
@@ -229,9 +255,76 @@ impl Builder<'_> {
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes[node] = KdNode::inner(a, pos, child as u32);
-        let (lb, rb) = split_box(&bounds, a, pos);
         self.subdivide(child, lb, left, depth + 1);
         self.subdivide(child + 1, rb, right, depth + 1);
+    }
+
+    /// The bounds of triangle `r` clipped to `b`, intersected with its current bounds;
+    /// `None` when nothing of it is left inside. Falls back to clamping the box when
+    /// rounding empties the polygon of a triangle that touches `b`.
+    fn clip_ref(&self, r: &Ref, b: &Aabb) -> Option<Ref> {
+        let clamp = || {
+            let mut c = *r;
+            for k in 0..3 {
+                c.lo[k] = c.lo[k].max(b.min[k]);
+                c.hi[k] = c.hi[k].min(b.max[k]);
+            }
+            (c.lo[0] <= c.hi[0] && c.lo[1] <= c.hi[1] && c.lo[2] <= c.hi[2]).then_some(c)
+        };
+        let tri = self.mesh.triangle(r.tri as usize);
+        let mut poly: [Vec3; 9] = [Vec3::ZERO; 9];
+        let mut tmp: [Vec3; 9] = [Vec3::ZERO; 9];
+        poly[..3].copy_from_slice(&tri);
+        let mut n = 3;
+        for k in 0..3 {
+            for (side, plane) in [(1.0f32, b.min[k]), (-1.0, b.max[k])] {
+                // Keep the part where side * (p[k] - plane) >= 0.
+                let mut m = 0;
+                for i in 0..n {
+                    let p = poly[i];
+                    let q = poly[(i + 1) % n];
+                    let dp = side * (p[k] - plane);
+                    let dq = side * (q[k] - plane);
+                    if dp >= 0.0 {
+                        tmp[m] = p;
+                        m += 1;
+                    }
+                    if (dp >= 0.0) != (dq >= 0.0) && m < 9 {
+                        let t = dp / (dp - dq);
+                        let mut x = p + (q - p) * t;
+                        x[k] = plane;
+                        tmp[m] = x;
+                        m += 1;
+                    }
+                }
+                n = m.min(9);
+                poly[..n].copy_from_slice(&tmp[..n]);
+                if n == 0 {
+                    return clamp();
+                }
+            }
+        }
+        let mut c = *r;
+        let (mut lo, mut hi) = (poly[0], poly[0]);
+        for p in &poly[1..n] {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        for k in 0..3 {
+            c.lo[k] = lo[k].max(r.lo[k]).max(b.min[k]);
+            c.hi[k] = hi[k].min(r.hi[k]).min(b.max[k]);
+            if c.lo[k] > c.hi[k] {
+                return clamp();
+            }
+        }
+        Some(c)
+    }
+
+    /// True when both cells of a cut at `pos` are thicker than [`MIN_CELL`].
+    #[inline]
+    fn thick_enough(&self, b: &Aabb, axis: usize, pos: f32) -> bool {
+        let delta = MIN_CELL * (pos.abs() + self.scale);
+        pos - b.min[axis] > delta && b.max[axis] - pos > delta
     }
 
     /// SAH cost of cutting `b` at `pos` on `axis` with `nl` and `nr` triangles on each side.
@@ -287,7 +380,7 @@ impl Builder<'_> {
                 nl += start[a][i - 1] as usize;
                 ne += end[a][i - 1] as usize;
                 let pos = b.min[a] + e[a] * (i as f32 / bins as f32);
-                if !(pos > b.min[a] && pos < b.max[a]) {
+                if !self.thick_enough(b, a, pos) {
                     continue;
                 }
                 let c = self.cost(b, inv_sa, a, pos, nl, n - ne);
@@ -342,7 +435,7 @@ impl Builder<'_> {
                     i += 1;
                 }
                 nr -= pp + pe;
-                if p > b.min[a] && p < b.max[a] {
+                if self.thick_enough(b, a, p) {
                     // Planar references go to both sides (see the partition).
                     let c = self.cost(b, inv_sa, a, p, nl + pp, nr + pp);
                     if best.as_ref().is_none_or(|s| c < s.cost) {

@@ -1,0 +1,240 @@
+//! The ray-throughput benchmark of CONVENTIONS.md: primary then shadow rays per frame,
+//! median over frames, one JSON line per (scene, kernel, threads).
+//!
+//! `cargo run --release --example bench -- --scene FILE --camera ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov --light x,y,z
+//!  [--size 800x600] [--kernel all] [--threads 1,2] [--frames 10] [--depth out.pfm]`
+//! or `--manifest ../shared/scenes/scenes.json [--only NAME]`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::Parser;
+use quadray::accel::KdSettings;
+use quadray::kernel::{Camera, Kernel, KernelSelection};
+use quadray::sched::{trace_primary, trace_shadows, write_pfm, WorkerPool, DEFAULT_TILE};
+use quadray::{prepare, Layout};
+
+#[derive(Parser)]
+#[command(about = "Primary and shadow ray throughput (CONVENTIONS.md)")]
+struct Args {
+    /// glTF or GLB scene
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov
+    #[arg(long, value_parser = common::parse_camera)]
+    camera: Option<Camera>,
+    /// Point light x,y,z
+    #[arg(long, value_parser = common::parse_vec3)]
+    light: Option<glam::Vec3>,
+    /// scenes.json: run every scene there with its camera and light
+    #[arg(long)]
+    manifest: Option<PathBuf>,
+    /// With --manifest: only this scene
+    #[arg(long)]
+    only: Option<String>,
+    #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
+    size: (u32, u32),
+    /// mono, packet4, packet8, packet16, auto, or all
+    #[arg(long, default_value = "all")]
+    kernel: String,
+    /// Thread counts, comma separated
+    #[arg(long, default_value = "1,2")]
+    threads: String,
+    /// Timed frames (median reported)
+    #[arg(long, default_value_t = 10)]
+    frames: usize,
+    /// Warm-up frames
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// Tile side in pixels
+    #[arg(long, default_value_t = DEFAULT_TILE)]
+    tile: u32,
+    /// Run every packet width on the portable backend (A/B against SIMD)
+    #[arg(long)]
+    portable: bool,
+    /// kd-tree preset: fast, balanced or quality
+    #[arg(long, default_value = "balanced")]
+    preset: String,
+    /// Override the preset's traversal cost
+    #[arg(long)]
+    ct: Option<f32>,
+    /// Override the preset's intersection cost
+    #[arg(long)]
+    ci: Option<f32>,
+    /// Override the preset's leaf size
+    #[arg(long)]
+    leaf: Option<u32>,
+    /// Override the preset's exact-sweep threshold
+    #[arg(long)]
+    exact: Option<u32>,
+    /// Write mono's depth image as PFM (single-scene runs)
+    #[arg(long)]
+    depth: Option<PathBuf>,
+}
+
+struct Job {
+    name: String,
+    file: PathBuf,
+    camera: Camera,
+    light: glam::Vec3,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+fn manifest_jobs(path: &Path, only: Option<&str>) -> Result<Vec<Job>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let v3 = |v: &serde_json::Value| -> Result<glam::Vec3, String> {
+        let a = v.as_array().filter(|a| a.len() == 3).ok_or("bad vector in manifest")?;
+        let f = |i: usize| a[i].as_f64().map(|x| x as f32).ok_or("bad number in manifest");
+        Ok(glam::Vec3::new(f(0)?, f(1)?, f(2)?))
+    };
+    let mut jobs = Vec::new();
+    for s in json.as_array().ok_or("manifest is not a list")? {
+        let name = s["name"].as_str().ok_or("scene without name")?.to_string();
+        if only.is_some_and(|o| o != name) {
+            continue;
+        }
+        let c = &s["camera"];
+        jobs.push(Job {
+            file: dir.join(s["file"].as_str().ok_or("scene without file")?),
+            camera: Camera { eye: v3(&c["eye"])?, target: v3(&c["target"])?, up: v3(&c["up"])?, vfov_deg: c["vfov_deg"].as_f64().ok_or("no vfov")? as f32 },
+            light: v3(&s["light"]["position"])?,
+            name,
+        });
+    }
+    if jobs.is_empty() {
+        return Err("no scene selected".into());
+    }
+    Ok(jobs)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let jobs = if let Some(m) = &args.manifest {
+        manifest_jobs(m, args.only.as_deref())?
+    } else {
+        let file = args.scene.clone().ok_or("give --scene FILE --camera ... --light ..., or --manifest")?;
+        let camera = args.camera.ok_or("--camera is required with --scene")?;
+        let light = args.light.ok_or("--light is required with --scene")?;
+        vec![Job { name: file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), file, camera, light }]
+    };
+    let kernels: Vec<Kernel> = if args.kernel == "all" {
+        vec![Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16]
+    } else {
+        vec![Kernel::from_name(&args.kernel).ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?]
+    };
+    let threads: Vec<usize> = args.threads.split(',').map(|t| t.trim().parse().map_err(|e| format!("--threads: {e}"))).collect::<Result<_, _>>()?;
+    let (w, h) = args.size;
+    let cpu = cpu_model();
+    let mut kd = match args.preset.as_str() {
+        "fast" => KdSettings::FAST,
+        "balanced" => KdSettings::BALANCED,
+        "quality" => KdSettings::QUALITY,
+        p => return Err(format!("unknown preset {p:?}")),
+    };
+    if let Some(v) = args.ct { kd.traversal_cost = v; }
+    if let Some(v) = args.ci { kd.intersection_cost = v; }
+    if let Some(v) = args.leaf { kd.leaf_size = v; }
+    if let Some(v) = args.exact { kd.exact_below = v; }
+    for job in &jobs {
+        let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
+        let tris = data.triangle_count();
+        // Build once on one core, timed alone.
+        let t0 = Instant::now();
+        let prepared = prepare(data, Layout::Flatten, &kd).map_err(|e| e.to_string())?;
+        let build_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let st = &prepared.build_stats[0];
+        let diag = prepared.bounds.diagonal();
+        let rays = job.camera.primary_rays(w, h).map_err(|e| e.to_string())?;
+        eprintln!(
+            "{}: {tris} triangles, build {build_ms:.0} ms, {} nodes, {:.2} refs/tri, SAH {:.1}, depth {}, {:.1} MB",
+            job.name, st.nodes, st.refs_per_triangle, st.sah_cost, st.max_depth, st.bytes as f64 / 1e6
+        );
+        // Mono's depth image is the reference every kernel is checked against.
+        let ref_pool = WorkerPool::new(2).map_err(|e| e.to_string())?;
+        let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;
+        let reference = trace_primary(&ref_pool, mono, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
+        let ref_depth = reference.depth();
+        if let Some(p) = &args.depth {
+            write_pfm(p, w, h, &ref_depth).map_err(|e| e.to_string())?;
+        }
+        drop(ref_pool);
+        for &n in &threads {
+            let pool = WorkerPool::new(n).map_err(|e| e.to_string())?;
+            for &k in &kernels {
+                let sel = if args.portable { Some(KernelSelection::portable(k)) } else { KernelSelection::new(k) };
+                let Some(sel) = sel else {
+                    println!("{}", serde_json::json!({"scene": job.name, "kernel": k.name(), "threads": n, "status": "not run: this CPU lacks the SIMD width"}));
+                    continue;
+                };
+                // Check before timing.
+                let check = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
+                let depth = check.depth();
+                let differ = depth
+                    .iter()
+                    .zip(&ref_depth)
+                    .filter(|(a, b)| !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag))
+                    .count();
+                let (mut prim_s, mut shad_s, mut frame_s) = (Vec::new(), Vec::new(), Vec::new());
+                let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
+                for f in 0..args.warmup + args.frames.max(1) {
+                    let t = Instant::now();
+                    let p = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
+                    let (s, _) = trace_shadows(&pool, sel, &prepared.scene, &p, job.light, diag).map_err(|e| e.to_string())?;
+                    let total = t.elapsed().as_secs_f64();
+                    if f >= args.warmup {
+                        prim_s.push(p.seconds);
+                        shad_s.push(s.seconds);
+                        frame_s.push(total);
+                    }
+                    shadow_rays = s.rays;
+                    let ps = p.stats();
+                    fallback_pct = 100.0 * ps.fallback_packets as f64 / (ps.packets + ps.fallback_packets).max(1) as f64;
+                    shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64 / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
+                }
+                let primary = (w * h) as f64;
+                let line = serde_json::json!({
+                    "scene": job.name,
+                    "triangles": tris,
+                    "kernel": k.name(),
+                    "backend": sel.backend().name(),
+                    "threads": n,
+                    "width": w,
+                    "height": h,
+                    "frames": args.frames.max(1),
+                    "build_ms": (build_ms * 10.0).round() / 10.0,
+                    "primary_mrays": (primary / median(&mut prim_s) / 1e6 * 100.0).round() / 100.0,
+                    "shadow_mrays": (shadow_rays as f64 / median(&mut shad_s) / 1e6 * 100.0).round() / 100.0,
+                    "combined_mrays": ((primary + shadow_rays as f64) / median(&mut frame_s) / 1e6 * 100.0).round() / 100.0,
+                    "shadow_rays": shadow_rays,
+                    "fallback_pct": (fallback_pct * 100.0).round() / 100.0,
+                    "shadow_fallback_pct": (shadow_fallback_pct * 100.0).round() / 100.0,
+                    "depth_pixels_differing_from_mono": differ,
+                    "cpu": format!("{cpu} ({})", sel.backend().name()),
+                });
+                println!("{line}");
+            }
+        }
+    }
+    Ok(())
+}

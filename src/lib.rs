@@ -18,8 +18,10 @@ pub use quadray_sched as sched;
 pub use quadray_shade as shade;
 
 pub mod default_scene;
+pub mod plugin;
 mod prepare;
 
+pub use plugin::QuadrayPlugins;
 pub use prepare::{framing_camera, prepare, scene_light, Layout, PreparedScene};
 
 /// The types most users need.
@@ -28,5 +30,6 @@ pub mod prelude {
     pub use crate::kernel::prelude::*;
     pub use crate::sched::prelude::*;
     pub use crate::shade::prelude::*;
-    pub use crate::{prepare, Layout, PreparedScene};
+    pub use crate::plugin::{MeshInstance, QuadraySettings, QuadraySystems, RenderedImage, TraceCamera, TraceKernel, TraceLight, TraceMesh};
+    pub use crate::{prepare, Layout, PreparedScene, QuadrayPlugins};
 }

@@ -1,0 +1,99 @@
+//! The plugin in a real bevy_app App and schedule.
+
+use std::sync::Arc;
+
+use bevy_app::App;
+use bevy_ecs::prelude::*;
+use bevy_transform::components::Transform;
+use quadray::kernel::Kernel;
+use quadray::plugin::{spawn_gltf, MeshInstance, QuadraySettings, RenderStatus, TreeCache};
+use quadray::prelude::*;
+
+fn app() -> App {
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    app.world_mut().resource_mut::<QuadraySettings>().workers = 2;
+    let data = quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    spawn_gltf(app.world_mut(), data, 160, 120);
+    app
+}
+
+fn image(app: &mut App) -> Vec<u8> {
+    let mut q = app.world_mut().query::<&RenderedImage>();
+    q.single(app.world()).unwrap().rgba8.clone()
+}
+
+fn rebuilds(app: &App) -> u64 {
+    app.world().resource::<TreeCache>().rebuilds
+}
+
+#[test]
+fn frames_render_and_kernel_swaps_give_identical_images() {
+    let mut app = app();
+    app.update();
+    assert_eq!(app.world().resource::<RenderStatus>().error, None);
+    let first = image(&mut app);
+    assert_eq!(first.len(), 160 * 120 * 4);
+    assert!(first.chunks(4).any(|p| p[0] != first[0]), "image is flat");
+    let mut images = Vec::new();
+    for k in [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16, Kernel::Auto] {
+        let mut q = app.world_mut().query::<&mut TraceKernel>();
+        q.single_mut(app.world_mut()).unwrap().0 = k;
+        app.update();
+        images.push((k, image(&mut app)));
+    }
+    for (k, img) in &images {
+        assert!(img == &images[0].1, "{} image differs from mono's", k.name());
+    }
+}
+
+#[test]
+fn moving_the_light_moves_the_shadow() {
+    let mut app = app();
+    app.update();
+    let before = image(&mut app);
+    let mut q = app.world_mut().query::<&mut TraceLight>();
+    for mut l in q.iter_mut(app.world_mut()) {
+        if let quadray::shade::LightKind::Point { position } = &mut l.0.kind {
+            *position = glam::Vec3::new(-3.0, 4.0, -2.0);
+        }
+    }
+    app.update();
+    let after = image(&mut app);
+    let changed = before.chunks(4).zip(after.chunks(4)).filter(|(a, b)| a != b).count();
+    assert!(changed > 160 * 120 / 10, "only {changed} pixels changed");
+}
+
+#[test]
+fn moving_an_instance_rebuilds_nothing_and_editing_a_mesh_rebuilds_only_it() {
+    let mut app = app();
+    app.update();
+    let base = rebuilds(&app);
+    assert_eq!(base, 5, "one tree per mesh of the default scene");
+    // Move every instance.
+    let mut q = app.world_mut().query_filtered::<&mut Transform, With<MeshInstance>>();
+    for mut t in q.iter_mut(app.world_mut()) {
+        t.translation.x += 0.3;
+        t.rotate_y(0.2);
+    }
+    app.update();
+    assert_eq!(rebuilds(&app), base, "moving instances rebuilt a tree");
+    // Deform one mesh.
+    let mut q = app.world_mut().query::<(Entity, &mut TraceMesh)>();
+    let (target, mut m) = q.iter_mut(app.world_mut()).nth(1).unwrap();
+    let mut mesh = (*m.0).clone();
+    for p in &mut mesh.positions {
+        *p *= 1.1;
+    }
+    m.0 = Arc::new(mesh);
+    let old = app.world().resource::<TreeCache>().trees[&target].clone();
+    app.update();
+    assert_eq!(rebuilds(&app), base + 1, "exactly one tree rebuilt");
+    assert!(!Arc::ptr_eq(&old, &app.world().resource::<TreeCache>().trees[&target]));
+    // Despawn it: its tree is freed.
+    app.world_mut().despawn(target);
+    app.update();
+    assert!(!app.world().resource::<TreeCache>().trees.contains_key(&target));
+    assert_eq!(app.world().resource::<TreeCache>().trees.len(), 4);
+    assert_eq!(app.world().resource::<RenderStatus>().error, None);
+}

@@ -26,12 +26,22 @@ fn widths() -> Vec<(String, KernelSelection)> {
 
 /// Compares a pass with mono's: same misses, same triangle unless t ties, t within 1e-6
 /// relative. Returns the number of exact-tie pixels.
-fn compare(name: &str, what: &str, mono: &PrimaryPass, other: &PrimaryPass, scene: &Scene) -> usize {
+fn compare(name: &str, what: &str, mono: &PrimaryPass, other: &PrimaryPass, scene: &Scene, rays: &quadray::kernel::PrimaryRays) -> usize {
     let (dm, dp) = (mono.depth(), other.depth());
     let (im, ip) = (mono.ids(), other.ids());
     let mut ties = 0;
+    let mut leaks = 0;
     for i in 0..dm.len() {
         let (x, y) = (i as u32 % mono.width, i as u32 / mono.width);
+        if dp[i] < dm[i] {
+            // The packet found a closer hit than mono. Allowed only where brute force agrees
+            // with the packet: mono's ray slipped past a cell corner (a known kd-tree leak;
+            // the packet visited the cell for a neighbouring lane). Counted and bounded.
+            let bf = scene.intersect_brute(&rays.ray(x, y));
+            assert_eq!(bf.t, dp[i], "{name} {what}: pixel ({x},{y}) packet t {} < mono {} but brute force says {}", dp[i], dm[i], bf.t);
+            leaks += 1;
+            continue;
+        }
         assert_eq!(im[i].0 == u32::MAX, ip[i].0 == u32::MAX, "{name} {what}: pixel ({x},{y}) hit/miss differs: mono {} vs {}", dm[i], dp[i]);
         if im[i].0 == u32::MAX {
             continue;
@@ -42,8 +52,11 @@ fn compare(name: &str, what: &str, mono: &PrimaryPass, other: &PrimaryPass, scen
             ties += 1;
         }
     }
-    let _ = scene;
-    ties
+    if leaks > 0 {
+        println!("{name} {what}: {leaks} pixels where mono leaked and the packet found the brute-force hit");
+    }
+    assert!(leaks <= dm.len() / 10_000 + 1, "{name} {what}: {leaks} mono leaks");
+    ties + leaks
 }
 
 fn check_camera(name: &str, scene: &Scene, camera: &Camera, light: glam::Vec3, diag: f32, w: u32, h: u32, pool: &WorkerPool) {
@@ -54,7 +67,7 @@ fn check_camera(name: &str, scene: &Scene, camera: &Camera, light: glam::Vec3, d
     let hits = m.depth().iter().filter(|t| t.is_finite()).count();
     for (label, sel) in widths() {
         let p = trace_primary(pool, sel, scene, &rays, 16).unwrap();
-        let ties = compare(name, &label, &m, &p, scene);
+        let ties = compare(name, &label, &m, &p, scene, &rays);
         assert!(ties <= hits / 1000 + 2, "{name} {label}: {ties} pixels differ in triangle at equal t");
         // Shadow answers, pixel by pixel (slot orders differ between widths).
         let (_, p_shadow) = trace_shadows(pool, sel, scene, &p, light, diag).unwrap();

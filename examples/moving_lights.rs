@@ -1,0 +1,112 @@
+//! Lights orbit the scene and the shadows follow, through the ECS plugin.
+//!
+//! `cargo run --release --example moving_lights -- [--scene FILE] [--frames N --out DIR]`
+//! Without `--out` it opens a window (Esc quits).
+
+mod common;
+
+use std::path::PathBuf;
+
+use bevy_app::App;
+use clap::Parser;
+use quadray::plugin::{spawn_gltf, RenderStatus};
+use quadray::prelude::*;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Frames to render (headless with --out)
+    #[arg(long, default_value_t = 120)]
+    frames: u32,
+    /// Write each frame to DIR as PNG instead of opening a window
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
+    size: (u32, u32),
+}
+
+fn main() {
+    let args = Args::parse();
+    let path = common::scene_path(args.scene.as_deref());
+    let data = match quadray::gltf::load(&path) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    };
+    let bounds = data.bounds();
+    let (w, h) = args.size;
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    let had_camera = !data.cameras.is_empty();
+    spawn_gltf(app.world_mut(), data, w, h);
+    if !had_camera {
+        let c = quadray::framing_camera(&bounds, 45.0);
+        let t = bevy_transform::components::Transform::from_translation(c.eye).looking_at(c.target, c.up);
+        app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), t));
+    }
+    // Two orbiting lights replace the file's.
+    let lights: Vec<_> = app.world_mut().query_filtered::<bevy_ecs::entity::Entity, bevy_ecs::query::With<TraceLight>>().iter(app.world()).collect();
+    for e in lights {
+        app.world_mut().despawn(e);
+    }
+    let c = bounds.center();
+    let r = bounds.diagonal() * 0.6;
+    for i in 0..2 {
+        let l = quadray::scene_light(c + glam::Vec3::new(r, r * 0.8, 0.0), &bounds);
+        let mut light = l;
+        light.intensity *= 0.6;
+        light.color = if i == 0 { glam::Vec3::new(1.0, 0.85, 0.7) } else { glam::Vec3::new(0.7, 0.8, 1.0) };
+        app.world_mut().spawn((TraceLight(light), bevy_transform::components::Transform::default()));
+    }
+    if let Some(dir) = &args.out {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            eprintln!("error: {}: {e}", dir.display());
+            std::process::exit(1);
+        }
+    }
+    let mut window = if args.out.is_none() {
+        match minifb::Window::new("quadray: moving lights", w as usize, h as usize, minifb::WindowOptions::default()) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                eprintln!("error: cannot open a window ({e}); use --out DIR for headless frames");
+                std::process::exit(1);
+            }
+        }
+    } else {
+        None
+    };
+    let mut buf = vec![0u32; (w * h) as usize];
+    for f in 0..args.frames {
+        let a = f as f32 * 0.05;
+        let mut q = app.world_mut().query_filtered::<&mut bevy_transform::components::Transform, bevy_ecs::query::With<TraceLight>>();
+        for (i, mut t) in q.iter_mut(app.world_mut()).enumerate() {
+            let ph = a + i as f32 * std::f32::consts::PI;
+            t.translation = c + glam::Vec3::new(r * ph.cos(), r * 0.8, r * ph.sin());
+        }
+        app.update();
+        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+            eprintln!("error: frame {f}: {e}");
+            std::process::exit(1);
+        }
+        let img = app.world_mut().query::<&RenderedImage>().single(app.world()).map(|i| i.clone()).unwrap_or_default();
+        if let Some(dir) = &args.out {
+            let p = dir.join(format!("frame{f:04}.png"));
+            if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
+                eprintln!("error: {}: {e}", p.display());
+                std::process::exit(1);
+            }
+        } else if let Some(win) = window.as_mut() {
+            if !win.is_open() || win.is_key_down(minifb::Key::Escape) {
+                break;
+            }
+            for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
+                *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
+            }
+            win.set_title(&format!("quadray: moving lights, {:.1} ms/frame", img.seconds * 1e3));
+            let _ = win.update_with_buffer(&buf, w as usize, h as usize);
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, F12 saves a PNG.
+//! The title shows fps, primary Mrays/s, the kernel and the worker count.
+//!
+//! `cargo run --release --example viewer -- [--scene FILE] [--workers 2] [--frames N --out DIR]`
+
+mod common;
+
+use std::path::PathBuf;
+
+use bevy_app::App;
+use bevy_transform::components::Transform;
+use clap::Parser;
+use quadray::plugin::{spawn_gltf, QuadraySettings, RenderStatus};
+use quadray::prelude::*;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
+    size: (u32, u32),
+    /// Headless: render this many frames (the camera circles) and write them to --out
+    #[arg(long, default_value_t = 0)]
+    frames: u32,
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn main() {
+    let args = Args::parse();
+    let path = common::scene_path(args.scene.as_deref());
+    let data = match quadray::gltf::load(&path) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    };
+    let bounds = data.bounds();
+    let (w, h) = args.size;
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    app.world_mut().resource_mut::<QuadraySettings>().workers = args.workers.max(1);
+    let had_camera = !data.cameras.is_empty();
+    let had_lights = !data.lights.is_empty();
+    spawn_gltf(app.world_mut(), data, w, h);
+    let c = quadray::framing_camera(&bounds, 45.0);
+    if !had_camera {
+        app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), Transform::from_translation(c.eye).looking_at(c.target, c.up)));
+    }
+    if !had_lights {
+        app.world_mut().spawn(TraceLight(quadray::scene_light(c.eye + glam::Vec3::Y * bounds.diagonal() * 0.3, &bounds)));
+    }
+    let speed = bounds.diagonal() * 0.01;
+    let headless = args.out.is_some();
+    if let Some(dir) = &args.out {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            eprintln!("error: {}: {e}", dir.display());
+            std::process::exit(1);
+        }
+    }
+    let mut window = if headless {
+        None
+    } else {
+        match minifb::Window::new("quadray viewer", w as usize, h as usize, minifb::WindowOptions::default()) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                eprintln!("error: cannot open a window ({e}); use --frames N --out DIR for headless frames");
+                std::process::exit(1);
+            }
+        }
+    };
+    let mut buf = vec![0u32; (w * h) as usize];
+    let mut f = 0u32;
+    let mut saved = 0;
+    loop {
+        if headless && f >= args.frames.max(1) {
+            break;
+        }
+        // Input moves the camera entity; the kernel component cycles on K.
+        {
+            let world = app.world_mut();
+            let mut q = world.query::<(&mut Transform, &mut TraceKernel)>();
+            if let Ok((mut t, mut k)) = q.single_mut(world) {
+                if let Some(win) = window.as_ref() {
+                    use minifb::Key;
+                    let fwd = t.forward().as_vec3();
+                    let right = t.right().as_vec3();
+                    for (key, d) in [(Key::W, fwd), (Key::S, -fwd), (Key::D, right), (Key::A, -right), (Key::E, glam::Vec3::Y), (Key::Q, -glam::Vec3::Y)] {
+                        if win.is_key_down(key) {
+                            t.translation += d * speed;
+                        }
+                    }
+                    if win.is_key_down(Key::Left) {
+                        t.rotate_y(0.03);
+                    }
+                    if win.is_key_down(Key::Right) {
+                        t.rotate_y(-0.03);
+                    }
+                    if win.is_key_down(Key::Up) {
+                        t.rotate_local_x(0.03);
+                    }
+                    if win.is_key_down(Key::Down) {
+                        t.rotate_local_x(-0.03);
+                    }
+                    if win.is_key_pressed(Key::K, minifb::KeyRepeat::No) {
+                        k.0 = k.0.next();
+                    }
+                } else {
+                    // Headless: orbit the centre.
+                    let a = f as f32 * 0.1;
+                    let r = (c.eye - c.target).length();
+                    let p = c.target + glam::Vec3::new(r * a.cos(), (c.eye - c.target).y, r * a.sin());
+                    *t = Transform::from_translation(p).looking_at(c.target, glam::Vec3::Y);
+                    k.0 = quadray::kernel::Kernel::ALL[f as usize % 5];
+                }
+            }
+        }
+        app.update();
+        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+            eprintln!("error: frame {f}: {e}");
+            std::process::exit(1);
+        }
+        let world = app.world_mut();
+        let (img, kernel) = world.query::<(&RenderedImage, &TraceKernel)>().single(world).map(|(i, k)| (i.clone(), k.0)).unwrap_or_default();
+        let workers = app.world().resource::<QuadraySettings>().workers;
+        if let Some(dir) = &args.out {
+            let p = dir.join(format!("frame{f:04}.png"));
+            if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
+                eprintln!("error: {}: {e}", p.display());
+                std::process::exit(1);
+            }
+        } else if let Some(win) = window.as_mut() {
+            if !win.is_open() || win.is_key_down(minifb::Key::Escape) {
+                break;
+            }
+            for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
+                *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
+            }
+            if win.is_key_pressed(minifb::Key::F12, minifb::KeyRepeat::No) {
+                let p = PathBuf::from(format!("quadray-shot-{saved}.png"));
+                saved += 1;
+                match quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
+                    Ok(()) => eprintln!("saved {}", p.display()),
+                    Err(e) => eprintln!("error: {}: {e}", p.display()),
+                }
+            }
+            let fps = 1.0 / img.seconds.max(1e-9);
+            win.set_title(&format!(
+                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers",
+                (w * h) as f64 * fps / 1e6,
+                kernel.name()
+            ));
+            let _ = win.update_with_buffer(&buf, w as usize, h as usize);
+        }
+        f += 1;
+    }
+}

@@ -160,3 +160,33 @@ impl Drop for WorkerPool {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_returns_results_in_order() {
+        let pool = WorkerPool::new(2).unwrap();
+        let v = pool.map(100, |i| i * i).unwrap();
+        assert_eq!(v, (0..100).map(|i| i * i).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_panicking_job_is_an_error_and_the_pool_keeps_working() {
+        let pool = WorkerPool::new(2).unwrap();
+        let r = pool.map(50, |i| {
+            if i == 17 {
+                panic!("tile 17 failed");
+            }
+            i
+        });
+        assert_eq!(r, Err(PoolError::JobPanicked("tile 17 failed".into())));
+        assert_eq!(pool.map(3, |i| i + 1).unwrap(), vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn zero_workers_is_refused() {
+        assert_eq!(WorkerPool::new(0).err(), Some(PoolError::NoWorkers));
+    }
+}

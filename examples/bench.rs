@@ -13,7 +13,7 @@ use std::time::Instant;
 use clap::Parser;
 use quadray::accel::KdSettings;
 use quadray::kernel::{Camera, Kernel, KernelSelection};
-use quadray::sched::{trace_primary, trace_shadows, write_pfm, WorkerPool, DEFAULT_TILE};
+use quadray::sched::{trace_primary, trace_primary_into, trace_shadows_into, write_pfm, PrimaryPass, ShadowBuffers, WorkerPool, DEFAULT_TILE};
 use quadray::{prepare, Layout};
 
 #[derive(Parser)]
@@ -197,10 +197,12 @@ fn run(args: Args) -> Result<(), String> {
                     .count();
                 let (mut prim_s, mut shad_s, mut frame_s) = (Vec::new(), Vec::new(), Vec::new());
                 let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
+                let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
+                let mut sb = ShadowBuffers::default();
                 for f in 0..args.warmup + args.frames.max(1) {
                     let t = Instant::now();
-                    let p = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
-                    let (s, _) = trace_shadows(&pool, sel, &prepared.scene, &p, job.light, diag).map_err(|e| e.to_string())?;
+                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p).map_err(|e| e.to_string())?;
+                    let s = trace_shadows_into(&pool, sel, &prepared.scene, &p, job.light, diag, &mut sb).map_err(|e| e.to_string())?;
                     let total = t.elapsed().as_secs_f64();
                     if f >= args.warmup {
                         prim_s.push(p.seconds);

@@ -35,20 +35,23 @@ pub struct KdSettings {
 }
 
 impl KdSettings {
-    /// The default: binned SAH at the top, exact sweep near the leaves.
+    /// The default: binned SAH with 32 bins at every level, traversal cost twice the
+    /// intersection cost (packets pay less per triangle than per node). Measured against
+    /// `exact_below: 256, traversal 1, intersection 1.5` (bench, packet16, one thread): build
+    /// 2.0 s instead of 3.2 s on bathroom, tracing within the machine's noise.
     pub const BALANCED: KdSettings = KdSettings {
-        traversal_cost: 1.0,
-        intersection_cost: 1.5,
+        traversal_cost: 2.0,
+        intersection_cost: 1.0,
         empty_bonus: 0.2,
         max_depth: 0,
         leaf_size: 1,
         bins: 32,
-        exact_below: 256,
+        exact_below: 0,
     };
-    /// Quicker builds for meshes rebuilt every frame: fewer bins, no exact sweep.
-    pub const FAST: KdSettings = KdSettings { bins: 16, exact_below: 0, leaf_size: 2, ..Self::BALANCED };
-    /// Slower builds, better trees: more bins and a wider exact sweep.
-    pub const QUALITY: KdSettings = KdSettings { bins: 128, exact_below: 2048, ..Self::BALANCED };
+    /// Quicker builds for meshes rebuilt every frame: fewer bins, larger leaves.
+    pub const FAST: KdSettings = KdSettings { bins: 16, leaf_size: 2, traversal_cost: 3.0, ..Self::BALANCED };
+    /// Slower builds: the exact event sweep for nodes of up to 256 references.
+    pub const QUALITY: KdSettings = KdSettings { bins: 64, exact_below: 256, ..Self::BALANCED };
 
     /// The depth limit for a mesh of `n` triangles.
     pub fn depth_limit(&self, n: usize) -> u32 {

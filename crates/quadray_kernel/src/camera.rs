@@ -104,9 +104,33 @@ impl PrimaryRays {
     /// Unit direction through pixel `(x, y)` (x from the left, y from the top row).
     #[inline]
     pub fn dir(&self, x: u32, y: u32) -> Vec3 {
-        let sx = (2.0 * (x as f32 + 0.5) / self.width as f32 - 1.0) * self.h * self.a;
-        let sy = (1.0 - 2.0 * (y as f32 + 0.5) / self.height as f32) * self.h;
-        (self.f + sx * self.r + sy * self.u).normalize()
+        self.dir_from(self.screen_x(x), self.screen_y(y))
+    }
+    /// The screen coordinate `sx` of column `x` (CONVENTIONS.md), for callers that reuse it
+    /// along a row; [`PrimaryRays::dir_from`] of it equals [`PrimaryRays::dir`] bit for bit.
+    #[inline]
+    pub fn screen_x(&self, x: u32) -> f32 {
+        (2.0 * (x as f32 + 0.5) / self.width as f32 - 1.0) * self.h * self.a
+    }
+    /// The screen coordinate `sy` of row `y`.
+    #[inline]
+    pub fn screen_y(&self, y: u32) -> f32 {
+        (1.0 - 2.0 * (y as f32 + 0.5) / self.height as f32) * self.h
+    }
+    /// Unit direction through screen coordinates `(sx, sy)`.
+    #[inline]
+    pub fn dir_from(&self, sx: f32, sy: f32) -> Vec3 {
+        // Written out (rather than glam's normalize) so batch generators can repeat the
+        // exact operation order in plain loops that vectorize.
+        let x = (self.f.x + sx * self.r.x) + sy * self.u.x;
+        let y = (self.f.y + sx * self.r.y) + sy * self.u.y;
+        let z = (self.f.z + sx * self.r.z) + sy * self.u.z;
+        let inv = 1.0 / ((x * x + y * y) + z * z).sqrt();
+        Vec3::new(x * inv, y * inv, z * inv)
+    }
+    /// The camera basis `(forward, right, up)` (unit vectors).
+    pub fn basis(&self) -> (Vec3, Vec3, Vec3) {
+        (self.f, self.r, self.u)
     }
     /// Unit direction through the image point `(px, py)` in pixel units (sub-pixel samples).
     #[inline]

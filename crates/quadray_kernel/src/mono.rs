@@ -7,6 +7,28 @@ use crate::Hit;
 
 const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
 
+// Unchecked reads of a tree's arrays. The builder establishes, and `KdTree::validate`
+// checks in the tests, that child, leaf and triangle indices are in range; `KdTree` has no
+// public constructor other than the builder.
+#[inline(always)]
+pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_accel::KdNode {
+    debug_assert!(i < nodes.len());
+    // SAFETY: see above; i is a child index written by the builder.
+    unsafe { *nodes.get_unchecked(i) }
+}
+#[inline(always)]
+pub(crate) fn leaf_ids(ids: &[u32], off: usize, cnt: usize) -> &[u32] {
+    debug_assert!(off + cnt <= ids.len());
+    // SAFETY: leaf ranges are written by the builder inside the id list.
+    unsafe { ids.get_unchecked(off..off + cnt) }
+}
+#[inline(always)]
+pub(crate) fn tri_at(tris: &[WaldTriangle], i: u32) -> &WaldTriangle {
+    debug_assert!((i as usize) < tris.len());
+    // SAFETY: leaf ids are triangle indices of the mesh the tree was built over.
+    unsafe { tris.get_unchecked(i as usize) }
+}
+
 /// A ray prepared for one tree: origin, direction and reciprocal direction as arrays.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct MonoRay {
@@ -77,7 +99,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
     let mut found = false;
     loop {
         // Descend to a leaf, pushing far children the ray also crosses.
-        let mut n = nodes[node];
+        let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
@@ -93,12 +115,12 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
                 node = near;
                 tf = d;
             }
-            n = nodes[node];
+            n = node_at(nodes, node);
         }
         // Test the leaf's triangles.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
-        for &ti in &leaf_tris[off..off + cnt] {
-            if let Some((t, u, v)) = wald_test(&tris[ti as usize], &r.o, &r.d, r.tmin, best.t) {
+        for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if let Some((t, u, v)) = wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, best.t) {
                 *best = Hit { t, u, v, prim: ti, inst };
                 found = true;
             }
@@ -134,7 +156,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
     let mut sp = 0usize;
     let mut node = 0usize;
     loop {
-        let mut n = nodes[node];
+        let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
@@ -150,11 +172,11 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
                 node = near;
                 tf = d;
             }
-            n = nodes[node];
+            n = node_at(nodes, node);
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
-        for &ti in &leaf_tris[off..off + cnt] {
-            if wald_test(&tris[ti as usize], &r.o, &r.d, r.tmin, tmax).is_some() {
+        for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, tmax).is_some() {
                 return true;
             }
         }

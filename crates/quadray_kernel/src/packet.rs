@@ -7,7 +7,11 @@
 //! Every step uses the mono kernel's operation order, so each lane's `t`, `u`, `v` and
 //! triangle id equal the mono kernel's (exact ties aside).
 
+use std::mem::MaybeUninit;
+
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
+
+use crate::mono::{leaf_ids, node_at, tri_at};
 
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
@@ -116,13 +120,15 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let inst_bits = L::splat(f32::from_bits(inst));
-    let mut stack: [(u32, L::F, L::F, L::M); STACK] = [(0, tn, tf, active); STACK];
+    // Uninitialised: filling 64 entries of four vectors per packet cost more than the
+    // traversal of small scenes.
+    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
     let mut done = L::andnot(active, L::all_lanes());
     let mut node = 0usize;
     loop {
         // Descend: a child is visited when any active lane needs it.
-        let mut n = nodes[node];
+        let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
@@ -134,18 +140,18 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
                 node = near;
             } else {
                 let tn_far = L::max(d, tn);
-                stack[sp] = (far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf)));
+                stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
                 sp += 1;
                 tf = L::min(d, tf);
                 active = L::and(active, L::le(tn, tf));
                 node = near;
             }
-            n = nodes[node];
+            n = node_at(nodes, node);
         }
         // Leaf: masked updates of t, u, v and ids.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
-        for &ti in &leaf_tris[off..off + cnt] {
-            if let Some((m, t, u, v)) = wald_lanes::<L>(&tris[ti as usize], p, hit.t) {
+        for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if let Some((m, t, u, v)) = wald_lanes::<L>(tri_at(tris, ti), p, hit.t) {
                 hit.t = L::select(m, t, hit.t);
                 hit.u = L::select(m, u, hit.u);
                 hit.v = L::select(m, v, hit.v);
@@ -163,7 +169,8 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
                 return;
             }
             sp -= 1;
-            let (nn, ntn, ntf, m) = stack[sp];
+            // SAFETY: entries below the push count were written.
+            let (nn, ntn, ntf, m) = unsafe { stack[sp].assume_init() };
             active = L::andnot(L::and(m, L::lt(ntn, hit.t)), done);
             if L::bits(active) != 0 {
                 node = nn as usize;
@@ -186,11 +193,13 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
-    let mut stack: [(u32, L::F, L::F, L::M); STACK] = [(0, tn, tf, active); STACK];
+    // Uninitialised: filling 64 entries of four vectors per packet cost more than the
+    // traversal of small scenes.
+    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
     let mut node = 0usize;
     loop {
-        let mut n = nodes[node];
+        let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
@@ -202,17 +211,17 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
                 node = near;
             } else {
                 let tn_far = L::max(d, tn);
-                stack[sp] = (far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf)));
+                stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
                 sp += 1;
                 tf = L::min(d, tf);
                 active = L::and(active, L::le(tn, tf));
                 node = near;
             }
-            n = nodes[node];
+            n = node_at(nodes, node);
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
-        for &ti in &leaf_tris[off..off + cnt] {
-            if let Some((m, _, _, _)) = wald_lanes::<L>(&tris[ti as usize], p, tmax) {
+        for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if let Some((m, _, _, _)) = wald_lanes::<L>(tri_at(tris, ti), p, tmax) {
                 *occ = L::or(*occ, L::and(m, active));
                 // Stop as soon as every lane that started is blocked.
                 if L::bits(*occ) & live == live {
@@ -225,7 +234,8 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
                 return;
             }
             sp -= 1;
-            let (nn, ntn, ntf, m) = stack[sp];
+            // SAFETY: entries below the push count were written.
+            let (nn, ntn, ntf, m) = unsafe { stack[sp].assume_init() };
             active = L::andnot(m, *occ);
             if L::bits(active) != 0 {
                 node = nn as usize;
@@ -361,15 +371,18 @@ pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: u
     let none = L::splat(f32::from_bits(NO_ID));
     let mut hit = PacketHit::<L> { t: tmax, u: L::splat(0.0), v: L::splat(0.0), prim: none, inst: none };
     for (idx, inst) in scene.instances.iter().enumerate() {
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            // The tree clips against its own bounds, which are this instance's.
+            intersect_tree::<L>(tree, &p, neg, ok, &mut hit, idx as u32);
+            continue;
+        }
         let (act, _, _) = clip_box(&inst.bounds, &p, hit.t, ok);
         let act_bits = L::bits(act);
         if act_bits == 0 {
             continue;
         }
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            intersect_tree::<L>(tree, &p, neg, act, &mut hit, idx as u32);
-        } else {
+        {
             let q = to_object::<L>(&p, &inst.object_from_world);
             match coherent_signs::<L>(&q.rcp, act_bits) {
                 Some(qneg) => intersect_tree::<L>(tree, &q, qneg, act, &mut hit, idx as u32),
@@ -377,25 +390,23 @@ pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: u
             }
         }
     }
-    // Store; misses get the canonical miss record.
-    let mut prim = [0.0f32; 16];
-    let mut ins = [0.0f32; 16];
-    L::store(hit.prim, &mut prim);
-    L::store(hit.inst, &mut ins);
-    let missed = L::bits(L::lt(hit.t, tmax)) ^ L::full_bits();
-    let tout = L::select(L::lt(hit.t, tmax), hit.t, L::splat(f32::INFINITY));
-    L::store(tout, &mut hits.t[base..]);
-    L::store(hit.u, &mut hits.u[base..]);
-    L::store(hit.v, &mut hits.v[base..]);
-    for i in 0..L::N {
-        let m = missed & (1 << i) != 0 || prim[i].to_bits() == NO_ID;
-        hits.prim[base + i] = if m { NO_ID } else { prim[i].to_bits() };
-        hits.inst[base + i] = if m { NO_ID } else { ins[i].to_bits() };
-        if m {
-            hits.t[base + i] = f32::INFINITY;
-            hits.u[base + i] = 0.0;
-            hits.v[base + i] = 0.0;
-        }
+    // Store; misses get the canonical miss record (a lane hit iff its t dropped below tmax).
+    let got = L::lt(hit.t, tmax);
+    let zero = L::splat(0.0);
+    L::store(L::select(got, hit.t, L::splat(f32::INFINITY)), &mut hits.t[base..]);
+    L::store(L::select(got, hit.u, zero), &mut hits.u[base..]);
+    L::store(L::select(got, hit.v, zero), &mut hits.v[base..]);
+    store_bits::<L>(L::select(got, hit.prim, none), &mut hits.prim[base..]);
+    store_bits::<L>(L::select(got, hit.inst, none), &mut hits.inst[base..]);
+}
+
+/// Stores lanes holding u32 bit patterns into a u32 slice.
+#[inline(always)]
+fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
+    let mut tmp = [0.0f32; 16];
+    L::store(v, &mut tmp);
+    for (o, t) in out[..L::N].iter_mut().zip(&tmp) {
+        *o = t.to_bits();
     }
 }
 
@@ -419,15 +430,20 @@ pub(crate) fn occluded_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: us
     stats.packets += 1;
     let mut occ = L::andnot(ok, ok);
     for inst in &scene.instances {
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            occluded_tree::<L>(tree, &p, neg, L::andnot(ok, occ), tmax, &mut occ);
+            if L::bits(occ) & live == live {
+                break;
+            }
+            continue;
+        }
         let (act, _, _) = clip_box(&inst.bounds, &p, tmax, L::andnot(ok, occ));
         let act_bits = L::bits(act);
         if act_bits == 0 {
             continue;
         }
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            occluded_tree::<L>(tree, &p, neg, act, tmax, &mut occ);
-        } else {
+        {
             let q = to_object::<L>(&p, &inst.object_from_world);
             match coherent_signs::<L>(&q.rcp, act_bits) {
                 Some(qneg) => occluded_tree::<L>(tree, &q, qneg, act, tmax, &mut occ),

@@ -1,6 +1,7 @@
 //! Frames: the throughput passes of CONVENTIONS.md and the shaded render.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use glam::Vec3;
@@ -36,6 +37,8 @@ pub struct PrimaryPass {
     pub tiles: Vec<TileHits>,
     /// Wall time of the pass, seconds.
     pub seconds: f64,
+    tile_side: u32,
+    footprint: (u32, u32),
 }
 
 /// Counters and time of a shadow pass.
@@ -52,6 +55,21 @@ pub struct ShadowPass {
 }
 
 impl PrimaryPass {
+    /// Empty buffers for a `width x height` image in tiles of `tile_side`, in the packet
+    /// order of `footprint`. Reused across frames by [`trace_primary_into`], so a frame
+    /// allocates nothing.
+    pub fn new(width: u32, height: u32, tile_side: u32, footprint: (u32, u32)) -> PrimaryPass {
+        let tiles = tiles(width, height, tile_side)
+            .into_iter()
+            .map(|tile| {
+                let order = packet_order(&tile, footprint);
+                let n = order.len();
+                TileHits { tile, order, rays: RayBatch::new(n), hits: HitBatch::new(RayBatch::new(n).len()), stats: TraceStats::default() }
+            })
+            .collect();
+        PrimaryPass { width, height, tiles, seconds: 0.0, tile_side, footprint }
+    }
+
     /// Summed counters.
     pub fn stats(&self) -> TraceStats {
         let mut s = TraceStats::default();
@@ -93,18 +111,32 @@ impl PrimaryPass {
 /// # Errors
 /// [`PoolError`] if a tile job failed.
 pub fn trace_primary(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, camera: &PrimaryRays, tile_side: u32) -> Result<PrimaryPass, PoolError> {
-    let list = tiles(camera.width(), camera.height(), tile_side);
+    let mut pass = PrimaryPass::new(camera.width(), camera.height(), tile_side, sel.footprint());
+    trace_primary_into(pool, sel, scene, camera, &mut pass)?;
+    Ok(pass)
+}
+
+/// [`trace_primary`] into reused buffers (re-laid out if the size or packet shape changed).
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn trace_primary_into(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, camera: &PrimaryRays, pass: &mut PrimaryPass) -> Result<(), PoolError> {
+    if pass.width != camera.width() || pass.height != camera.height() || pass.footprint != sel.footprint() {
+        *pass = PrimaryPass::new(camera.width(), camera.height(), pass.tile_side, sel.footprint());
+    }
     let start = Instant::now();
-    let out = pool.map(list.len(), |i| {
-        let tile = list[i];
-        let order = packet_order(&tile, sel.footprint());
-        let mut rays = RayBatch::default();
-        fill_primary(&mut rays, camera, &tile, &order);
-        let mut hits = HitBatch::default();
-        let stats = intersect_batch(sel, scene, &rays, &mut hits);
-        TileHits { tile, order, rays, hits, stats }
-    })?;
-    Ok(PrimaryPass { width: camera.width(), height: camera.height(), tiles: out, seconds: start.elapsed().as_secs_f64() })
+    {
+        // One uncontended lock per tile hands each job its own buffers.
+        let cells: Vec<Mutex<&mut TileHits>> = pass.tiles.iter_mut().map(Mutex::new).collect();
+        pool.map(cells.len(), |i| {
+            let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
+            let t: &mut TileHits = &mut guard;
+            fill_primary(&mut t.rays, camera, &t.tile, &t.order);
+            t.stats = intersect_batch(sel, scene, &t.rays, &mut t.hits);
+        })?;
+    }
+    pass.seconds = start.elapsed().as_secs_f64();
+    Ok(())
 }
 
 /// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
@@ -114,6 +146,15 @@ pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ra
     let to = light - p;
     let dist = to.length();
     Ray::new(p, to / dist, 1e-4 * scene_diagonal, dist * (1.0 - 1e-4))
+}
+
+/// Per-tile shadow rays and answers, reused across frames.
+#[derive(Clone, Debug, Default)]
+pub struct ShadowBuffers {
+    /// Shadow rays per tile, in the primary slot order.
+    pub rays: Vec<RayBatch>,
+    /// Blocked flags per tile and slot.
+    pub blocked: Vec<Vec<bool>>,
 }
 
 /// Casts one shadow ray per primary hit toward `light`, in the primary slot order so
@@ -129,30 +170,56 @@ pub fn trace_shadows(
     light: Vec3,
     scene_diagonal: f32,
 ) -> Result<(ShadowPass, Vec<Vec<bool>>), PoolError> {
+    let mut buf = ShadowBuffers::default();
+    let pass = trace_shadows_into(pool, sel, scene, primary, light, scene_diagonal, &mut buf)?;
+    Ok((pass, buf.blocked))
+}
+
+/// [`trace_shadows`] into reused buffers.
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed.
+pub fn trace_shadows_into(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    primary: &PrimaryPass,
+    light: Vec3,
+    scene_diagonal: f32,
+    buf: &mut ShadowBuffers,
+) -> Result<ShadowPass, PoolError> {
+    let n = primary.tiles.len();
+    buf.rays.resize_with(n, RayBatch::default);
+    buf.blocked.resize_with(n, Vec::new);
     let start = Instant::now();
-    let out = pool.map(primary.tiles.len(), |i| {
+    let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf.rays.iter_mut().zip(buf.blocked.iter_mut()).map(Mutex::new).collect();
+    let out = pool.map(n, |i| {
         let th = &primary.tiles[i];
-        let mut rays = RayBatch::new(th.rays.len());
+        let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
+        let (rays, occ) = &mut *guard;
+        if rays.len() != th.rays.len() {
+            rays.resize(th.rays.len());
+        }
         let mut cast = 0u64;
-        for s in 0..th.order.len() {
-            if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
+        for s in 0..rays.len() {
+            if s < th.order.len() && th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
                 rays.set(s, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
                 cast += 1;
+            } else {
+                rays.clear_slot(s);
             }
         }
-        let mut occ = Vec::new();
-        let stats = occluded_batch(sel, scene, &rays, &mut occ);
-        (cast, occ, stats)
+        let stats = occluded_batch(sel, scene, rays, occ);
+        let blocked = occ.iter().filter(|b| **b).count() as u64;
+        (cast, blocked, stats)
     })?;
     let mut pass = ShadowPass { seconds: start.elapsed().as_secs_f64(), ..Default::default() };
-    let mut blocked = Vec::with_capacity(out.len());
-    for (cast, occ, stats) in out {
+    for (cast, blocked, stats) in out {
         pass.rays += cast;
-        pass.blocked += occ.iter().filter(|b| **b).count() as u64;
+        pass.blocked += blocked;
         pass.stats += stats;
-        blocked.push(occ);
     }
-    Ok((pass, blocked))
+    Ok(pass)
 }
 
 /// A shaded frame.

@@ -12,7 +12,7 @@ mod output;
 mod pool;
 mod tiles;
 
-pub use frame::{render_frame, render_frame_with_progress, tile_count, shadow_ray, trace_primary, trace_shadows, Frame, PrimaryPass, RenderSettings, ShadowPass, TileHits};
+pub use frame::{render_frame, render_frame_with_progress, tile_count, shadow_ray, trace_primary, trace_primary_into, trace_shadows, trace_shadows_into, Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits};
 pub use output::{decode_pfm, encode_pfm, write_pfm, write_png, OutputError};
 pub use pool::{PoolError, WorkerPool};
 pub use tiles::{fill_primary, packet_order, tiles, Tile, DEFAULT_TILE};

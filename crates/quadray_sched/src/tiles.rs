@@ -1,6 +1,6 @@
 //! Tiles and the packet order of their rays.
 
-use quadray_kernel::{PrimaryRays, Ray, RayBatch};
+use quadray_kernel::{PrimaryRays, RayBatch};
 
 /// A rectangle of pixels: `x0..x0+w`, `y0..y0+h`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -58,18 +58,55 @@ pub fn packet_order(tile: &Tile, footprint: (u32, u32)) -> Vec<Option<(u32, u32)
 
 /// Fills `rays` with the primary rays of `order`; padding lanes repeat a real neighbour.
 pub fn fill_primary(rays: &mut RayBatch, camera: &PrimaryRays, tile: &Tile, order: &[Option<(u32, u32)>]) {
-    rays.resize(order.len());
+    if rays.len() != order.len().div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN {
+        rays.resize(order.len());
+    }
+    // Screen coordinates once per column and row of the tile (the same arithmetic as
+    // `PrimaryRays::dir`, so every kernel sees bit-identical rays).
+    let mut sx = [0.0f32; 256];
+    let mut sy = [0.0f32; 256];
+    let small = tile.w <= 256 && tile.h <= 256;
+    if small {
+        for i in 0..tile.w {
+            sx[i as usize] = camera.screen_x(tile.x0 + i);
+        }
+        for j in 0..tile.h {
+            sy[j as usize] = camera.screen_y(tile.y0 + j);
+        }
+    }
+    let eye = camera.eye();
+    let (f, r, u) = camera.basis();
     for (i, slot) in order.iter().enumerate() {
         let (x, y) = match slot {
             Some(p) => *p,
-            None => {
-                // Repeat the nearest pixel inside the tile: same packet, same signs.
-                let (x, y) = pixel_of_padding(i, order, tile);
-                (x, y)
-            }
+            // Repeat the nearest pixel inside the tile: same packet, same signs.
+            None => pixel_of_padding(i, order, tile),
         };
-        let r: Ray = camera.ray(x, y);
-        rays.set(i, &r);
+        let (a, b) = if small { (sx[(x - tile.x0) as usize], sy[(y - tile.y0) as usize]) } else { (camera.screen_x(x), camera.screen_y(y)) };
+        rays.dx[i] = a;
+        rays.dy[i] = b;
+    }
+    // `PrimaryRays::dir_from`, written out as a branch-free loop that vectorizes.
+    let n = order.len();
+    let (dx, rest) = (&mut rays.dx[..n], (&mut rays.dy[..n], &mut rays.dz[..n]));
+    let (dy, dz) = rest;
+    for ((x, y), z) in dx.iter_mut().zip(dy.iter_mut()).zip(dz.iter_mut()) {
+        let (a, b) = (*x, *y);
+        let vx = (f.x + a * r.x) + b * u.x;
+        let vy = (f.y + a * r.y) + b * u.y;
+        let vz = (f.z + a * r.z) + b * u.z;
+        let inv = 1.0 / ((vx * vx + vy * vy) + vz * vz).sqrt();
+        *x = vx * inv;
+        *y = vy * inv;
+        *z = vz * inv;
+    }
+    rays.ox[..n].fill(eye.x);
+    rays.oy[..n].fill(eye.y);
+    rays.oz[..n].fill(eye.z);
+    rays.tmin[..n].fill(0.0);
+    rays.tmax[..n].fill(f32::INFINITY);
+    for i in order.len()..rays.len() {
+        rays.clear_slot(i);
     }
 }
 

@@ -57,9 +57,4 @@ pub(crate) unsafe trait Lanes: Copy + 'static {
     fn select(m: Self::M, a: Self::F, b: Self::F) -> Self::F;
     /// Mask with every lane set.
     fn all_lanes() -> Self::M;
-    /// Bit pattern with every lane's bit set.
-    #[inline(always)]
-    fn full_bits() -> u32 {
-        if Self::N == 32 { u32::MAX } else { (1u32 << Self::N) - 1 }
-    }
 }

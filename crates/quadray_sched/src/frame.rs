@@ -305,7 +305,7 @@ pub fn render_frame_with_progress(
         let order = packet_order(&tile, sel.footprint());
         let mut rays = RayBatch::default();
         let mut scratch = ShadeScratch::default();
-        let mut color = vec![Vec3::ZERO; order.len()];
+        let mut color = vec![Vec3::ZERO; order.len().div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
         let mut hits = HitBatch::default();
         let mut stats = quadray_shade::ShadeStats::default();
         let mut depth = Vec::new();

@@ -13,7 +13,7 @@ mod shade;
 mod texture;
 
 pub use material::{AlphaMode, Light, LightKind, Material};
-pub use shade::{shade_batch, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint};
+pub use shade::{refract, shade_batch, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint};
 pub use texture::{linear_to_srgb, srgb_to_linear, Filter, Image, Sampler, Texture, TextureError, Wrap, MAX_TEXTURE_SIDE};
 
 /// The types most users need.

@@ -74,6 +74,34 @@ impl ShadingScene {
         self.materials.get(m as usize).unwrap_or(&DEFAULT_MATERIAL)
     }
 
+    /// True when some material is alpha-masked, so shadow rays must look through holes.
+    pub fn has_cutouts(&self) -> bool {
+        self.materials.iter().any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
+    }
+
+    /// Whether `ray` meets an opaque surface, stepping through alpha-mask holes (closest
+    /// hits, at most 64 holes).
+    pub fn blocked_through_cutouts(&self, scene: &Scene, ray: &Ray, eps: f32) -> bool {
+        let mut r = *ray;
+        for _ in 0..64 {
+            let hit = scene.intersect(&r);
+            if !hit.is_hit() {
+                return false;
+            }
+            let Some(s) = self.surface(scene, &r, &hit) else { return true };
+            match self.material(s.material).alpha_mode {
+                AlphaMode::Mask(cut) if s.albedo.w < cut => {
+                    r.tmin = hit.t + eps;
+                    if r.tmin >= r.tmax {
+                        return false;
+                    }
+                }
+                _ => return true,
+            }
+        }
+        true
+    }
+
     /// Rebuilds the surface at a hit of `ray`; `None` for a miss or a hit the scene
     /// does not describe (a mesh index past `meshes`).
     pub fn surface(&self, scene: &Scene, ray: &Ray, hit: &Hit) -> Option<SurfacePoint> {
@@ -127,6 +155,24 @@ impl ShadingScene {
     }
 }
 
+/// Refraction of unit direction `dir` at a surface with unit normal `n` facing against
+/// `dir`, from index `n1` into `n2` (Snell's law), with Schlick's Fresnel reflectance
+/// (taken on the denser side). `None` for total internal reflection.
+pub fn refract(dir: Vec3, n: Vec3, n1: f32, n2: f32) -> Option<(Vec3, f32)> {
+    let cos_i = (-dir).dot(n).clamp(0.0, 1.0);
+    let eta = n1 / n2;
+    let k = 1.0 - eta * eta * (1.0 - cos_i * cos_i);
+    if k < 0.0 {
+        return None;
+    }
+    let cos_t = k.sqrt();
+    let r0 = ((n1 - n2) / (n1 + n2)).powi(2);
+    let c = if n1 > n2 { cos_t } else { cos_i };
+    let f = r0 + (1.0 - r0) * (1.0 - c).powi(5);
+    let t = (eta * dir + (eta * cos_i - cos_t) * n).normalize_or_zero();
+    Some((t, f))
+}
+
 /// Reusable buffers of one worker.
 #[derive(Default)]
 pub struct ShadeScratch {
@@ -174,6 +220,11 @@ pub fn shade_batch(
     let mut stats = ShadeStats::default();
     let eps = 1e-4 * settings.scene_diagonal.max(1e-6);
     let n = rays.len();
+    if out.len() < n {
+        // `out` must cover every slot of the batch (lengths are multiples of 16).
+        debug_assert!(false, "shade_batch: out has {} slots for {} rays", out.len(), n);
+        return stats;
+    }
     let mut pending = vec![Level { rays: rays.clone(), weight: vec![Vec3::ONE; n], depth: 0, passes: 0 }];
     let mut first = true;
     while let Some(level) = pending.pop() {
@@ -185,7 +236,7 @@ pub fn shade_batch(
             first = false;
         }
         let mut reflect = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
-        let mut refract = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
+        let mut refracted = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
         let mut pass = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth, passes: level.passes + 1 };
         let mut surf: Vec<Option<SurfacePoint>> = vec![None; n];
         let mut diffuse_w = vec![Vec3::ZERO; n];
@@ -228,29 +279,23 @@ pub fn shade_batch(
             let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
             diffuse_w[i] = w * albedo * ((1.0 - metallic) * (1.0 - transmission));
             if level.depth < settings.max_depth {
-                let cos_i = (-dir).dot(s.n).clamp(0.0, 1.0);
                 let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
                 if metallic > 0.0 {
                     reflect.weight[i] += w * albedo * metallic;
                 }
                 if transmission > 0.0 {
                     let (n1, n2) = if s.front { (1.0, mat.ior.max(1.0)) } else { (mat.ior.max(1.0), 1.0) };
-                    let r0 = ((n1 - n2) / (n1 + n2)).powi(2);
-                    let eta = n1 / n2;
-                    let k = 1.0 - eta * eta * (1.0 - cos_i * cos_i);
-                    if k < 0.0 {
-                        // Total internal reflection.
-                        reflect.weight[i] += w * transmission;
-                    } else {
-                        let cos_t = k.sqrt();
-                        // Schlick with the angle on the denser side.
-                        let c = if n1 > n2 { cos_t } else { cos_i };
-                        let f = r0 + (1.0 - r0) * (1.0 - c).powi(5);
-                        reflect.weight[i] += w * transmission * f;
-                        let t_dir = (eta * dir + (eta * cos_i - cos_t) * s.n).normalize_or_zero();
-                        refract.rays.set(i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
-                        refract.weight[i] = w * albedo * transmission * (1.0 - f);
-                        stats.secondary_rays += 1;
+                    match refract(dir, s.n, n1, n2) {
+                        None => {
+                            // Total internal reflection.
+                            reflect.weight[i] += w * transmission;
+                        }
+                        Some((t_dir, f)) => {
+                            reflect.weight[i] += w * transmission * f;
+                            refracted.rays.set(i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
+                            refracted.weight[i] = w * albedo * transmission * (1.0 - f);
+                            stats.secondary_rays += 1;
+                        }
                     }
                 }
                 if reflect.weight[i] != Vec3::ZERO {
@@ -287,8 +332,11 @@ pub fn shade_batch(
                 let st = occluded_batch(sel, scene, &scratch.shadow, &mut scratch.occluded);
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
+                let masks = shading.has_cutouts();
                 for i in 0..n {
-                    if !scratch.occluded[i] {
+                    // A blocked ray may only have met alpha-mask holes: walk it (rare path).
+                    let blocked = scratch.occluded[i] && (!masks || shading.blocked_through_cutouts(scene, &scratch.shadow.get(i), eps));
+                    if !blocked {
                         out[i] += contrib[i];
                     }
                 }
@@ -298,7 +346,7 @@ pub fn shade_batch(
                 }
             }
         }
-        for next in [reflect, refract, pass] {
+        for next in [reflect, refracted, pass] {
             if next.weight.iter().any(|w| *w != Vec3::ZERO) {
                 pending.push(next);
             }

@@ -44,6 +44,9 @@ struct Args {
     /// Output PNG (an existing file is replaced only when named here)
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Render this many extra frames and report the median frame time as fps
+    #[arg(long, default_value_t = 0)]
+    repeat: usize,
     /// Also write the primary-ray depth as PFM (CONVENTIONS.md)
     #[arg(long)]
     depth: Option<PathBuf>,
@@ -112,6 +115,26 @@ fn run(args: Args) -> Result<(), String> {
         f
     })
     .map_err(|e| e.to_string())?;
+    if args.repeat > 0 {
+        let mut times = Vec::new();
+        for _ in 0..args.repeat {
+            let f = render_frame_with_progress(&pool, sel, &prepared.scene, &prepared.shading, &rays, &settings, &AtomicUsize::new(0)).map_err(|e| e.to_string())?;
+            times.push(f.seconds);
+        }
+        times.sort_by(|a, b| a.total_cmp(b));
+        let med = times[times.len() / 2];
+        println!(
+            "{{\"scene\":\"{}\",\"kernel\":\"{}\",\"threads\":{},\"width\":{},\"height\":{},\"frames\":{},\"frame_ms\":{:.2},\"fps\":{:.2}}}",
+            path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            sel.kernel().name(),
+            pool.workers(),
+            args.size.0,
+            args.size.1,
+            args.repeat,
+            med * 1e3,
+            1.0 / med
+        );
+    }
     write_png(&out, frame.width, frame.height, &frame.rgba8).map_err(|e| format!("{}: {e}", out.display()))?;
     if let (Some(p), Some(d)) = (&args.depth, &frame.depth) {
         write_pfm(p, frame.width, frame.height, d).map_err(|e| format!("{}: {e}", p.display()))?;

@@ -133,6 +133,10 @@ pub struct RenderStatus {
     pub error: Option<String>,
     /// Frames rendered.
     pub frames: u64,
+    /// Time to gather the top level (instances, lights, shading data) last frame, ms.
+    pub top_level_ms: f64,
+    /// Time tracing and shading every camera last frame, ms.
+    pub render_ms: f64,
 }
 
 /// Frees the trees of removed meshes. Runs before rebuilds, so re-adding in the same
@@ -194,6 +198,7 @@ pub fn trace_frames(
     mut status: ResMut<RenderStatus>,
 ) {
     let Some(pool) = pool else { return };
+    let t0 = Instant::now();
     // Top level: one instance per entity whose mesh has a tree.
     let mut index: HashMap<Entity, usize> = HashMap::new();
     let mut trees = Vec::new();
@@ -244,6 +249,8 @@ pub fn trace_frames(
     render.depth = settings.depth;
     render.shade.scene_diagonal = scene.bounds().diagonal().max(1e-3);
     status.error = None;
+    status.top_level_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let t1 = Instant::now();
     for (cam, xf, kernel, mut image) in &mut cameras {
         let eye = xf.translation();
         let camera = Camera { eye, target: eye + xf.forward().as_vec3(), up: xf.up().as_vec3(), vfov_deg: cam.vfov_deg };
@@ -263,6 +270,7 @@ pub fn trace_frames(
             Err(e) => status.error = Some(e.to_string()),
         }
     }
+    status.render_ms = t1.elapsed().as_secs_f64() * 1e3;
     status.frames += 1;
 }
 

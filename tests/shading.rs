@@ -6,7 +6,7 @@ use glam::{Vec2, Vec3, Vec4};
 use quadray::accel::{KdTree, Mesh};
 use quadray::kernel::{Camera, KernelSelection, Ray, Scene};
 use quadray::sched::{render_frame, RenderSettings, WorkerPool};
-use quadray::shade::{linear_to_srgb, refract, srgb_to_linear, AlphaMode, Filter, Image, Light, Material, Sampler, ShadingScene, Texture, Wrap};
+use quadray::shade::{linear_to_srgb8, refract, srgb_to_linear, AlphaMode, Filter, Image, Light, Material, Sampler, ShadingScene, Texture, Wrap};
 
 fn sphere(r: f32, seg: u32, rings: u32) -> Mesh {
     let (mut pos, mut nrm, mut idx) = (vec![], vec![], vec![]);
@@ -66,7 +66,7 @@ fn px(img: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
 }
 
 fn enc(c: f32) -> u8 {
-    (linear_to_srgb(c) * 255.0 + 0.5) as u8
+    linear_to_srgb8(c)
 }
 
 #[test]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use glam::Vec3;
 use quadray_kernel::{intersect_batch, occluded_batch, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
-use quadray_shade::{linear_to_srgb, shade_batch, ShadeScratch, ShadeSettings, ShadingScene};
+use quadray_shade::{linear_to_srgb8, shade_batch, ShadeScratch, ShadeSettings, ShadingScene};
 
 use crate::tiles::{fill_primary, packet_order, tiles, Tile};
 use crate::{PoolError, WorkerPool};
@@ -347,9 +347,9 @@ pub fn render_frame_with_progress(
             let Some((x, y)) = slot else { continue };
             let idx = (y * w + x) as usize;
             let c = color[s];
-            frame.rgba8[idx * 4] = (linear_to_srgb(c.x) * 255.0 + 0.5) as u8;
-            frame.rgba8[idx * 4 + 1] = (linear_to_srgb(c.y) * 255.0 + 0.5) as u8;
-            frame.rgba8[idx * 4 + 2] = (linear_to_srgb(c.z) * 255.0 + 0.5) as u8;
+            frame.rgba8[idx * 4] = linear_to_srgb8(c.x);
+            frame.rgba8[idx * 4 + 1] = linear_to_srgb8(c.y);
+            frame.rgba8[idx * 4 + 2] = linear_to_srgb8(c.z);
             frame.rgba8[idx * 4 + 3] = 255;
             if let Some(dd) = depth.as_mut() {
                 dd[idx] = d[s];

@@ -275,7 +275,9 @@ pub fn shade_batch(
             let w = w * coverage;
             let albedo = s.albedo.truncate();
             out[i] += w * (mat.emissive + albedo * shading.ambient);
-            let metallic = mat.metallic.clamp(0.0, 1.0);
+            // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
+            // rough metal is shaded as diffuse with its base colour.
+            let metallic = if mat.roughness < 0.5 { mat.metallic.clamp(0.0, 1.0) } else { 0.0 };
             let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
             diffuse_w[i] = w * albedo * ((1.0 - metallic) * (1.0 - transmission));
             if level.depth < settings.max_depth {

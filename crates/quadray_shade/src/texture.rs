@@ -54,6 +54,15 @@ pub fn srgb_to_linear(c: f32) -> f32 {
     if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
 }
 
+/// Linear to 8-bit sRGB through a 4096-entry table (within one step of the exact
+/// [`linear_to_srgb`]); shading writes every pixel through this.
+pub fn linear_to_srgb8(c: f32) -> u8 {
+    static LUT: std::sync::LazyLock<Vec<u8>> =
+        std::sync::LazyLock::new(|| (0..4096).map(|i| (linear_to_srgb(i as f32 / 4095.0) * 255.0 + 0.5) as u8).collect());
+    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+    LUT[(c * 4095.0 + 0.5) as usize]
+}
+
 /// sRGB transfer function, encode (linear to 0..1), clamped.
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };

@@ -187,6 +187,7 @@ impl KdTree {
             leaf_tris,
             tris,
             bounds: if kept == 0 { Aabb::EMPTY } else { bounds },
+            clip_bounds: if kept == 0 { Aabb::EMPTY } else { crate::tree::padded(&bounds) },
             settings: s,
         };
         tree.stats.build_ms = start.elapsed().as_secs_f64() * 1e3;

@@ -16,7 +16,7 @@ mod wald;
 pub use aabb::Aabb;
 pub use builder::KdSettings;
 pub use mesh::{Mesh, MeshError};
-pub use tree::{BuildStats, KdNode, KdTree, ValidateError, MAX_TREE_DEPTH};
+pub use tree::{padded, BuildStats, KdNode, KdTree, ValidateError, MAX_TREE_DEPTH};
 pub use wald::WaldTriangle;
 
 /// The types most users need.

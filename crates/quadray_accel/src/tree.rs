@@ -110,6 +110,7 @@ pub struct KdTree {
     pub(crate) leaf_tris: Vec<u32>,
     pub(crate) tris: Vec<WaldTriangle>,
     pub(crate) bounds: Aabb,
+    pub(crate) clip_bounds: Aabb,
     pub(crate) settings: KdSettings,
     pub(crate) stats: BuildStats,
 }
@@ -130,6 +131,12 @@ impl KdTree {
     /// Bounds of the kept triangles (empty for a tree with none).
     pub fn bounds(&self) -> Aabb {
         self.bounds
+    }
+    /// [`KdTree::bounds`] grown by a hair (`1e-6` of the size and coordinates): rays are
+    /// clipped against this, so a ray lying exactly in a face of the box, whose reciprocal
+    /// direction is the large finite stand-in for infinity, is not clipped away.
+    pub fn clip_bounds(&self) -> Aabb {
+        self.clip_bounds
     }
     /// Settings it was built with.
     pub fn settings(&self) -> &KdSettings {
@@ -269,6 +276,17 @@ impl KdTree {
 }
 
 /// The boxes below and above a split plane.
+/// `b` grown by `1e-6` of its diagonal plus `1e-6` of its coordinates' magnitude per axis.
+pub fn padded(b: &Aabb) -> Aabb {
+    if b.is_empty() {
+        return *b;
+    }
+    let d = b.diagonal();
+    let mag = b.min.abs().max(b.max.abs());
+    let e = (glam::Vec3::splat(d) + mag) * 1e-6 + glam::Vec3::splat(f32::MIN_POSITIVE);
+    Aabb::new(b.min - e, b.max + e)
+}
+
 pub(crate) fn split_box(b: &Aabb, axis: usize, pos: f32) -> (Aabb, Aabb) {
     let mut l = *b;
     let mut r = *b;

@@ -139,7 +139,15 @@ pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError
 /// As [`load`].
 pub fn load_from_slice(bytes: &[u8], base: Option<&Path>, name: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError> {
     let err = |kind| GltfError { path: name.to_path_buf(), kind };
-    Loader { base, opts, warnings: Vec::new() }.run(bytes).map_err(err)
+    // Last line of defence: a panic inside the third-party parser on input nobody
+    // anticipated becomes an error for this file, never a crash of the host app.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| Loader { base, opts, warnings: Vec::new() }.run(bytes))) {
+        Ok(r) => r.map_err(err),
+        Err(p) => {
+            let m = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
+            Err(err(K::Malformed(format!("the parser panicked: {m}"))))
+        }
+    }
 }
 
 struct Loader<'a> {
@@ -168,6 +176,7 @@ impl Loader<'_> {
         drop(unchecked);
         let gltf = gltf::Gltf::from_slice(bytes).map_err(malformed)?;
         let doc = &gltf.document;
+        check_what_the_parser_unwraps(doc.as_json())?;
 
         // Step 2: buffers.
         let mut buffers = Vec::new();
@@ -440,6 +449,43 @@ impl Loader<'_> {
         out.check().map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
         Ok(out)
     }
+}
+
+/// The `gltf` crate's accessors unwrap fields its validator does not check; refuse such
+/// files here, before any accessor runs (found by the fuzz test).
+fn check_what_the_parser_unwraps(root: &gltf::json::Root) -> Result<(), K> {
+    use gltf::json::validation::Checked;
+    for (i, img) in root.images.iter().enumerate() {
+        match (&img.buffer_view, &img.uri, &img.mime_type) {
+            (Some(_), _, None) => return Err(K::Malformed(format!("image {i} has a bufferView but no mimeType"))),
+            (None, None, _) => return Err(K::Malformed(format!("image {i} has neither uri nor bufferView"))),
+            _ => {}
+        }
+    }
+    for (i, c) in root.cameras.iter().enumerate() {
+        let ok = match c.type_ {
+            Checked::Valid(gltf::json::camera::Type::Perspective) => c.perspective.is_some(),
+            Checked::Valid(gltf::json::camera::Type::Orthographic) => c.orthographic.is_some(),
+            Checked::Invalid => false,
+        };
+        if !ok {
+            return Err(K::Malformed(format!("camera {i} lacks the projection its type names")));
+        }
+    }
+    if let Some(ext) = root.extensions.as_ref().and_then(|e| e.khr_lights_punctual.as_ref()) {
+        for (i, l) in ext.lights.iter().enumerate() {
+            use gltf::json::extensions::scene::khr_lights_punctual::Type;
+            let ok = match l.type_ {
+                Checked::Valid(Type::Spot) => l.spot.is_some(),
+                Checked::Valid(_) => true,
+                Checked::Invalid => false,
+            };
+            if !ok {
+                return Err(K::Malformed(format!("light {i} is malformed")));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn light(l: &gltf::khr_lights_punctual::Light, world: &Affine3A) -> Light {

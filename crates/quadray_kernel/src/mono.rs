@@ -45,6 +45,13 @@ impl MonoRay {
     }
 }
 
+/// True for a ray lying in the split plane and parallel to it: `(split - o) * rcp` is then
+/// 0 times the large stand-in reciprocal, which says nothing about the side.
+#[inline(always)]
+fn on_plane(r: &MonoRay, a: usize, split: f32) -> bool {
+    split == r.o[a] && (r.rcp[a] == crate::ray::RCP_BIG || r.rcp[a] == -crate::ray::RCP_BIG)
+}
+
 /// Wald's test of one ray against one record, in the exact operation order of the packet
 /// kernel, so both give bit-identical `t`, `u` and `v`. Returns a hit in `(tmin, tbest)`.
 #[inline(always)]
@@ -70,7 +77,7 @@ pub(crate) fn wald_test(rec: &WaldTriangle, o: &[f32; 3], d: &[f32; 3], tmin: f3
 /// Entry and exit of the ray with the tree's box, clipped to `(tmin, tmax)`.
 #[inline(always)]
 fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
-    let b = tree.bounds();
+    let b = tree.clip_bounds();
     if b.is_empty() {
         return None;
     }
@@ -105,7 +112,12 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             let d = (n.split() - r.o[a]) * r.rcp[a];
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
-            if d <= tn {
+            if on_plane(&r, a, n.split()) {
+                // In the plane and parallel to it: both sides, whole interval.
+                stack[sp] = (far as u32, tn, tf);
+                sp += 1;
+                node = near;
+            } else if d <= tn {
                 node = far;
             } else if d >= tf {
                 node = near;
@@ -162,7 +174,12 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
             let d = (n.split() - r.o[a]) * r.rcp[a];
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
-            if d <= tn {
+            if on_plane(&r, a, n.split()) {
+                // In the plane and parallel to it: both sides, whole interval.
+                stack[sp] = (far as u32, tn, tf);
+                sp += 1;
+                node = near;
+            } else if d <= tn {
                 node = far;
             } else if d >= tf {
                 node = near;

@@ -29,6 +29,18 @@ struct Packet<L: Lanes> {
     d: [L::F; 3],
     rcp: [L::F; 3],
     tmin: L::F,
+    /// Per axis, lanes whose reciprocal is the large stand-in (direction parallel to it).
+    flat_mask: [L::M; 3],
+    /// Bit `a` set when any lane is parallel to axis `a`.
+    flat: u32,
+}
+
+#[inline(always)]
+fn flat_lanes<L: Lanes>(rcp: &[L::F; 3]) -> ([L::M; 3], u32) {
+    let f = |r: L::F| L::or(L::ge(r, L::splat(RCP_BIG)), L::le(r, L::splat(-RCP_BIG)));
+    let m = [f(rcp[0]), f(rcp[1]), f(rcp[2])];
+    let bits = (L::bits(m[0]) != 0) as u32 | ((L::bits(m[1]) != 0) as u32) << 1 | ((L::bits(m[2]) != 0) as u32) << 2;
+    (m, bits)
 }
 
 #[derive(Clone, Copy)]
@@ -111,7 +123,7 @@ fn wald_lanes<L: Lanes>(rec: &quadray_accel::WaldTriangle, p: &Packet<L>, tbest:
 /// Closest hits of a coherent packet in one tree; lanes outside `active` do no work.
 #[inline(always)]
 fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, hit: &mut PacketHit<L>, inst: u32) {
-    let (mut active, mut tn, mut tf) = clip_box(&tree.bounds(), p, hit.t, active);
+    let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, hit.t, active);
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
         return;
@@ -134,6 +146,21 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
+            if p.flat & (1 << a) != 0 {
+                // Some lane is parallel to this axis: lanes lying in the plane take both sides.
+                let split = L::splat(n.split());
+                let on = L::and(L::and(p.flat_mask[a], active), L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])));
+                if L::bits(on) != 0 {
+                    let tn_far = L::select(on, tn, L::max(d, tn));
+                    stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
+                    sp += 1;
+                    tf = L::select(on, tf, L::min(d, tf));
+                    active = L::and(active, L::le(tn, tf));
+                    node = near;
+                    n = node_at(nodes, node);
+                    continue;
+                }
+            }
             if L::bits(L::and(active, L::gt(d, tn))) == 0 {
                 node = far;
             } else if L::bits(L::and(active, L::lt(d, tf))) == 0 {
@@ -185,7 +212,7 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
 /// Any hit of a coherent packet in one tree over `(tmin, tmax)`; sets lanes of `occ`.
 #[inline(always)]
 fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, tmax: L::F, occ: &mut L::M) {
-    let (mut active, mut tn, mut tf) = clip_box(&tree.bounds(), p, tmax, L::andnot(active, *occ));
+    let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, tmax, L::andnot(active, *occ));
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
         return;
@@ -205,6 +232,21 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
+            if p.flat & (1 << a) != 0 {
+                // Some lane is parallel to this axis: lanes lying in the plane take both sides.
+                let split = L::splat(n.split());
+                let on = L::and(L::and(p.flat_mask[a], active), L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])));
+                if L::bits(on) != 0 {
+                    let tn_far = L::select(on, tn, L::max(d, tn));
+                    stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
+                    sp += 1;
+                    tf = L::select(on, tf, L::min(d, tf));
+                    active = L::and(active, L::le(tn, tf));
+                    node = near;
+                    n = node_at(nodes, node);
+                    continue;
+                }
+            }
             if L::bits(L::and(active, L::gt(d, tn))) == 0 {
                 node = far;
             } else if L::bits(L::and(active, L::lt(d, tf))) == 0 {
@@ -259,7 +301,8 @@ fn load_packet<L: Lanes>(rays: &RayBatch, base: usize) -> (Packet<L>, L::M, L::F
         ok = L::and(ok, L::and(finite::<L>(o[a]), finite::<L>(d[a])));
     }
     let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
-    (Packet { o, d, rcp, tmin }, ok, tmax)
+    let (flat_mask, flat) = flat_lanes::<L>(&rcp);
+    (Packet { o, d, rcp, tmin, flat_mask, flat }, ok, tmax)
 }
 
 /// The packet taken into an instance's object space (same operation order as the mono
@@ -274,7 +317,8 @@ fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
         d[r] = L::add(L::add(L::mul(s(r), p.d[0]), L::mul(s(3 + r), p.d[1])), L::mul(s(6 + r), p.d[2]));
     }
     let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
-    Packet { o, d, rcp, tmin: p.tmin }
+    let (flat_mask, flat) = flat_lanes::<L>(&rcp);
+    Packet { o, d, rcp, tmin: p.tmin, flat_mask, flat }
 }
 
 struct Lanes16 {

@@ -127,7 +127,7 @@ impl Scene {
             if !(inv.matrix3.is_finite() && inv.translation.is_finite()) {
                 return Err(SceneError::BadTransform { instance: i });
             }
-            let b = trees[inst.mesh].bounds().transformed(&w);
+            let b = quadray_accel::padded(&trees[inst.mesh].bounds().transformed(&w));
             bounds = bounds.union(&b);
             out.push(InstanceData {
                 mesh: inst.mesh as u32,

@@ -69,6 +69,9 @@ struct Args {
     /// Override the preset's exact-sweep threshold
     #[arg(long)]
     exact: Option<u32>,
+    /// Only build trees: one JSON line per preset with its build figures
+    #[arg(long)]
+    build_only: bool,
     /// Write mono's depth image as PFM (single-scene runs)
     #[arg(long)]
     depth: Option<PathBuf>,
@@ -159,6 +162,27 @@ fn run(args: Args) -> Result<(), String> {
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
         let tris = data.triangle_count();
+        if args.build_only {
+            let mesh = data.flatten();
+            for (name, preset) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY), ("custom", kd)] {
+                let mut ms = Vec::new();
+                let mut last = None;
+                for _ in 0..3 {
+                    let t = quadray::accel::KdTree::build_with(&mesh, &preset);
+                    ms.push(t.stats().build_ms);
+                    last = Some(t);
+                }
+                let st = last.map(|t| t.stats().clone()).unwrap_or_default();
+                println!("{}", serde_json::json!({
+                    "scene": job.name, "triangles": tris, "preset": name, "build_ms": (median(&mut ms) * 10.0).round() / 10.0,
+                    "us_per_triangle": (median(&mut ms) * 1e3 / tris.max(1) as f64 * 100.0).round() / 100.0,
+                    "nodes": st.nodes, "leaves": st.leaves, "max_depth": st.max_depth,
+                    "refs_per_triangle": (st.refs_per_triangle * 100.0).round() / 100.0, "sah_cost": (st.sah_cost * 10.0).round() / 10.0,
+                    "mbytes": (st.bytes as f64 / 1e5).round() / 10.0, "dropped": st.dropped_triangles,
+                }));
+            }
+            continue;
+        }
         // Build once on one core, timed alone.
         let t0 = Instant::now();
         let prepared = prepare(data, Layout::Flatten, &kd).map_err(|e| e.to_string())?;

@@ -91,6 +91,7 @@ struct Builder<'a> {
     empty_leaves: usize,
     depth_limit: u32,
     events: Vec<(f32, u8)>,
+    counts: Vec<u32>,
     /// Scale of the whole mesh, for the thinnest cell allowed.
     scale: f32,
 }
@@ -158,6 +159,7 @@ impl KdTree {
             empty_leaves: 0,
             depth_limit: s.depth_limit(n),
             events: Vec::new(),
+            counts: Vec::new(),
             scale: bounds.diagonal(),
         };
         if kept == 0 {
@@ -233,10 +235,10 @@ impl Builder<'_> {
                 // Straddles: clip the triangle itself to each side ("perfect splits",
                 // Havran; Wald and Havran 2006), which keeps far fewer references than
                 // clamping its box.
-                if let Some(l) = self.clip_ref(&r, &lb) {
+                if let Some(l) = self.clip_ref(&r, &lb, a) {
                     left.push(l);
                 }
-                if let Some(rr) = self.clip_ref(&r, &rb) {
+                if let Some(rr) = self.clip_ref(&r, &rb, a) {
                     right.push(rr);
                 }
                 continue;
@@ -266,7 +268,7 @@ impl Builder<'_> {
     /// The bounds of triangle `r` clipped to `b`, intersected with its current bounds;
     /// `None` when nothing of it is left inside. Falls back to clamping the box when
     /// rounding empties the polygon of a triangle that touches `b`.
-    fn clip_ref(&self, r: &Ref, b: &Aabb) -> Option<Ref> {
+    fn clip_ref(&self, r: &Ref, b: &Aabb, split_axis: usize) -> Option<Ref> {
         let clamp = || {
             let mut c = *r;
             for k in 0..3 {
@@ -280,7 +282,10 @@ impl Builder<'_> {
         let mut tmp: [Vec3; 9] = [Vec3::ZERO; 9];
         poly[..3].copy_from_slice(&tri);
         let mut n = 3;
-        for k in 0..3 {
+        // Clipping against the split axis's slab only, then intersecting with the
+        // reference's current bounds, keeps most of the tightness of clipping to the whole
+        // box at a third of the cost (the other planes were applied to the bounds before).
+        for k in [split_axis] {
             for (side, plane) in [(1.0f32, b.min[k]), (-1.0, b.max[k])] {
                 // Keep the part where side * (p[k] - plane) >= 0.
                 let mut m = 0;
@@ -349,15 +354,19 @@ impl Builder<'_> {
         c
     }
 
-    fn binned_split(&self, refs: &[Ref], b: &Aabb) -> Option<Split> {
+    fn binned_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
         let sa = b.surface_area();
         if !(sa > 0.0) {
             return None;
         }
         let inv_sa = 1.0 / sa;
         let bins = self.s.bins as usize;
-        let mut start = [[0u32; 256]; 3];
-        let mut end = [[0u32; 256]; 3];
+        // Counters live in one reused buffer and only `3 * bins` of them are cleared per node:
+        // zeroing two fixed 3x256 tables per node was a third of the build time.
+        let mut counts = std::mem::take(&mut self.counts);
+        counts.clear();
+        counts.resize(6 * bins, 0);
+        let (start, end) = counts.split_at_mut(3 * bins);
         let e = b.max - b.min;
         let scale = Vec3::new(
             if e.x > 0.0 { bins as f32 / e.x } else { 0.0 },
@@ -369,8 +378,8 @@ impl Builder<'_> {
             for a in 0..3 {
                 let i0 = (((r.lo[a] - b.min[a]) * scale[a]) as usize).min(top);
                 let i1 = (((r.hi[a] - b.min[a]) * scale[a]) as usize).min(top);
-                start[a][i0] += 1;
-                end[a][i1] += 1;
+                start[a * bins + i0] += 1;
+                end[a * bins + i1] += 1;
             }
         }
         let n = refs.len();
@@ -381,8 +390,8 @@ impl Builder<'_> {
             }
             let (mut nl, mut ne) = (0usize, 0usize);
             for i in 1..bins {
-                nl += start[a][i - 1] as usize;
-                ne += end[a][i - 1] as usize;
+                nl += start[a * bins + i - 1] as usize;
+                ne += end[a * bins + i - 1] as usize;
                 let pos = b.min[a] + e[a] * (i as f32 / bins as f32);
                 if !self.thick_enough(b, a, pos) {
                     continue;
@@ -393,6 +402,7 @@ impl Builder<'_> {
                 }
             }
         }
+        self.counts = counts;
         best
     }
 

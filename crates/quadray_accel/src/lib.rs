@@ -7,6 +7,8 @@
 //! Leaves to other crates: traversal and ray types (`quadray_kernel`), shading
 //! (`quadray_shade`), and ECS systems (the umbrella crate's plugins).
 
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod aabb;
 mod builder;
 mod mesh;

@@ -12,6 +12,8 @@
 //! Triangles with zero area or non-finite corners are never in a tree. A ray parallel to a
 //! split plane uses a large finite reciprocal, so no kernel makes a NaN.
 
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod camera;
 mod dispatch;
 mod mono;

@@ -7,6 +7,8 @@
 //!
 //! Leaves to other crates: the kernels (`quadray_kernel`) and shading (`quadray_shade`).
 
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod frame;
 mod output;
 mod pool;

@@ -8,6 +8,8 @@
 //! Leaves to other crates: tracing (`quadray_kernel`), tiles and threads
 //! (`quadray_sched`), loading files (`quadray_gltf`).
 
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod material;
 mod shade;
 mod texture;

@@ -1,0 +1,108 @@
+//! The acceleration structure's ECS glue: mesh components, the tree cache, and the
+//! systems that keep it current by change detection. Behind the default `plugin` feature.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+use bevy_app::{App, Plugin, PostUpdate};
+use bevy_ecs::prelude::*;
+use bevy_transform::{TransformPlugin, TransformSystems};
+
+use crate::{KdSettings, KdTree, Mesh};
+
+/// System sets of all quadray plugins, in the order they run (all in `PostUpdate`, after
+/// transform propagation, so `GlobalTransform`s are current).
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum QuadraySystems {
+    /// After this: every [`TraceMesh`] has an up-to-date tree in [`TreeCache`]; trees of
+    /// removed meshes are gone.
+    Rebuild,
+    /// After this: every camera holds this frame's image (see `quadray_sched`).
+    Render,
+}
+
+/// Mesh geometry, shared by every [`MeshInstance`] that points at this entity. Changing it
+/// rebuilds its tree (change detection); moving instances never does.
+#[derive(Component, Clone, Debug)]
+pub struct TraceMesh(pub Arc<Mesh>);
+
+/// Places the [`TraceMesh`] of another entity with this entity's `GlobalTransform`.
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MeshInstance(pub Entity);
+
+/// How trees are built.
+#[derive(Resource, Clone, Copy, Debug)]
+pub struct AccelSettings {
+    /// Builder settings (FAST by default: meshes may be rebuilt every frame).
+    pub build: KdSettings,
+    /// Threads for rebuilding several changed meshes at once.
+    pub threads: usize,
+}
+
+impl Default for AccelSettings {
+    fn default() -> Self {
+        AccelSettings { build: KdSettings::FAST, threads: 2 }
+    }
+}
+
+/// Trees by mesh entity, with counters tests and apps can read.
+#[derive(Resource, Default)]
+pub struct TreeCache {
+    /// Tree per mesh entity.
+    pub trees: HashMap<Entity, Arc<KdTree>>,
+    /// Trees built since start.
+    pub rebuilds: u64,
+    /// Build time of the last frame's rebuilds, milliseconds.
+    pub last_rebuild_ms: f64,
+}
+
+/// Frees the trees of removed meshes. Runs before rebuilds, so re-adding in the same
+/// frame works.
+pub fn drop_removed_trees(mut removed: RemovedComponents<TraceMesh>, mut cache: ResMut<TreeCache>) {
+    for e in removed.read() {
+        cache.trees.remove(&e);
+    }
+}
+
+/// Rebuilds the tree of every mesh whose geometry changed, several in parallel.
+pub fn rebuild_dirty_trees(meshes: Query<(Entity, &TraceMesh), Changed<TraceMesh>>, settings: Res<AccelSettings>, mut cache: ResMut<TreeCache>) {
+    let dirty: Vec<(Entity, Arc<Mesh>)> = meshes.iter().map(|(e, m)| (e, m.0.clone())).collect();
+    if dirty.is_empty() {
+        cache.last_rebuild_ms = 0.0;
+        return;
+    }
+    let start = Instant::now();
+    let build = settings.build;
+    let threads = settings.threads.max(1).min(dirty.len());
+    let built: Vec<(Entity, Arc<KdTree>)> = std::thread::scope(|s| {
+        let chunks: Vec<_> = dirty.chunks(dirty.len().div_ceil(threads)).collect();
+        let handles: Vec<_> = chunks
+            .into_iter()
+            .map(|c| s.spawn(move || c.iter().map(|(e, m)| (*e, Arc::new(KdTree::build_with(m, &build)))).collect::<Vec<_>>()))
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
+    });
+    cache.rebuilds += built.len() as u64;
+    for (e, t) in built {
+        cache.trees.insert(e, t);
+    }
+    cache.last_rebuild_ms = start.elapsed().as_secs_f64() * 1e3;
+}
+
+/// Trees for meshes: [`TreeCache`], [`AccelSettings`] and the [`QuadraySystems::Rebuild`]
+/// systems. Adds bevy's `TransformPlugin` when the app has none.
+#[derive(Default)]
+pub struct AccelPlugin;
+
+impl Plugin for AccelPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<TreeCache>().init_resource::<AccelSettings>();
+        if !app.is_plugin_added::<TransformPlugin>() {
+            app.add_plugins(TransformPlugin);
+        }
+        // Rebuild after transforms propagate; render after rebuilds.
+        app.configure_sets(PostUpdate, (QuadraySystems::Rebuild, QuadraySystems::Render).chain().after(TransformSystems::Propagate));
+        app.add_systems(PostUpdate, (drop_removed_trees, rebuild_dirty_trees).chain().in_set(QuadraySystems::Rebuild));
+    }
+}

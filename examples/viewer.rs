@@ -1,5 +1,6 @@
 //! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, F12 saves a PNG.
-//! The title shows fps, primary Mrays/s, the kernel and the worker count.
+//! The title shows fps, primary Mrays/s, the kernel and the worker count. While the camera
+//! rests, frames with jittered sub-pixel samples accumulate into a smoother image.
 //!
 //! `cargo run --release --example viewer -- [--scene FILE] [--workers 2] [--frames N --out DIR]`
 
@@ -73,6 +74,11 @@ fn main() {
         }
     };
     let mut buf = vec![0u32; (w * h) as usize];
+    // Progressive accumulation: linear sums of frames since the camera last moved.
+    let mut accum = vec![glam::Vec3::ZERO; (w * h) as usize];
+    let mut accumulated = 0u32;
+    let mut last_view = Transform::IDENTITY;
+    let decode: Vec<f32> = (0..256).map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0)).collect();
     let mut f = 0u32;
     let mut saved = 0;
     loop {
@@ -118,13 +124,40 @@ fn main() {
                 }
             }
         }
+        // Jitter the next frame's samples while the view rests (R2 sequence offsets).
+        let view = {
+            let world = app.world_mut();
+            world.query::<(&Transform, &TraceCamera)>().single(world).map(|(t, _)| *t).unwrap_or_default()
+        };
+        if view != last_view {
+            accumulated = 0;
+            last_view = view;
+        }
+        {
+            let k = accumulated as f32;
+            let jitter = if accumulated == 0 { (0.0, 0.0) } else { ((0.5 + k * 0.754_877_7).fract() - 0.5, (0.5 + k * 0.569_840_3).fract() - 0.5) };
+            app.world_mut().resource_mut::<QuadraySettings>().render.jitter = jitter;
+        }
         app.update();
         if let Some(e) = &app.world().resource::<RenderStatus>().error {
             eprintln!("error: frame {f}: {e}");
             std::process::exit(1);
         }
         let world = app.world_mut();
-        let (img, kernel) = world.query::<(&RenderedImage, &TraceKernel)>().single(world).map(|(i, k)| (i.clone(), k.0)).unwrap_or_default();
+        let (mut img, kernel) = world.query::<(&RenderedImage, &TraceKernel)>().single(world).map(|(i, k)| (i.clone(), k.0)).unwrap_or_default();
+        if !headless && img.rgba8.len() == accum.len() * 4 {
+            if accumulated == 0 {
+                accum.iter_mut().for_each(|a| *a = glam::Vec3::ZERO);
+            }
+            accumulated += 1;
+            let inv = 1.0 / accumulated as f32;
+            for (a, p) in accum.iter_mut().zip(img.rgba8.chunks_exact_mut(4)) {
+                *a += glam::Vec3::new(decode[p[0] as usize], decode[p[1] as usize], decode[p[2] as usize]);
+                p[0] = quadray::shade::linear_to_srgb8(a.x * inv);
+                p[1] = quadray::shade::linear_to_srgb8(a.y * inv);
+                p[2] = quadray::shade::linear_to_srgb8(a.z * inv);
+            }
+        }
         let workers = app.world().resource::<QuadraySettings>().workers;
         if let Some(dir) = &args.out {
             let p = dir.join(format!("frame{f:04}.png"));
@@ -149,7 +182,7 @@ fn main() {
             }
             let fps = 1.0 / img.seconds.max(1e-9);
             win.set_title(&format!(
-                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers",
+                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers | {accumulated} samples",
                 (w * h) as f64 * fps / 1e6,
                 kernel.name()
             ));

@@ -253,13 +253,16 @@ pub struct RenderSettings {
     /// Samples per pixel along each axis (1: one ray through the centre; n: n x n
     /// stratified sub-pixel positions).
     pub samples_axis: u32,
+    /// Sub-pixel offset of every sample, in pixels within [-0.5, 0.5) (scaled to each
+    /// stratum); (0, 0) samples the centres. Progressive accumulation varies it per frame.
+    pub jitter: (f32, f32),
     /// Keep the depth image.
     pub depth: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { tile: crate::DEFAULT_TILE, shade: ShadeSettings::default(), samples_axis: 1, depth: false }
+        RenderSettings { tile: crate::DEFAULT_TILE, shade: ShadeSettings::default(), samples_axis: 1, jitter: (0.0, 0.0), depth: false }
     }
 }
 
@@ -311,15 +314,16 @@ pub fn render_frame_with_progress(
         let mut depth = Vec::new();
         for sy in 0..spp {
             for sx in 0..spp {
-                if spp == 1 {
+                if spp == 1 && settings.jitter == (0.0, 0.0) {
                     fill_primary(&mut rays, camera, &tile, &order);
                 } else {
                     // Stratified: one sample in each cell of an spp x spp grid.
                     rays.resize(order.len());
                     for (s, slot) in order.iter().enumerate() {
                         let (x, y) = slot.unwrap_or((tile.x0, tile.y0));
-                        let px = x as f32 + (sx as f32 + 0.5) / spp as f32;
-                        let py = y as f32 + (sy as f32 + 0.5) / spp as f32;
+                        let (jx, jy) = (settings.jitter.0.clamp(-0.5, 0.49), settings.jitter.1.clamp(-0.5, 0.49));
+                        let px = x as f32 + (sx as f32 + 0.5 + jx) / spp as f32;
+                        let py = y as f32 + (sy as f32 + 0.5 + jy) / spp as f32;
                         rays.set(s, &Ray::new(camera.eye(), camera.dir_at(px, py), 0.0, f32::INFINITY));
                     }
                 }

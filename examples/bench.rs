@@ -69,6 +69,9 @@ struct Args {
     /// Override the preset's exact-sweep threshold
     #[arg(long)]
     exact: Option<u32>,
+    /// Use the watertight triangle test (Woop, Benthin and Wald 2013)
+    #[arg(long)]
+    watertight: bool,
     /// Only build trees: one JSON line per preset with its build figures
     #[arg(long)]
     build_only: bool,
@@ -159,6 +162,7 @@ fn run(args: Args) -> Result<(), String> {
     if let Some(v) = args.ci { kd.intersection_cost = v; }
     if let Some(v) = args.leaf { kd.leaf_size = v; }
     if let Some(v) = args.exact { kd.exact_below = v; }
+    kd.watertight = args.watertight;
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
         let tris = data.triangle_count();

@@ -32,6 +32,9 @@ pub struct KdSettings {
     pub bins: u32,
     /// Nodes with at most this many references use the exact event sweep.
     pub exact_below: u32,
+    /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)
+    /// and have every kernel use it on this tree, instead of Wald's projection test.
+    pub watertight: bool,
 }
 
 impl KdSettings {
@@ -47,6 +50,7 @@ impl KdSettings {
         leaf_size: 1,
         bins: 32,
         exact_below: 0,
+        watertight: false,
     };
     /// Quicker builds for meshes rebuilt every frame: fewer bins, larger leaves.
     pub const FAST: KdSettings = KdSettings { bins: 16, leaf_size: 2, traversal_cost: 3.0, ..Self::BALANCED };
@@ -187,6 +191,7 @@ impl KdTree {
             },
             nodes,
             leaf_tris,
+            verts: if s.watertight { (0..n).map(|i| mesh.triangle(i)).collect() } else { Vec::new() },
             tris,
             bounds: if kept == 0 { Aabb::EMPTY } else { bounds },
             clip_bounds: if kept == 0 { Aabb::EMPTY } else { crate::tree::padded(&bounds) },

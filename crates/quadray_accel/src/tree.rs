@@ -109,6 +109,8 @@ pub struct KdTree {
     pub(crate) nodes: Vec<KdNode>,
     pub(crate) leaf_tris: Vec<u32>,
     pub(crate) tris: Vec<WaldTriangle>,
+    /// Corners per triangle, kept only for the watertight test.
+    pub(crate) verts: Vec<[glam::Vec3; 3]>,
     pub(crate) bounds: Aabb,
     pub(crate) clip_bounds: Aabb,
     pub(crate) settings: KdSettings,
@@ -127,6 +129,14 @@ impl KdTree {
     /// Wald records, one per mesh triangle.
     pub fn triangles(&self) -> &[WaldTriangle] {
         &self.tris
+    }
+    /// Corners of every mesh triangle when built with `watertight`, else empty.
+    pub fn corners(&self) -> &[[glam::Vec3; 3]] {
+        &self.verts
+    }
+    /// True when the kernels use the watertight test on this tree.
+    pub fn watertight(&self) -> bool {
+        !self.verts.is_empty()
     }
     /// Bounds of the kept triangles (empty for a tree with none).
     pub fn bounds(&self) -> Aabb {

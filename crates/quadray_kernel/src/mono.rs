@@ -23,6 +23,12 @@ pub(crate) fn leaf_ids(ids: &[u32], off: usize, cnt: usize) -> &[u32] {
     unsafe { ids.get_unchecked(off..off + cnt) }
 }
 #[inline(always)]
+pub(crate) fn corner_at(c: &[[glam::Vec3; 3]], i: u32) -> &[glam::Vec3; 3] {
+    debug_assert!((i as usize) < c.len());
+    // SAFETY: a watertight tree keeps corners for every mesh triangle.
+    unsafe { c.get_unchecked(i as usize) }
+}
+#[inline(always)]
 pub(crate) fn tri_at(tris: &[WaldTriangle], i: u32) -> &WaldTriangle {
     debug_assert!((i as usize) < tris.len());
     // SAFETY: leaf ids are triangle indices of the mesh the tree was built over.
@@ -74,6 +80,74 @@ pub(crate) fn wald_test(rec: &WaldTriangle, o: &[f32; 3], d: &[f32; 3], tmin: f3
     if u >= 0.0 && v >= 0.0 && (u + v) <= 1.0 { Some((t, u, v)) } else { None }
 }
 
+/// The per-ray shear of the watertight test (Woop, Benthin and Wald 2013): axis `kz` is
+/// where the ray runs, `kx` and `ky` the other two (swapped for a negative `kz` so the
+/// winding is kept); `s` maps the ray onto the +z axis.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Shear {
+    pub kx: usize,
+    pub ky: usize,
+    pub kz: usize,
+    pub sx: f32,
+    pub sy: f32,
+    pub sz: f32,
+}
+
+impl Shear {
+    /// The shear for direction `d` along axis `kz` (normally its dominant axis).
+    #[inline(always)]
+    pub fn along(d: &[f32; 3], kz: usize) -> Shear {
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        Shear { kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+    }
+    /// The shear along the dominant axis of `d`.
+    #[inline(always)]
+    pub fn of(d: &[f32; 3]) -> Shear {
+        let a = [d[0].abs(), d[1].abs(), d[2].abs()];
+        let kz = if a[0] > a[1] { if a[0] > a[2] { 0 } else { 2 } } else if a[1] > a[2] { 1 } else { 2 };
+        Shear::along(d, kz)
+    }
+}
+
+/// The watertight ray-triangle test (Woop, Benthin and Wald 2013): edge functions in the
+/// ray's sheared space, recomputed in f64 when one is exactly zero, so a ray through a
+/// shared edge or vertex hits at least one of the triangles there. Returns a hit in
+/// `(tmin, tbest)` with the barycentric weights of the second and third corners.
+#[inline(always)]
+pub(crate) fn woop_test(v: &[glam::Vec3; 3], o: &[f32; 3], sh: &Shear, tmin: f32, tbest: f32) -> Option<(f32, f32, f32)> {
+    let rel = |p: glam::Vec3| [p.x - o[0], p.y - o[1], p.z - o[2]];
+    let (a, b, c) = (rel(v[0]), rel(v[1]), rel(v[2]));
+    let (ax, ay) = (a[sh.kx] - sh.sx * a[sh.kz], a[sh.ky] - sh.sy * a[sh.kz]);
+    let (bx, by) = (b[sh.kx] - sh.sx * b[sh.kz], b[sh.ky] - sh.sy * b[sh.kz]);
+    let (cx, cy) = (c[sh.kx] - sh.sx * c[sh.kz], c[sh.ky] - sh.sy * c[sh.kz]);
+    let mut u = cx * by - cy * bx;
+    let mut w = bx * ay - by * ax;
+    let mut vv = ax * cy - ay * cx;
+    if u == 0.0 || vv == 0.0 || w == 0.0 {
+        // Exactly on an edge in f32: decide in f64 so neighbours agree.
+        u = (cx as f64 * by as f64 - cy as f64 * bx as f64) as f32;
+        vv = (ax as f64 * cy as f64 - ay as f64 * cx as f64) as f32;
+        w = (bx as f64 * ay as f64 - by as f64 * ax as f64) as f32;
+    }
+    if (u < 0.0 || vv < 0.0 || w < 0.0) && (u > 0.0 || vv > 0.0 || w > 0.0) {
+        return None;
+    }
+    let det = u + vv + w;
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let (az, bz, cz) = (sh.sz * a[sh.kz], sh.sz * b[sh.kz], sh.sz * c[sh.kz]);
+    let t = (u * az + vv * bz + w * cz) / det;
+    if !(t > tmin && t < tbest) {
+        return None;
+    }
+    Some((t, vv / det, w / det))
+}
+
 /// Entry and exit of the ray with the tree's box, clipped to `(tmin, tmax)`.
 #[inline(always)]
 fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
@@ -99,6 +173,8 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
+    let corners = tree.corners();
+    let shear = tree.watertight().then(|| Shear::of(&r.d));
     let neg = [(r.rcp[0] < 0.0) as usize, (r.rcp[1] < 0.0) as usize, (r.rcp[2] < 0.0) as usize];
     let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
@@ -132,7 +208,11 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         // Test the leaf's triangles.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
-            if let Some((t, u, v)) = wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, best.t) {
+            let h = match &shear {
+                None => wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, best.t),
+                Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, best.t),
+            };
+            if let Some((t, u, v)) = h {
                 *best = Hit { t, u, v, prim: ti, inst };
                 found = true;
             }
@@ -163,6 +243,8 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
+    let corners = tree.corners();
+    let shear = tree.watertight().then(|| Shear::of(&r.d));
     let neg = [(r.rcp[0] < 0.0) as usize, (r.rcp[1] < 0.0) as usize, (r.rcp[2] < 0.0) as usize];
     let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
@@ -193,7 +275,11 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
-            if wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, tmax).is_some() {
+            let h = match &shear {
+                None => wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, tmax),
+                Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, tmax),
+            };
+            if h.is_some() {
                 return true;
             }
         }
@@ -211,8 +297,13 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
 /// Brute force: every record of the tree, no traversal. The reference for tests.
 pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u32) -> bool {
     let mut found = false;
+    let shear = tree.watertight().then(|| Shear::of(&r.d));
     for (i, rec) in tree.triangles().iter().enumerate() {
-        if let Some((t, u, v)) = wald_test(rec, &r.o, &r.d, r.tmin, best.t) {
+        let h = match &shear {
+            Some(sh) if !rec.is_degenerate() => woop_test(&tree.corners()[i], &r.o, sh, r.tmin, best.t),
+            _ => wald_test(rec, &r.o, &r.d, r.tmin, best.t),
+        };
+        if let Some((t, u, v)) = h {
             *best = Hit { t, u, v, prim: i as u32, inst };
             found = true;
         }
@@ -222,5 +313,9 @@ pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: 
 
 /// Brute-force any hit.
 pub(crate) fn occluded_brute(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
-    tree.triangles().iter().any(|rec| wald_test(rec, &r.o, &r.d, r.tmin, tmax).is_some())
+    let shear = tree.watertight().then(|| Shear::of(&r.d));
+    tree.triangles().iter().enumerate().any(|(i, rec)| match &shear {
+        Some(sh) if !rec.is_degenerate() => woop_test(&tree.corners()[i], &r.o, sh, r.tmin, tmax).is_some(),
+        _ => wald_test(rec, &r.o, &r.d, r.tmin, tmax).is_some(),
+    })
 }

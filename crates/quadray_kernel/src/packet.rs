@@ -11,7 +11,7 @@ use std::mem::MaybeUninit;
 
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
-use crate::mono::{leaf_ids, node_at, tri_at};
+use crate::mono::{corner_at, leaf_ids, node_at, tri_at, woop_test, Shear};
 
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
@@ -36,9 +36,13 @@ struct Packet<L: Lanes> {
 }
 
 #[inline(always)]
+fn flat_axis<L: Lanes>(r: L::F) -> L::M {
+    L::or(L::ge(r, L::splat(RCP_BIG)), L::le(r, L::splat(-RCP_BIG)))
+}
+
+#[inline(always)]
 fn flat_lanes<L: Lanes>(rcp: &[L::F; 3]) -> ([L::M; 3], u32) {
-    let f = |r: L::F| L::or(L::ge(r, L::splat(RCP_BIG)), L::le(r, L::splat(-RCP_BIG)));
-    let m = [f(rcp[0]), f(rcp[1]), f(rcp[2])];
+    let m = [flat_axis::<L>(rcp[0]), flat_axis::<L>(rcp[1]), flat_axis::<L>(rcp[2])];
     let bits = (L::bits(m[0]) != 0) as u32 | ((L::bits(m[1]) != 0) as u32) << 1 | ((L::bits(m[2]) != 0) as u32) << 2;
     (m, bits)
 }
@@ -120,6 +124,103 @@ fn wald_lanes<L: Lanes>(rec: &quadray_accel::WaldTriangle, p: &Packet<L>, tbest:
     if L::bits(m) == 0 { None } else { Some((m, t, u, v)) }
 }
 
+/// The watertight test's shear for a whole packet: the axes come from the first live
+/// lane's direction and are shared, the scales are per lane. `None` when some live lane
+/// runs nearly perpendicular to that axis (the packet then goes lane by lane).
+#[derive(Clone, Copy)]
+struct PacketShear<L: Lanes> {
+    kx: usize,
+    ky: usize,
+    kz: usize,
+    sx: L::F,
+    sy: L::F,
+    sz: L::F,
+}
+
+#[inline(always)]
+fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
+    let s = spill(p);
+    let first = live.trailing_zeros() as usize;
+    let d0 = [s.d[0][first], s.d[1][first], s.d[2][first]];
+    let sh = Shear::of(&d0);
+    for i in 0..L::N {
+        if live & (1 << i) != 0 {
+            let d = [s.d[0][i], s.d[1][i], s.d[2][i]];
+            let m = d[0].abs().max(d[1].abs()).max(d[2].abs());
+            if !(d[sh.kz].abs() >= 0.25 * m) || (d[sh.kz] < 0.0) != (d0[sh.kz] < 0.0) {
+                return None;
+            }
+        }
+    }
+    let (kx, ky, kz) = (sh.kx, sh.ky, sh.kz);
+    Some(PacketShear { kx, ky, kz, sx: L::div(p.d[kx], p.d[kz]), sy: L::div(p.d[ky], p.d[kz]), sz: L::div(L::splat(1.0), p.d[kz]) })
+}
+
+#[inline(always)]
+fn sheared<L: Lanes>(q: glam::Vec3, p: &Packet<L>, sh: &PacketShear<L>) -> (L::F, L::F, L::F) {
+    let z = L::sub(L::splat(q[sh.kz]), p.o[sh.kz]);
+    let x = L::sub(L::sub(L::splat(q[sh.kx]), p.o[sh.kx]), L::mul(sh.sx, z));
+    let y = L::sub(L::sub(L::splat(q[sh.ky]), p.o[sh.ky]), L::mul(sh.sy, z));
+    (x, y, z)
+}
+
+#[inline(always)]
+fn is_zero<L: Lanes>(x: L::F) -> L::M {
+    L::and(L::le(x, L::splat(0.0)), L::ge(x, L::splat(0.0)))
+}
+
+/// The watertight test for every lane, in the operation order of `mono::woop_test`.
+#[inline(always)]
+fn woop_lanes<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+    // Plain functions, not closures: closures do not inherit `inline(always)`, and an
+    // intrinsic called outside the target-feature entry point is not inlined (measured: 5x).
+    let (ax, ay, az) = sheared::<L>(v[0], p, sh);
+    let (bx, by, bz) = sheared::<L>(v[1], p, sh);
+    let (cx, cy, cz) = sheared::<L>(v[2], p, sh);
+    let u = L::sub(L::mul(cx, by), L::mul(cy, bx));
+    let w = L::sub(L::mul(bx, ay), L::mul(by, ax));
+    let vv = L::sub(L::mul(ax, cy), L::mul(ay, cx));
+    let zero = L::splat(0.0);
+    if L::bits(L::or(L::or(is_zero::<L>(u), is_zero::<L>(vv)), is_zero::<L>(w))) != 0 {
+        return woop_lanes_exact::<L>(v, p, sh, tbest);
+    }
+    let neg = L::or(L::or(L::lt(u, zero), L::lt(vv, zero)), L::lt(w, zero));
+    let pos = L::or(L::or(L::gt(u, zero), L::gt(vv, zero)), L::gt(w, zero));
+    let det = L::add(L::add(u, vv), w);
+    let ok = L::andnot(L::andnot(L::all_lanes(), L::and(neg, pos)), is_zero::<L>(det));
+    let t = L::div(L::add(L::add(L::mul(u, L::mul(sh.sz, az)), L::mul(vv, L::mul(sh.sz, bz))), L::mul(w, L::mul(sh.sz, cz))), det);
+    let m = L::and(ok, L::and(L::gt(t, p.tmin), L::lt(t, tbest)));
+    if L::bits(m) == 0 {
+        return None;
+    }
+    Some((m, t, L::div(vv, det), L::div(w, det)))
+}
+
+/// Lane by lane with the mono test (its f64 edge fallback), for a triangle some lane
+/// meets exactly on an edge.
+#[inline(never)]
+fn woop_lanes_exact<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+    let s = spill(p);
+    let mut sx = [0.0f32; 16];
+    let mut sy = [0.0f32; 16];
+    let mut sz = [0.0f32; 16];
+    let mut tb = [0.0f32; 16];
+    L::store(sh.sx, &mut sx);
+    L::store(sh.sy, &mut sy);
+    L::store(sh.sz, &mut sz);
+    L::store(tbest, &mut tb);
+    let (mut t, mut u, mut w, mut hit) = ([0.0f32; 16], [0.0f32; 16], [0.0f32; 16], [0.0f32; 16]);
+    for i in 0..L::N {
+        let o = [s.o[0][i], s.o[1][i], s.o[2][i]];
+        let lane = Shear { kx: sh.kx, ky: sh.ky, kz: sh.kz, sx: sx[i], sy: sy[i], sz: sz[i] };
+        if let Some((ti, ui, wi)) = woop_test(v, &o, &lane, s.tmin[i], tb[i]) {
+            (t[i], u[i], w[i], hit[i]) = (ti, ui, wi, 1.0);
+        }
+    }
+    let m = L::gt(L::load(&hit), L::splat(0.5));
+    if L::bits(m) == 0 { None } else { Some((m, L::load(&t), L::load(&u), L::load(&w))) }
+}
+
 /// Closest hits of a coherent packet in one tree; lanes outside `active` do no work.
 #[inline(always)]
 fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, hit: &mut PacketHit<L>, inst: u32) {
@@ -132,6 +233,18 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let inst_bits = L::splat(f32::from_bits(inst));
+    let corners = tree.corners();
+    let shear = if tree.watertight() {
+        match packet_shear::<L>(p, live) {
+            Some(sh) => Some(sh),
+            None => {
+                instance_fallback::<L>(tree, p, live, hit, inst);
+                return;
+            }
+        }
+    } else {
+        None
+    };
     // Uninitialised: filling 64 entries of four vectors per packet cost more than the
     // traversal of small scenes.
     let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
@@ -178,7 +291,11 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
         // Leaf: masked updates of t, u, v and ids.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
-            if let Some((m, t, u, v)) = wald_lanes::<L>(tri_at(tris, ti), p, hit.t) {
+            let h = match &shear {
+                None => wald_lanes::<L>(tri_at(tris, ti), p, hit.t),
+                Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, hit.t),
+            };
+            if let Some((m, t, u, v)) = h {
                 hit.t = L::select(m, t, hit.t);
                 hit.u = L::select(m, u, hit.u);
                 hit.v = L::select(m, v, hit.v);
@@ -220,6 +337,20 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
+    let corners = tree.corners();
+    let shear = if tree.watertight() {
+        match packet_shear::<L>(p, live) {
+            Some(sh) => Some(sh),
+            None => {
+                let mut bits = L::bits(*occ);
+                instance_fallback_occluded::<L>(tree, p, live, tmax, &mut bits);
+                *occ = L::or(*occ, mask_from_bits::<L>(bits));
+                return;
+            }
+        }
+    } else {
+        None
+    };
     // Uninitialised: filling 64 entries of four vectors per packet cost more than the
     // traversal of small scenes.
     let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
@@ -263,7 +394,11 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
-            if let Some((m, _, _, _)) = wald_lanes::<L>(tri_at(tris, ti), p, tmax) {
+            let h = match &shear {
+                None => wald_lanes::<L>(tri_at(tris, ti), p, tmax),
+                Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, tmax),
+            };
+            if let Some((m, _, _, _)) = h {
                 *occ = L::or(*occ, L::and(m, active));
                 // Stop as soon as every lane that started is blocked.
                 if L::bits(*occ) & live == live {
@@ -309,12 +444,12 @@ fn load_packet<L: Lanes>(rays: &RayBatch, base: usize) -> (Packet<L>, L::M, L::F
 /// kernel's `xform_point` and `xform_vector`).
 #[inline(always)]
 fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
-    let s = |i: usize| L::splat(m[i]);
     let mut o = p.o;
     let mut d = p.d;
     for r in 0..3 {
-        o[r] = L::add(L::add(L::add(L::mul(s(r), p.o[0]), L::mul(s(3 + r), p.o[1])), L::mul(s(6 + r), p.o[2])), s(9 + r));
-        d[r] = L::add(L::add(L::mul(s(r), p.d[0]), L::mul(s(3 + r), p.d[1])), L::mul(s(6 + r), p.d[2]));
+        let (m0, m1, m2, t) = (L::splat(m[r]), L::splat(m[3 + r]), L::splat(m[6 + r]), L::splat(m[9 + r]));
+        o[r] = L::add(L::add(L::add(L::mul(m0, p.o[0]), L::mul(m1, p.o[1])), L::mul(m2, p.o[2])), t);
+        d[r] = L::add(L::add(L::mul(m0, p.d[0]), L::mul(m1, p.d[1])), L::mul(m2, p.d[2]));
     }
     let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
     let (flat_mask, flat) = flat_lanes::<L>(&rcp);

@@ -23,10 +23,10 @@ struct Args {
     #[arg(long)]
     scene: Option<PathBuf>,
     /// ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov
-    #[arg(long, value_parser = common::parse_camera)]
+    #[arg(long, value_parser = common::parse_camera, allow_hyphen_values = true)]
     camera: Option<Camera>,
     /// Point light x,y,z
-    #[arg(long, value_parser = common::parse_vec3)]
+    #[arg(long, value_parser = common::parse_vec3, allow_hyphen_values = true)]
     light: Option<glam::Vec3>,
     /// scenes.json: run every scene there with its camera and light
     #[arg(long)]

@@ -21,10 +21,10 @@ struct Args {
     #[arg(long)]
     scene: Option<PathBuf>,
     /// Camera as ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov (default: the file's camera, else a framing view)
-    #[arg(long, value_parser = common::parse_camera)]
+    #[arg(long, value_parser = common::parse_camera, allow_hyphen_values = true)]
     camera: Option<quadray::kernel::Camera>,
     /// Point light position (default: the file's lights, else one above the camera)
-    #[arg(long, value_parser = common::parse_vec3)]
+    #[arg(long, value_parser = common::parse_vec3, allow_hyphen_values = true)]
     light: Option<glam::Vec3>,
     /// Image size WxH
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]

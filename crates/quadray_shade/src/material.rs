@@ -28,8 +28,10 @@ pub struct Material {
     pub metallic: f32,
     /// Roughness 0..1 (a Whitted tracer treats below 0.5 as shiny).
     pub roughness: f32,
-    /// Emitted linear RGB radiance.
+    /// Emitted linear RGB radiance (times the emissive texture, if any).
     pub emissive: Vec3,
+    /// Index into the scene's textures of the emissive texture, if any.
+    pub emissive_texture: Option<usize>,
     /// Alpha use.
     pub alpha_mode: AlphaMode,
     /// Fraction of light transmitted (KHR_materials_transmission), 0..1.
@@ -49,6 +51,7 @@ impl Default for Material {
             metallic: 0.0,
             roughness: 1.0,
             emissive: Vec3::ZERO,
+            emissive_texture: None,
             alpha_mode: AlphaMode::Opaque,
             transmission: 0.0,
             ior: 1.5,

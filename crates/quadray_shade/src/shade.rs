@@ -274,7 +274,13 @@ pub fn shade_batch(
             }
             let w = w * coverage;
             let albedo = s.albedo.truncate();
-            out[i] += w * (mat.emissive + albedo * shading.ambient);
+            let mut emissive = mat.emissive;
+            if emissive != Vec3::ZERO {
+                if let Some(t) = mat.emissive_texture.and_then(|t| shading.textures.get(t)) {
+                    emissive *= t.sample(s.uv).truncate();
+                }
+            }
+            out[i] += w * (emissive + albedo * shading.ambient);
             // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
             // rough metal is shaded as diffuse with its base colour.
             let metallic = if mat.roughness < 0.5 { mat.metallic.clamp(0.0, 1.0) } else { 0.0 };

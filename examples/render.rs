@@ -44,6 +44,9 @@ struct Args {
     /// Output PNG (an existing file is replaced only when named here)
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Shade every pixel one by one instead of coherent groups of four in SIMD (A/B timing)
+    #[arg(long)]
+    no_simd_shading: bool,
     /// Render this many extra frames and report the median frame time as fps
     #[arg(long, default_value_t = 0)]
     repeat: usize,
@@ -90,6 +93,7 @@ fn run(args: Args) -> Result<(), String> {
     let pool = WorkerPool::new(args.threads).map_err(|e| e.to_string())?;
     let mut settings = RenderSettings { samples_axis: args.spp.max(1), depth: args.depth.is_some(), ..Default::default() };
     settings.shade.max_depth = args.max_depth;
+    settings.shade.simd = !args.no_simd_shading;
     settings.shade.scene_diagonal = prepared.bounds.diagonal();
     let total = tile_count(args.size.0, args.size.1, settings.tile);
     let done = AtomicUsize::new(0);

@@ -262,3 +262,33 @@ fn packet_shading_matches_mono_shading_on_the_default_scene() {
     let worst = mono.rgba8.iter().zip(&packet.rgba8).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
     assert!(worst <= 1, "largest channel difference {worst}");
 }
+
+#[test]
+fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
+    #[path = "common/mod.rs"]
+    mod common;
+    let pool = WorkerPool::new(2).unwrap();
+    let mut scenes: Vec<(String, std::path::PathBuf, Option<Camera>, Option<Vec3>)> =
+        vec![("default".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb").into(), None, None)];
+    for s in common::shared_scenes() {
+        scenes.push((s.name.clone(), s.file.clone(), Some(s.camera), Some(s.light)));
+    }
+    for (name, file, camera, light) in scenes {
+        let mut p = quadray::prepare(quadray::gltf::load(&file).unwrap(), quadray::Layout::Flatten, &Default::default()).unwrap();
+        if let Some(l) = light {
+            p.shading.lights = vec![quadray::scene_light(l, &p.bounds)];
+        }
+        let cam = camera.or(p.camera).unwrap();
+        let rays = cam.primary_rays(240, 180).unwrap();
+        let mut settings = RenderSettings::default();
+        settings.shade.scene_diagonal = p.bounds.diagonal();
+        let simd = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        settings.shade.simd = false;
+        let scalar = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        assert_eq!(scalar.simd_slots, 0);
+        assert!(simd.simd_slots > 240 * 180 / 20, "{name}: only {} slots took the SIMD path", simd.simd_slots);
+        let worst = simd.rgba8.iter().zip(&scalar.rgba8).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+        println!("{name}: {} of {} slots shaded in SIMD, largest channel difference {worst}", simd.simd_slots, 240 * 180);
+        assert!(worst <= 1, "{name}: SIMD and one-by-one shading differ by {worst}/255");
+    }
+}

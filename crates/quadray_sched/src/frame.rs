@@ -239,6 +239,8 @@ pub struct Frame {
     pub shadow_rays: u64,
     /// Secondary rays cast.
     pub secondary_rays: u64,
+    /// Slots shaded four at a time in SIMD.
+    pub simd_slots: u64,
     /// Wall time, seconds.
     pub seconds: f64,
 }
@@ -335,6 +337,7 @@ pub fn render_frame_with_progress(
                 stats.trace += st.trace;
                 stats.shadow_rays += st.shadow_rays;
                 stats.secondary_rays += st.secondary_rays;
+                stats.simd_slots += st.simd_slots;
             }
         }
         let inv = 1.0 / (spp * spp) as f32;
@@ -362,6 +365,7 @@ pub fn render_frame_with_progress(
         frame.stats += st.trace;
         frame.shadow_rays += st.shadow_rays;
         frame.secondary_rays += st.secondary_rays;
+        frame.simd_slots += st.simd_slots;
     }
     frame.depth = depth;
     frame.seconds = start.elapsed().as_secs_f64();

@@ -12,6 +12,7 @@
 pub mod plugin;
 mod material;
 mod shade;
+mod simd4;
 mod texture;
 
 pub use material::{AlphaMode, Light, LightKind, Material};

@@ -39,11 +39,14 @@ pub struct ShadeSettings {
     pub scene_diagonal: f32,
     /// Cast shadow rays.
     pub shadows: bool,
+    /// Shade groups of four slots that hit one instance and material in 4-lane SIMD (the
+    /// seed's coherent-packet shading); off: every slot one by one.
+    pub simd: bool,
 }
 
 impl Default for ShadeSettings {
     fn default() -> Self {
-        ShadeSettings { max_depth: 3, scene_diagonal: 1.0, shadows: true }
+        ShadeSettings { max_depth: 3, scene_diagonal: 1.0, shadows: true, simd: true }
     }
 }
 
@@ -190,6 +193,8 @@ pub struct ShadeStats {
     pub shadow_rays: u64,
     /// Secondary rays cast (reflection, refraction, mask pass-through).
     pub secondary_rays: u64,
+    /// Slots whose surface was rebuilt four at a time in SIMD.
+    pub simd_slots: u64,
 }
 
 struct Level {
@@ -240,6 +245,20 @@ pub fn shade_batch(
         let mut pass = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth, passes: level.passes + 1 };
         let mut surf: Vec<Option<SurfacePoint>> = vec![None; n];
         let mut diffuse_w = vec![Vec3::ZERO; n];
+        // Coherent groups of four: surfaces rebuilt in SIMD.
+        let mut pre: Vec<Option<SurfacePoint>> = vec![None; n];
+        if settings.simd {
+            for base in (0..n).step_by(4) {
+                if (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
+                    if let Some(q) = crate::simd4::surfaces4(shading, scene, &level.rays, &scratch.hits, base) {
+                        for k in 0..4 {
+                            pre[base + k] = Some(q[k]);
+                        }
+                        stats.simd_slots += 4;
+                    }
+                }
+            }
+        }
         for i in 0..n {
             let w = level.weight[i];
             if w == Vec3::ZERO {
@@ -250,7 +269,7 @@ pub fn shade_batch(
                 continue;
             }
             let hit = scratch.hits.get(i);
-            let Some(s) = shading.surface(scene, &ray, &hit) else {
+            let Some(s) = pre[i].or_else(|| shading.surface(scene, &ray, &hit)) else {
                 out[i] += w * shading.background;
                 continue;
             };
@@ -318,12 +337,21 @@ pub fn shade_batch(
             let mut contrib = vec![Vec3::ZERO; n];
             scratch.shadow.resize(n);
             let mut any = false;
+            let mut group: [Option<(Vec3, f32, Vec3)>; 4] = [None; 4];
+            let mut group_of = usize::MAX;
             for i in 0..n {
                 let Some(s) = &surf[i] else { continue };
                 if diffuse_w[i] == Vec3::ZERO {
                     continue;
                 }
-                let Some((l, dist, radiance)) = light.incident(s.p) else { continue };
+                // Four lanes at once where a whole group is lit diffusely.
+                if settings.simd && i % 4 == 0 && i + 4 <= n && (0..4).all(|k| surf[i + k].is_some() && diffuse_w[i + k] != Vec3::ZERO) {
+                    let ps = std::array::from_fn(|k| surf[i + k].map(|s| s.p).unwrap_or_default());
+                    group = crate::simd4::incident4(light, ps);
+                    group_of = i;
+                }
+                let inc = if group_of != usize::MAX && i / 4 == group_of / 4 { group[i % 4] } else { light.incident(s.p) };
+                let Some((l, dist, radiance)) = inc else { continue };
                 let cos = s.n.dot(l);
                 if cos <= 0.0 || s.ng.dot(l) <= 0.0 {
                     continue;

@@ -169,7 +169,7 @@ pub struct Texture {
 }
 
 #[inline]
-fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
+pub(crate) fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
     let n = n as i64;
     match mode {
         Wrap::Repeat => i.rem_euclid(n) as u32,

@@ -1,0 +1,225 @@
+//! Four pixels shaded at once, as the seed does for coherent packets: when four
+//! neighbouring slots hit the same instance and material, their surfaces (interpolated
+//! normals, UVs, the bilinear texture fetch) are rebuilt in 4-lane vectors (`glam::Vec4`,
+//! SSE or NEON), and direct light is evaluated four lanes at a time. Anything else goes
+//! one by one through [`ShadingScene::surface`] and [`Light::incident`]. Both give the same
+//! image within 1/255 per channel (tested).
+
+use glam::{BVec4A, Vec2, Vec3, Vec4};
+use quadray_kernel::{HitBatch, RayBatch, Scene};
+
+use crate::texture::wrap_index;
+use crate::{AlphaMode, Filter, Light, LightKind, ShadingScene, SurfacePoint, Texture};
+
+/// Three 4-lane vectors: x, y and z of four points or directions.
+#[derive(Clone, Copy)]
+struct V3x4 {
+    x: Vec4,
+    y: Vec4,
+    z: Vec4,
+}
+
+impl V3x4 {
+    fn gather(f: impl Fn(usize) -> Vec3) -> V3x4 {
+        let v = [f(0), f(1), f(2), f(3)];
+        V3x4 { x: Vec4::new(v[0].x, v[1].x, v[2].x, v[3].x), y: Vec4::new(v[0].y, v[1].y, v[2].y, v[3].y), z: Vec4::new(v[0].z, v[1].z, v[2].z, v[3].z) }
+    }
+    fn lane(&self, i: usize) -> Vec3 {
+        Vec3::new(self.x[i], self.y[i], self.z[i])
+    }
+    fn dot(&self, o: &V3x4) -> Vec4 {
+        self.x * o.x + self.y * o.y + self.z * o.z
+    }
+    fn lerp3(a: &V3x4, b: &V3x4, c: &V3x4, wa: Vec4, u: Vec4, v: Vec4) -> V3x4 {
+        V3x4 { x: a.x * wa + b.x * u + c.x * v, y: a.y * wa + b.y * u + c.y * v, z: a.z * wa + b.z * u + c.z * v }
+    }
+    fn normalized(&self) -> (V3x4, Vec4) {
+        let len2 = self.dot(self);
+        let ok = len2.cmpgt(Vec4::ZERO);
+        let inv = Vec4::select(ok, Vec4::ONE / len2.sqrt(), Vec4::ZERO);
+        (V3x4 { x: self.x * inv, y: self.y * inv, z: self.z * inv }, len2)
+    }
+    fn select(m: BVec4A, a: &V3x4, b: &V3x4) -> V3x4 {
+        V3x4 { x: Vec4::select(m, a.x, b.x), y: Vec4::select(m, a.y, b.y), z: Vec4::select(m, a.z, b.z) }
+    }
+    fn neg(&self) -> V3x4 {
+        V3x4 { x: -self.x, y: -self.y, z: -self.z }
+    }
+}
+
+/// Bilinear (or nearest) fetch of four UVs at once: weights and texel coordinates in
+/// vectors, the sixteen texels gathered.
+fn sample4(t: &Texture, u: Vec4, v: Vec4) -> [Vec4; 4] {
+    let img = &t.image;
+    let (w, h) = (img.width(), img.height());
+    let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
+    let (u, v) = (fin(u), fin(v));
+    let x = u * w as f32;
+    let y = v * h as f32;
+    let mut out = [Vec4::ZERO; 4];
+    match t.sampler.filter {
+        Filter::Nearest => {
+            let (xf, yf) = (x.floor(), y.floor());
+            for i in 0..4 {
+                let ix = wrap_index(xf[i] as i64, w, t.sampler.wrap_u);
+                let iy = wrap_index(yf[i] as i64, h, t.sampler.wrap_v);
+                out[i] = img.texel(ix, iy);
+            }
+        }
+        Filter::Linear => {
+            let (fx, fy) = (x - Vec4::splat(0.5), y - Vec4::splat(0.5));
+            let (x0, y0) = (fx.floor(), fy.floor());
+            let (tx, ty) = (fx - x0, fy - y0);
+            // Gather the four corners of each lane, then blend all lanes together.
+            let mut c = [[Vec4::ZERO; 4]; 4];
+            for i in 0..4 {
+                let (xi, yi) = (x0[i] as i64, y0[i] as i64);
+                let xa = wrap_index(xi, w, t.sampler.wrap_u);
+                let xb = wrap_index(xi + 1, w, t.sampler.wrap_u);
+                let ya = wrap_index(yi, h, t.sampler.wrap_v);
+                let yb = wrap_index(yi + 1, h, t.sampler.wrap_v);
+                c[0][i] = img.texel(xa, ya);
+                c[1][i] = img.texel(xb, ya);
+                c[2][i] = img.texel(xa, yb);
+                c[3][i] = img.texel(xb, yb);
+            }
+            // Channel-major: lanes of each channel blend in one vector.
+            for ch in 0..4 {
+                let g = |k: usize| Vec4::new(c[k][0][ch], c[k][1][ch], c[k][2][ch], c[k][3][ch]);
+                let top = g(0) + (g(1) - g(0)) * tx;
+                let bottom = g(2) + (g(3) - g(2)) * tx;
+                let r = top + (bottom - top) * ty;
+                for i in 0..4 {
+                    out[i][ch] = r[i];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
+/// not share one instance and one opaque material (the caller then goes one by one).
+pub(crate) fn surfaces4(shading: &ShadingScene, scene: &Scene, rays: &RayBatch, hits: &HitBatch, base: usize) -> Option<[SurfacePoint; 4]> {
+    let inst = hits.inst[base];
+    if inst == u32::MAX || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX) || hits.prim[base] == u32::MAX {
+        return None;
+    }
+    if inst as usize >= scene.instance_count() {
+        return None;
+    }
+    let mesh = shading.meshes.get(scene.instance_mesh(inst as usize))?;
+    let prims = [hits.prim[base], hits.prim[base + 1], hits.prim[base + 2], hits.prim[base + 3]];
+    let mut tris = [[0u32; 3]; 4];
+    for k in 0..4 {
+        tris[k] = *mesh.indices.get(prims[k] as usize)?;
+    }
+    let material = mesh.material_of(prims[0] as usize);
+    if (1..4).any(|k| mesh.material_of(prims[k] as usize) != material) {
+        return None;
+    }
+    let mat = shading.material(material);
+    if mat.alpha_mode != AlphaMode::Opaque {
+        return None;
+    }
+    for r in 0..4 {
+        if !rays.get(base + r).is_traceable() {
+            return None;
+        }
+    }
+    // Vertex positions, hit points, barycentrics.
+    let corner = |k: usize| V3x4::gather(|i| mesh.positions[tris[i][k] as usize]);
+    let (a, b, c) = (corner(0), corner(1), corner(2));
+    let ld = |s: &[f32]| Vec4::new(s[base], s[base + 1], s[base + 2], s[base + 3]);
+    let (u, v, t) = (ld(&hits.u), ld(&hits.v), ld(&hits.t));
+    let wa = Vec4::ONE - u - v;
+    let dir = V3x4 { x: ld(&rays.dx), y: ld(&rays.dy), z: ld(&rays.dz) };
+    let p = V3x4 { x: ld(&rays.ox) + t * dir.x, y: ld(&rays.oy) + t * dir.y, z: ld(&rays.oz) + t * dir.z };
+    // Geometric normal: (b - a) x (c - a), through the instance's normal matrix.
+    let (e1, e2) = (V3x4 { x: b.x - a.x, y: b.y - a.y, z: b.z - a.z }, V3x4 { x: c.x - a.x, y: c.y - a.y, z: c.z - a.z });
+    let cross = V3x4 { x: e1.y * e2.z - e1.z * e2.y, y: e1.z * e2.x - e1.x * e2.z, z: e1.x * e2.y - e1.y * e2.x };
+    let m = scene.instance_transform(inst as usize).matrix3.inverse().transpose();
+    let xf = |q: &V3x4| V3x4 {
+        x: q.x * m.x_axis.x + q.y * m.y_axis.x + q.z * m.z_axis.x,
+        y: q.x * m.x_axis.y + q.y * m.y_axis.y + q.z * m.z_axis.y,
+        z: q.x * m.x_axis.z + q.y * m.y_axis.z + q.z * m.z_axis.z,
+    };
+    let (mut ng, ng_len2) = xf(&cross).normalized();
+    let (back, _) = dir.normalized();
+    let back = back.neg();
+    ng = V3x4::select(ng_len2.cmpgt(Vec4::ZERO), &ng, &back);
+    // Shading normal: interpolated vertex normals where the mesh has them.
+    let mut n = ng;
+    if let Some(ns) = &mesh.normals {
+        let nc = |k: usize| V3x4::gather(|i| ns[tris[i][k] as usize]);
+        let (interp, len2) = xf(&V3x4::lerp3(&nc(0), &nc(1), &nc(2), wa, u, v)).normalized();
+        n = V3x4::select(len2.cmpgt(Vec4::ZERO) & len2.is_finite_mask(), &interp, &ng);
+    }
+    // UVs and the texture fetch.
+    let (mut tu, mut tv) = (Vec4::ZERO, Vec4::ZERO);
+    if let Some(uvs) = &mesh.uvs {
+        let g = |k: usize| -> (Vec4, Vec4) {
+            let q = [uvs[tris[0][k] as usize], uvs[tris[1][k] as usize], uvs[tris[2][k] as usize], uvs[tris[3][k] as usize]];
+            (Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x), Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y))
+        };
+        let ((u0, v0), (u1, v1), (u2, v2)) = (g(0), g(1), g(2));
+        tu = u0 * wa + u1 * u + u2 * v;
+        tv = v0 * wa + v1 * u + v2 * v;
+    }
+    let mut albedo = [mat.base_color; 4];
+    if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
+        let s = sample4(tex, tu, tv);
+        for i in 0..4 {
+            albedo[i] *= s[i];
+        }
+    }
+    // Face both normals toward the viewer.
+    let front = ng.dot(&dir).cmplt(Vec4::ZERO);
+    ng = V3x4::select(front, &ng, &ng.neg());
+    let flip = n.dot(&ng).cmplt(Vec4::ZERO);
+    n = V3x4::select(flip, &n.neg(), &n);
+    let fr = front.bitmask();
+    Some(std::array::from_fn(|i| SurfacePoint {
+        p: p.lane(i),
+        n: n.lane(i),
+        ng: ng.lane(i),
+        front: fr & (1 << i) != 0,
+        uv: Vec2::new(tu[i], tv[i]),
+        material,
+        albedo: albedo[i],
+    }))
+}
+
+/// [`Light::incident`] for four points at once: unit direction to the light, distance and
+/// radiance scale per lane; lanes in `None` get nothing.
+pub(crate) fn incident4(light: &Light, p: [Vec3; 4]) -> [Option<(Vec3, f32, Vec3)>; 4] {
+    match light.kind {
+        LightKind::Directional { .. } => std::array::from_fn(|i| light.incident(p[i])),
+        LightKind::Point { position } | LightKind::Spot { position, .. } => {
+            let q = V3x4::gather(|i| p[i]);
+            let to = V3x4 { x: Vec4::splat(position.x) - q.x, y: Vec4::splat(position.y) - q.y, z: Vec4::splat(position.z) - q.z };
+            let d2 = to.dot(&to);
+            let ok = d2.cmpgt(Vec4::ZERO) & d2.is_finite_mask();
+            let d = d2.sqrt();
+            let inv = Vec4::ONE / d;
+            let l = V3x4 { x: to.x * inv, y: to.y * inv, z: to.z * inv };
+            let mut atten = Vec4::ONE / d2;
+            if let Some(r) = light.range {
+                let x = d / r;
+                let x4 = (x * x) * (x * x);
+                let win = (Vec4::ONE - x4).clamp(Vec4::ZERO, Vec4::ONE);
+                atten *= win * win;
+            }
+            if let LightKind::Spot { direction, inner_cone, outer_cone, .. } = light.kind {
+                let axis = direction.normalize_or_zero();
+                let (cos_o, cos_i) = (outer_cone.cos(), inner_cone.cos());
+                let cd = -(l.x * axis.x + l.y * axis.y + l.z * axis.z);
+                let s = ((cd - Vec4::splat(cos_o)) / Vec4::splat((cos_i - cos_o).max(1e-4))).clamp(Vec4::ZERO, Vec4::ONE);
+                atten *= s * s;
+            }
+            let lit = ok & atten.cmpgt(Vec4::ZERO);
+            let m = lit.bitmask();
+            std::array::from_fn(|i| (m & (1 << i) != 0).then(|| (l.lane(i), d[i], light.color * (light.intensity * atten[i]))))
+        }
+    }
+}

@@ -233,7 +233,15 @@ pub fn intersect_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, hit
 
 /// Occlusion of every ray of `rays` into `out` (resized to match).
 pub fn occluded_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, out: &mut Vec<bool>) -> TraceStats {
-    out.resize(rays.len(), false);
+    occluded_batch_first(sel, scene, rays, rays.len(), out)
+}
+
+/// Occlusion of the first `n` rays of `rays` (rounded up to a multiple of
+/// [`RayBatch::ALIGN`], at most its length) into `out` (resized to that count).
+pub fn occluded_batch_first(sel: KernelSelection, scene: &Scene, rays: &RayBatch, n: usize, out: &mut Vec<bool>) -> TraceStats {
+    let n = (n.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN).min(rays.len());
+    out.clear();
+    out.resize(n, false);
     let mut stats = TraceStats::default();
     match (sel.backend, sel.lanes()) {
         (Backend::Mono, _) => {
@@ -274,9 +282,9 @@ fn intersect_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch,
 
 #[inline(always)]
 fn occluded_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
-    debug_assert!(rays.len() % L::N == 0);
+    debug_assert!(out.len() % L::N == 0 && out.len() <= rays.len());
     let mut base = 0;
-    while base + L::N <= rays.len() {
+    while base + L::N <= out.len() {
         occluded_packet::<L>(scene, rays, base, out, stats);
         base += L::N;
     }

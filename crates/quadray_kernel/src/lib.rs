@@ -23,7 +23,7 @@ mod scene;
 mod simd;
 
 pub use camera::{Camera, CameraError, PrimaryRays};
-pub use dispatch::{cpu_features, intersect_batch, occluded_batch, scalar_forced, Backend, CpuFeatures, Kernel, KernelSelection};
+pub use dispatch::{cpu_features, intersect_batch, occluded_batch, occluded_batch_first, scalar_forced, Backend, CpuFeatures, Kernel, KernelSelection};
 pub use ray::{safe_rcp, Hit, HitBatch, Ray, RayBatch, TraceStats};
 pub use scene::{Instance, Scene, SceneError};
 

@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use glam::Vec3;
-use quadray_kernel::{intersect_batch, occluded_batch, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
+use quadray_kernel::{intersect_batch, occluded_batch_first, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
 use quadray_shade::{linear_to_srgb8, shade_batch, ShadeScratch, ShadeSettings, ShadingScene};
 
 use crate::tiles::{fill_primary, packet_order, tiles, Tile};
@@ -197,21 +197,38 @@ pub fn trace_shadows_into(
         let th = &primary.tiles[i];
         let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
         let (rays, occ) = &mut *guard;
-        if rays.len() != th.rays.len() {
+        // Compacted: only slots whose primary ray hit get a lane, in slot order, so packets
+        // are full and stay spatially coherent (measured on legocar, where 80% of the
+        // pixels miss: see the README's figures). Answers are scattered back to slots.
+        let mut slots: [u16; 4096] = [0; 4096];
+        let mut cast = 0usize;
+        let total = th.order.len().min(4096);
+        if rays.len() < th.rays.len() {
             rays.resize(th.rays.len());
         }
-        let mut cast = 0u64;
-        for s in 0..rays.len() {
-            if s < th.order.len() && th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
-                rays.set(s, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
+        for s in 0..total {
+            if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
+                rays.set(cast, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
+                slots[cast] = s as u16;
                 cast += 1;
-            } else {
-                rays.clear_slot(s);
             }
         }
-        let stats = occluded_batch(sel, scene, rays, occ);
-        let blocked = occ.iter().filter(|b| **b).count() as u64;
-        (cast, blocked, stats)
+        let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
+        for k in cast..padded {
+            rays.clear_slot(k);
+        }
+        let mut answers = Vec::new();
+        let stats = occluded_batch_first(sel, scene, rays, padded, &mut answers);
+        occ.clear();
+        occ.resize(th.rays.len(), false);
+        let mut blocked = 0u64;
+        for k in 0..cast {
+            if answers[k] {
+                occ[slots[k] as usize] = true;
+                blocked += 1;
+            }
+        }
+        (cast as u64, blocked, stats)
     })?;
     let mut pass = ShadowPass { seconds: start.elapsed().as_secs_f64(), ..Default::default() };
     for (cast, blocked, stats) in out {

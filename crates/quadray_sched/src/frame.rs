@@ -200,16 +200,16 @@ pub fn trace_shadows_into(
         // Compacted: only slots whose primary ray hit get a lane, in slot order, so packets
         // are full and stay spatially coherent (measured on legocar, where 80% of the
         // pixels miss: see the README's figures). Answers are scattered back to slots.
-        let mut slots: [u16; 4096] = [0; 4096];
+        let total = th.order.len();
+        let mut slots: Vec<u32> = Vec::with_capacity(total);
         let mut cast = 0usize;
-        let total = th.order.len().min(4096);
         if rays.len() < th.rays.len() {
             rays.resize(th.rays.len());
         }
         for s in 0..total {
             if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
                 rays.set(cast, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
-                slots[cast] = s as u16;
+                slots.push(s as u32);
                 cast += 1;
             }
         }

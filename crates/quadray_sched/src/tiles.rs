@@ -15,8 +15,10 @@ pub struct Tile {
     pub h: u32,
 }
 
-/// Default tile side: 16x16 pixels is 16 packets of 4x4 and keeps a tile's rays in L1.
-pub const DEFAULT_TILE: u32 = 16;
+/// Default tile side, chosen by measurement (bench `--tile`, packet16, 2 threads): 32x32
+/// traced legocar at 75-102 Mrays/s where 16x16 gave 53-69 (per-tile costs dominate small
+/// tiles); 64 was within noise of 32 and balances worse across threads.
+pub const DEFAULT_TILE: u32 = 32;
 
 /// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4),
 /// row by row; edge tiles are smaller.

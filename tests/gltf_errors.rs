@@ -119,3 +119,129 @@ fn a_buffer_declaring_100_gb_is_refused_before_reading() {
     let text = triangle_gltf([0, 1, 2], "").replace("\"byteLength\":44", "\"byteLength\":100000000000");
     assert!(matches!(from_bytes(text.as_bytes()).unwrap_err().kind, GltfErrorKind::BufferSize(_)));
 }
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = 0xffff_ffffu32;
+    for &b in data {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+        }
+    }
+    !c
+}
+
+/// A 1x1 PNG whose header then claims `w x h` (CRC fixed up), for size-limit cases.
+fn png_claiming(w: u32, h: u32) -> Vec<u8> {
+    let mut png = Vec::new();
+    let enc = image::codecs::png::PngEncoder::new(&mut png);
+    image::ImageEncoder::write_image(enc, &[255, 0, 0, 255], 1, 1, image::ExtendedColorType::Rgba8).unwrap();
+    // IHDR data starts at byte 16 (8 signature + 4 length + 4 type).
+    png[16..20].copy_from_slice(&w.to_be_bytes());
+    png[20..24].copy_from_slice(&h.to_be_bytes());
+    let crc = crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    png
+}
+
+/// The triangle document with a textured material whose image is `png`.
+fn with_image(png: &[u8]) -> String {
+    let mut bin = Vec::new();
+    for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        for c in v {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for i in [0u16, 1, 2, 0] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let img_off = bin.len();
+    bin.extend_from_slice(png);
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1,"material":0}}]}}],
+        "materials":[{{"pbrMetallicRoughness":{{"baseColorTexture":{{"index":0}}}}}}],
+        "textures":[{{"source":0}}],"images":[{{"bufferView":2,"mimeType":"image/png"}}],
+        "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+                     {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},
+                       {{"buffer":0,"byteOffset":{img_off},"byteLength":{}}}],
+        "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
+        png.len(),
+        bin.len()
+    )
+}
+
+#[test]
+fn images_of_zero_size_and_decompression_bombs_are_refused_without_allocating() {
+    assert_eq!(from_bytes(with_image(&png_claiming(1, 1)).as_bytes()).unwrap().textures.len(), 1);
+    for (w, h) in [(0, 0), (0, 5), (100_000, 100_000), (16385, 1)] {
+        let e = from_bytes(with_image(&png_claiming(w, h)).as_bytes()).unwrap_err();
+        assert!(matches!(e.kind, GltfErrorKind::Image(_)), "{w}x{h}: {e}");
+    }
+}
+
+#[test]
+fn accessors_past_their_views_and_absurd_counts_are_refused() {
+    let base = triangle_gltf([0, 1, 2], "");
+    for (from, to) in [
+        (r#""count":3,"type":"VEC3""#, r#""count":4,"type":"VEC3""#),
+        (r#""count":3,"type":"VEC3""#, r#""count":4000000000,"type":"VEC3""#),
+        (r#""count":3,"type":"SCALAR""#, r#""count":18446744073709551615,"type":"SCALAR""#),
+        (r#""byteOffset":36,"byteLength":6"#, r#""byteOffset":36,"byteLength":600"#),
+        (r#""byteOffset":0,"byteLength":36"#, r#""byteOffset":4294967295,"byteLength":36"#),
+    ] {
+        let doc = base.replace(from, to);
+        assert_ne!(doc, base);
+        assert!(from_bytes(doc.as_bytes()).is_err(), "{to} loaded");
+    }
+    // Negative counts are not JSON glTF accepts.
+    let doc = base.replace(r#""count":3,"type":"VEC3""#, r#""count":-3,"type":"VEC3""#);
+    assert!(matches!(from_bytes(doc.as_bytes()).unwrap_err().kind, GltfErrorKind::Malformed(_)));
+}
+
+#[test]
+fn node_cycles_non_finite_matrices_and_zero_scale_are_handled() {
+    let base = triangle_gltf([0, 1, 2], "");
+    // A cycle: node 0 is its own grandchild.
+    let cyclic = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#);
+    assert_ne!(cyclic, base);
+    assert!(from_bytes(cyclic.as_bytes()).is_err());
+    // A matrix entry that overflows f32 to infinity.
+    let inf = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"matrix":[1e39,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]}]"#);
+    assert!(matches!(from_bytes(inf.as_bytes()).unwrap_err().kind, GltfErrorKind::NodeGraph(_)));
+    // Zero scale: documented recovery, the instance is skipped with a warning.
+    let zero = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"scale":[0,0,0]}]"#);
+    let s = from_bytes(zero.as_bytes()).unwrap();
+    assert!(s.instances.is_empty() && s.warnings.iter().any(|w| w.contains("zero-scale")));
+}
+
+#[test]
+fn nan_and_infinite_positions_load_and_are_dropped_from_the_tree() {
+    // Documented recovery: such triangles load, then the builder drops and counts them.
+    let mut bin = Vec::new();
+    for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [f32::NAN, 0.0, 0.0], [f32::INFINITY, 1.0, 0.0], [0.0, 0.0, 1.0]] {
+        for c in v {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for i in [0u16, 1, 2, 3, 4, 5] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    let doc = format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1}}]}}],
+        "accessors":[{{"bufferView":0,"componentType":5126,"count":6,"type":"VEC3","min":[0,0,0],"max":[1,1,1]}},
+                     {{"bufferView":1,"componentType":5123,"count":6,"type":"SCALAR"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":72}},{{"buffer":0,"byteOffset":72,"byteLength":12}}],
+        "buffers":[{{"byteLength":84,"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#
+    );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    assert_eq!(s.triangle_count(), 2);
+    let p = quadray::prepare(s, quadray::Layout::Flatten, &Default::default()).unwrap();
+    assert_eq!(p.build_stats[0].dropped_triangles, 1);
+    assert_eq!(p.build_stats[0].non_finite_triangles, 1);
+    assert!(p.bounds.min.is_finite() && p.bounds.max.is_finite());
+}

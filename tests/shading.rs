@@ -292,3 +292,23 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
         assert!(worst <= 1, "{name}: SIMD and one-by-one shading differ by {worst}/255");
     }
 }
+
+#[test]
+fn packet_shading_matches_mono_shading_on_every_shared_scene() {
+    #[path = "common/mod.rs"]
+    mod common;
+    let pool = WorkerPool::new(2).unwrap();
+    for s in common::shared_scenes() {
+        let mut p = quadray::prepare(quadray::gltf::load(&s.file).unwrap(), quadray::Layout::Flatten, &Default::default()).unwrap();
+        p.shading.lights = vec![quadray::scene_light(s.light, &p.bounds)];
+        let rays = s.camera.primary_rays(240, 180).unwrap();
+        let mut settings = RenderSettings::default();
+        settings.shade.scene_diagonal = p.bounds.diagonal();
+        let mono = render_frame(&pool, KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        let packet = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        let diffs: Vec<i32> = mono.rgba8.chunks(4).zip(packet.rgba8.chunks(4)).map(|(a, b)| (0..3).map(|c| (a[c] as i32 - b[c] as i32).abs()).max().unwrap()).collect();
+        let off = diffs.iter().filter(|d| **d > 1).count();
+        println!("{}: {off} of {} pixels differ by more than 1/255 between packet and mono shading", s.name, diffs.len());
+        assert_eq!(off, 0, "{}: {off} pixels differ by more than 1/255", s.name);
+    }
+}

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use glam::Vec3;
 use quadray_kernel::{intersect_batch, occluded_batch_first, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
-use quadray_shade::{linear_to_srgb8, shade_batch, ShadeScratch, ShadeSettings, ShadingScene};
+use quadray_shade::{shade_batch, srgb8_table, ShadeScratch, ShadeSettings, ShadingScene};
 
 use crate::tiles::{fill_primary, packet_order, tiles, Tile};
 use crate::{PoolError, WorkerPool};
@@ -323,10 +323,33 @@ pub fn render_frame_with_progress(
     let list = tiles(w, h, settings.tile);
     let spp = settings.samples_axis.clamp(1, 16);
     let out = pool.map(list.len(), |i| {
-        let tile = list[i];
+        // Per-worker buffers, reused from tile to tile and frame to frame.
+        WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| render_tile(list[i], sel, scene, shading, camera, settings, spp, rays, scratch, tiles_done))
+    })?;
+    assemble(out, w, h, settings, start)
+}
+
+thread_local! {
+    static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
+}
+
+type TileOut = (Tile, Vec<Option<(u32, u32)>>, Vec<[u8; 3]>, Vec<f32>, quadray_shade::ShadeStats);
+
+#[allow(clippy::too_many_arguments)]
+fn render_tile(
+    tile: Tile,
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    camera: &PrimaryRays,
+    settings: &RenderSettings,
+    spp: u32,
+    rays: &mut RayBatch,
+    scratch: &mut ShadeScratch,
+    tiles_done: &AtomicUsize,
+) -> TileOut {
+    {
         let order = packet_order(&tile, sel.footprint());
-        let mut rays = RayBatch::default();
-        let mut scratch = ShadeScratch::default();
         let mut color = vec![Vec3::ZERO; order.len().div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
         let mut hits = HitBatch::default();
         let mut stats = quadray_shade::ShadeStats::default();
@@ -334,7 +357,7 @@ pub fn render_frame_with_progress(
         for sy in 0..spp {
             for sx in 0..spp {
                 if spp == 1 && settings.jitter == (0.0, 0.0) {
-                    fill_primary(&mut rays, camera, &tile, &order);
+                    fill_primary(rays, camera, &tile, &order);
                 } else {
                     // Stratified: one sample in each cell of an spp x spp grid.
                     rays.resize(order.len());
@@ -347,7 +370,7 @@ pub fn render_frame_with_progress(
                     }
                 }
                 let first = sx == 0 && sy == 0 && settings.depth;
-                let st = shade_batch(sel, scene, shading, &settings.shade, &rays, &mut color, if first { Some(&mut hits) } else { None }, &mut scratch);
+                let st = shade_batch(sel, scene, shading, &settings.shade, rays, &mut color, if first { Some(&mut hits) } else { None }, scratch);
                 if first {
                     depth = hits.t.clone();
                 }
@@ -361,20 +384,23 @@ pub fn render_frame_with_progress(
         for c in &mut color {
             *c *= inv;
         }
+        // Encode in the worker: the main thread only copies bytes.
+        let lut = srgb8_table();
+        let rgb: Vec<[u8; 3]> = color[..order.len()].iter().map(|c| [lut.encode(c.x), lut.encode(c.y), lut.encode(c.z)]).collect();
         tiles_done.fetch_add(1, Ordering::Relaxed);
-        (tile, order, color, depth, stats)
-    })?;
+        (tile, order, rgb, depth, stats)
+    }
+}
+
+fn assemble(out: Vec<TileOut>, w: u32, h: u32, settings: &RenderSettings, start: Instant) -> Result<Frame, PoolError> {
     let mut frame = Frame { width: w, height: h, rgba8: vec![0; (w * h * 4) as usize], ..Default::default() };
     let mut depth = if settings.depth { Some(vec![f32::INFINITY; (w * h) as usize]) } else { None };
-    for (_, order, color, d, st) in out {
+    for (_, order, rgb, d, st) in out {
         for (s, slot) in order.iter().enumerate() {
             let Some((x, y)) = slot else { continue };
             let idx = (y * w + x) as usize;
-            let c = color[s];
-            frame.rgba8[idx * 4] = linear_to_srgb8(c.x);
-            frame.rgba8[idx * 4 + 1] = linear_to_srgb8(c.y);
-            frame.rgba8[idx * 4 + 2] = linear_to_srgb8(c.z);
-            frame.rgba8[idx * 4 + 3] = 255;
+            let c = rgb[s];
+            frame.rgba8[idx * 4..idx * 4 + 4].copy_from_slice(&[c[0], c[1], c[2], 255]);
             if let Some(dd) = depth.as_mut() {
                 dd[idx] = d[s];
             }

@@ -17,7 +17,7 @@ mod texture;
 
 pub use material::{AlphaMode, Light, LightKind, Material};
 pub use shade::{refract, shade_batch, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint};
-pub use texture::{linear_to_srgb, linear_to_srgb8, srgb_to_linear, Filter, Image, Sampler, Texture, TextureError, Wrap, MAX_TEXTURE_SIDE};
+pub use texture::{linear_to_srgb, linear_to_srgb8, srgb8_table, Srgb8Table, srgb_to_linear, Filter, Image, Sampler, Texture, TextureError, Wrap, MAX_TEXTURE_SIDE};
 
 /// The types most users need.
 pub mod prelude {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec4};
 use quadray_accel::Mesh;
-use quadray_kernel::{intersect_batch, occluded_batch, Hit, HitBatch, KernelSelection, Ray, RayBatch, Scene, TraceStats};
+use quadray_kernel::{intersect_batch, occluded_batch_first, Hit, HitBatch, KernelSelection, Ray, RayBatch, Scene, TraceStats};
 
 use crate::{AlphaMode, Light, Material, Texture};
 
@@ -182,6 +182,7 @@ pub struct ShadeScratch {
     hits: HitBatch,
     shadow: RayBatch,
     occluded: Vec<bool>,
+    lit: Vec<(u32, Vec3)>,
 }
 
 /// Statistics of one shading call.
@@ -197,13 +198,39 @@ pub struct ShadeStats {
     pub simd_slots: u64,
 }
 
-struct Level {
-    rays: RayBatch,
+struct Level<'a> {
+    /// The first level borrows the caller's rays; later levels own theirs.
+    rays: std::borrow::Cow<'a, RayBatch>,
     /// Throughput of each slot (zero: inactive).
     weight: Vec<Vec3>,
     depth: u32,
     /// Surfaces passed through (alpha holes, blending), bounded by `MAX_PASSES`.
     passes: u32,
+}
+
+impl Level<'_> {
+    /// A level whose buffers are allocated only when a first ray is written to it (most
+    /// tiles spawn no secondary rays at all).
+    fn lazy(depth: u32, passes: u32) -> Level<'static> {
+        Level { rays: std::borrow::Cow::Owned(RayBatch::default()), weight: Vec::new(), depth, passes }
+    }
+    fn ensure(&mut self, n: usize) {
+        if self.weight.is_empty() {
+            self.rays.to_mut().resize(n);
+            self.weight = vec![Vec3::ZERO; n];
+        }
+    }
+    fn add_weight(&mut self, n: usize, i: usize, w: Vec3) {
+        self.ensure(n);
+        self.weight[i] += w;
+    }
+    fn weight_at(&self, i: usize) -> Vec3 {
+        self.weight.get(i).copied().unwrap_or(Vec3::ZERO)
+    }
+    fn set_ray(&mut self, n: usize, i: usize, r: &Ray) {
+        self.ensure(n);
+        self.rays.to_mut().set(i, r);
+    }
 }
 
 /// Most transparent layers a ray passes through before it stops.
@@ -230,7 +257,7 @@ pub fn shade_batch(
         debug_assert!(false, "shade_batch: out has {} slots for {} rays", out.len(), n);
         return stats;
     }
-    let mut pending = vec![Level { rays: rays.clone(), weight: vec![Vec3::ONE; n], depth: 0, passes: 0 }];
+    let mut pending = vec![Level { rays: std::borrow::Cow::Borrowed(rays), weight: vec![Vec3::ONE; n], depth: 0, passes: 0 }];
     let mut first = true;
     while let Some(level) = pending.pop() {
         stats.trace += intersect_batch(sel, scene, &level.rays, &mut scratch.hits);
@@ -240,13 +267,13 @@ pub fn shade_batch(
             }
             first = false;
         }
-        let mut reflect = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
-        let mut refracted = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth + 1, passes: level.passes };
-        let mut pass = Level { rays: RayBatch::new(n), weight: vec![Vec3::ZERO; n], depth: level.depth, passes: level.passes + 1 };
+        let mut reflect = Level::lazy(level.depth + 1, level.passes);
+        let mut refracted = Level::lazy(level.depth + 1, level.passes);
+        let mut pass = Level::lazy(level.depth, level.passes + 1);
         let mut surf: Vec<Option<SurfacePoint>> = vec![None; n];
         let mut diffuse_w = vec![Vec3::ZERO; n];
         // Coherent groups of four: surfaces rebuilt in SIMD.
-        let mut pre: Vec<Option<SurfacePoint>> = vec![None; n];
+        let pre = &mut surf;
         if settings.simd {
             for base in (0..n).step_by(4) {
                 if (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
@@ -269,7 +296,7 @@ pub fn shade_batch(
                 continue;
             }
             let hit = scratch.hits.get(i);
-            let Some(s) = pre[i].or_else(|| shading.surface(scene, &ray, &hit)) else {
+            let Some(s) = surf[i].take().or_else(|| shading.surface(scene, &ray, &hit)) else {
                 out[i] += w * shading.background;
                 continue;
             };
@@ -284,8 +311,8 @@ pub fn shade_batch(
                 AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
             };
             if coverage < 1.0 && level.passes < MAX_PASSES {
-                pass.rays.set(i, &Ray::new(s.p, dir, eps, f32::INFINITY));
-                pass.weight[i] = w * (1.0 - coverage);
+                pass.set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY));
+                pass.add_weight(n, i, w * (1.0 - coverage));
                 stats.secondary_rays += 1;
             }
             if coverage <= 0.0 {
@@ -308,35 +335,37 @@ pub fn shade_batch(
             if level.depth < settings.max_depth {
                 let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
                 if metallic > 0.0 {
-                    reflect.weight[i] += w * albedo * metallic;
+                    reflect.add_weight(n, i, w * albedo * metallic);
                 }
                 if transmission > 0.0 {
                     let (n1, n2) = if s.front { (1.0, mat.ior.max(1.0)) } else { (mat.ior.max(1.0), 1.0) };
                     match refract(dir, s.n, n1, n2) {
                         None => {
                             // Total internal reflection.
-                            reflect.weight[i] += w * transmission;
+                            reflect.add_weight(n, i, w * transmission);
                         }
                         Some((t_dir, f)) => {
-                            reflect.weight[i] += w * transmission * f;
-                            refracted.rays.set(i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
-                            refracted.weight[i] = w * albedo * transmission * (1.0 - f);
+                            reflect.add_weight(n, i, w * transmission * f);
+                            refracted.set_ray(n, i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
+                            refracted.add_weight(n, i, w * albedo * transmission * (1.0 - f));
                             stats.secondary_rays += 1;
                         }
                     }
                 }
-                if reflect.weight[i] != Vec3::ZERO {
-                    reflect.rays.set(i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY));
+                if reflect.weight_at(i) != Vec3::ZERO {
+                    reflect.set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY));
                     stats.secondary_rays += 1;
                 }
             }
             surf[i] = Some(s);
         }
-        // Direct light: one shadow ray per light and lit slot, in slot order.
+        // Direct light: one shadow ray per light and lit slot. Lanes are compacted (only
+        // lit slots, in slot order) so shadow packets are full and stay coherent.
         for light in &shading.lights {
-            let mut contrib = vec![Vec3::ZERO; n];
-            scratch.shadow.resize(n);
-            let mut any = false;
+            scratch.lit.clear();
+            if scratch.shadow.len() < n {
+                scratch.shadow.resize(n);
+            }
             let mut group: [Option<(Vec3, f32, Vec3)>; 4] = [None; 4];
             let mut group_of = usize::MAX;
             for i in 0..n {
@@ -356,29 +385,35 @@ pub fn shade_batch(
                 if cos <= 0.0 || s.ng.dot(l) <= 0.0 {
                     continue;
                 }
-                contrib[i] = diffuse_w[i] * radiance * (cos * std::f32::consts::FRAC_1_PI);
+                let contrib = diffuse_w[i] * radiance * (cos * std::f32::consts::FRAC_1_PI);
                 let tmax = if dist.is_finite() { dist * (1.0 - 1e-4) } else { 1e3 * settings.scene_diagonal.max(1.0) };
-                scratch.shadow.set(i, &Ray::new(s.p, l, eps, tmax));
-                any = true;
+                let k = scratch.lit.len();
+                scratch.shadow.set(k, &Ray::new(s.p, l, eps, tmax));
+                scratch.lit.push((i as u32, contrib));
             }
-            if !any {
+            let cast = scratch.lit.len();
+            if cast == 0 {
                 continue;
             }
             if settings.shadows {
-                let st = occluded_batch(sel, scene, &scratch.shadow, &mut scratch.occluded);
+                let padded = (cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN).min(scratch.shadow.len());
+                for k in cast..padded {
+                    scratch.shadow.clear_slot(k);
+                }
+                let st = occluded_batch_first(sel, scene, &scratch.shadow, padded, &mut scratch.occluded);
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
                 let masks = shading.has_cutouts();
-                for i in 0..n {
+                for (k, &(i, c)) in scratch.lit.iter().enumerate() {
                     // A blocked ray may only have met alpha-mask holes: walk it (rare path).
-                    let blocked = scratch.occluded[i] && (!masks || shading.blocked_through_cutouts(scene, &scratch.shadow.get(i), eps));
+                    let blocked = scratch.occluded[k] && (!masks || shading.blocked_through_cutouts(scene, &scratch.shadow.get(k), eps));
                     if !blocked {
-                        out[i] += contrib[i];
+                        out[i as usize] += c;
                     }
                 }
             } else {
-                for i in 0..n {
-                    out[i] += contrib[i];
+                for &(i, c) in &scratch.lit {
+                    out[i as usize] += c;
                 }
             }
         }

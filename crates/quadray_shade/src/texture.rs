@@ -57,10 +57,26 @@ pub fn srgb_to_linear(c: f32) -> f32 {
 /// Linear to 8-bit sRGB through a 4096-entry table (within one step of the exact
 /// [`linear_to_srgb`]); shading writes every pixel through this.
 pub fn linear_to_srgb8(c: f32) -> u8 {
-    static LUT: std::sync::LazyLock<Vec<u8>> =
-        std::sync::LazyLock::new(|| (0..4096).map(|i| (linear_to_srgb(i as f32 / 4095.0) * 255.0 + 0.5) as u8).collect());
-    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
-    LUT[(c * 4095.0 + 0.5) as usize]
+    srgb8_table().encode(c)
+}
+
+/// The table behind [`linear_to_srgb8`]; fetch it once for a loop over many pixels.
+pub fn srgb8_table() -> &'static Srgb8Table {
+    static LUT: std::sync::LazyLock<Srgb8Table> =
+        std::sync::LazyLock::new(|| Srgb8Table(std::array::from_fn(|i| (linear_to_srgb(i as f32 / 4095.0) * 255.0 + 0.5) as u8)));
+    &LUT
+}
+
+/// 4096 steps of linear light to 8-bit sRGB.
+pub struct Srgb8Table([u8; 4096]);
+
+impl Srgb8Table {
+    /// Encodes `c` (clamped to 0..1; NaN is 0).
+    #[inline]
+    pub fn encode(&self, c: f32) -> u8 {
+        let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+        self.0[((c * 4095.0 + 0.5) as usize).min(4095)]
+    }
 }
 
 /// sRGB transfer function, encode (linear to 0..1), clamped.

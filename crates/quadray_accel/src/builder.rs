@@ -231,8 +231,10 @@ impl Builder<'_> {
         // Partition: a reference goes to each side its clipped bounds reach; one lying in the
         // plane goes to both, so no ray along the plane can miss it.
         let (a, pos) = (split.axis, split.pos);
-        let mut left = Vec::with_capacity(n / 2 + 8);
-        let mut right = Vec::with_capacity(n / 2 + 8);
+        // Room for everything on both sides: growing a vector mid-partition cost more
+        // than the untouched capacity.
+        let mut left = Vec::with_capacity(n + 8);
+        let mut right = Vec::with_capacity(n + 8);
         let (lb, rb) = split_box(&bounds, a, pos);
         for r in refs {
             let planar = r.lo[a] == pos && r.hi[a] == pos;
@@ -379,12 +381,19 @@ impl Builder<'_> {
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
         let top = bins - 1;
+        let top = top as i32;
         for r in refs {
             for a in 0..3 {
-                let i0 = (((r.lo[a] - b.min[a]) * scale[a]) as usize).min(top);
-                let i1 = (((r.hi[a] - b.min[a]) * scale[a]) as usize).min(top);
-                start[a * bins + i0] += 1;
-                end[a * bins + i1] += 1;
+                // Truncation toward zero then a clamp: refs are clipped to the node, so the
+                // float is in [0, bins] up to rounding.
+                let i0 = (((r.lo[a] - b.min[a]) * scale[a]) as i32).clamp(0, top) as usize;
+                let i1 = (((r.hi[a] - b.min[a]) * scale[a]) as i32).clamp(0, top) as usize;
+                debug_assert!(a * bins + i0.max(i1) < start.len());
+                // SAFETY: i0, i1 < bins after the clamp, and each table has 3 * bins entries.
+                unsafe {
+                    *start.get_unchecked_mut(a * bins + i0) += 1;
+                    *end.get_unchecked_mut(a * bins + i1) += 1;
+                }
             }
         }
         let n = refs.len();

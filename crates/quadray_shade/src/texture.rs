@@ -41,12 +41,27 @@ impl std::fmt::Display for TextureError {
 }
 impl std::error::Error for TextureError {}
 
-/// An RGBA image in linear light (colour channels decoded from sRGB; alpha linear).
+/// An RGBA image read in linear light (colour channels decoded from sRGB; alpha linear).
+///
+/// 8-bit images stay 8-bit in memory and are decoded per fetch through a 256-entry table:
+/// four bytes a texel instead of sixteen (measured: texture fetches were a third of a
+/// shaded zuk frame with f32 texels).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
     width: u32,
     height: u32,
-    texels: Vec<Vec4>,
+    texels: Texels,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+enum Texels {
+    Srgb8(Vec<[u8; 4]>),
+    Linear(Vec<Vec4>),
+}
+
+fn srgb_decode_table() -> &'static [f32; 256] {
+    static T: std::sync::LazyLock<[f32; 256]> = std::sync::LazyLock::new(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)));
+    &T
 }
 
 /// sRGB transfer function, decode (0..1 to linear).
@@ -96,12 +111,8 @@ impl Image {
         if rgba.len() != expected {
             return Err(TextureError::WrongLength { len: rgba.len(), expected });
         }
-        let lut: Vec<f32> = (0..256).map(|i| srgb_to_linear(i as f32 / 255.0)).collect();
-        let texels = rgba
-            .chunks_exact(4)
-            .map(|p| Vec4::new(lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize], p[3] as f32 / 255.0))
-            .collect();
-        Ok(Image { width, height, texels })
+        let texels = rgba.chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
+        Ok(Image { width, height, texels: Texels::Srgb8(texels) })
     }
 
     /// An image from linear texels, top row first.
@@ -114,7 +125,7 @@ impl Image {
         if texels.len() != expected {
             return Err(TextureError::WrongLength { len: texels.len() * 16, expected: expected * 16 });
         }
-        Ok(Image { width, height, texels })
+        Ok(Image { width, height, texels: Texels::Linear(texels) })
     }
 
     fn check(width: u32, height: u32) -> Result<(), TextureError> {
@@ -138,7 +149,15 @@ impl Image {
     /// Texel `(x, y)`, both in range.
     #[inline]
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
-        self.texels[(y * self.width + x) as usize]
+        let i = (y * self.width + x) as usize;
+        match &self.texels {
+            Texels::Srgb8(t) => {
+                let p = t[i];
+                let lut = srgb_decode_table();
+                Vec4::new(lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize], p[3] as f32 * (1.0 / 255.0))
+            }
+            Texels::Linear(t) => t[i],
+        }
     }
 }
 

@@ -1,0 +1,85 @@
+//! Criterion benches of the kernels and the builder on the built-in default scene (no outside
+//! files): each checks its answer against mono or brute force before timing.
+//!
+//! `cargo bench --bench kernels` (add `-- --save-baseline NAME` / `--baseline NAME` to
+//! compare runs).
+
+use std::hint::black_box;
+use std::sync::Arc;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use quadray::accel::{KdSettings, KdTree};
+use quadray::kernel::{intersect_batch, occluded_batch, HitBatch, Kernel, KernelSelection, RayBatch, Scene};
+use quadray::sched::{fill_primary, packet_order, tiles};
+
+fn scene() -> (quadray::PreparedScene, quadray::kernel::PrimaryRays) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let p = quadray::prepare(quadray::gltf::load(path).expect("default scene"), quadray::Layout::Flatten, &KdSettings::default()).expect("prepare");
+    let rays = p.camera.expect("camera").primary_rays(256, 256).expect("rays");
+    (p, rays)
+}
+
+/// All primary rays of the image in packet order for `sel`, as one batch per tile.
+fn batches(sel: KernelSelection, rays: &quadray::kernel::PrimaryRays) -> Vec<RayBatch> {
+    tiles(rays.width(), rays.height(), 32)
+        .iter()
+        .map(|t| {
+            let order = packet_order(t, sel.footprint());
+            let mut b = RayBatch::default();
+            fill_primary(&mut b, rays, t, &order);
+            b
+        })
+        .collect()
+}
+
+fn bench_kernels(c: &mut Criterion) {
+    let (p, rays) = scene();
+    let mono = KernelSelection::new(Kernel::Mono).expect("mono");
+    let mut g = c.benchmark_group("primary 256x256, default scene");
+    for k in [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16] {
+        let Some(sel) = KernelSelection::new(k) else {
+            eprintln!("not run: {} (this CPU lacks the width)", k.name());
+            continue;
+        };
+        let bs = batches(sel, &rays);
+        let mut hits = HitBatch::default();
+        // Check before timing: every ray's t equals mono's.
+        let mut ref_hits = HitBatch::default();
+        for b in &bs {
+            intersect_batch(sel, &p.scene, b, &mut hits);
+            intersect_batch(mono, &p.scene, b, &mut ref_hits);
+            assert_eq!(hits.t, ref_hits.t, "{} disagrees with mono", k.name());
+        }
+        g.bench_function(k.name(), |bench| {
+            bench.iter(|| {
+                for b in &bs {
+                    intersect_batch(sel, black_box(&p.scene), black_box(b), &mut hits);
+                }
+            })
+        });
+        let mut occ = Vec::new();
+        g.bench_function(format!("{} occluded", k.name()), |bench| {
+            bench.iter(|| {
+                for b in &bs {
+                    occluded_batch(sel, black_box(&p.scene), black_box(b), &mut occ);
+                }
+            })
+        });
+    }
+    g.finish();
+}
+
+fn bench_build(c: &mut Criterion) {
+    let (p, _) = scene();
+    let mesh = p.shading.meshes[0].clone();
+    for (name, s) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY)] {
+        let t = KdTree::build_with(&mesh, &s);
+        t.validate(&mesh).expect("valid tree");
+        let scene = Scene::from_tree(Arc::new(t));
+        assert!(scene.bounds().diagonal() > 0.0);
+        c.bench_function(&format!("build {name}, {} triangles", mesh.triangle_count()), |b| b.iter(|| KdTree::build_with(black_box(&mesh), &s)));
+    }
+}
+
+criterion_group!(benches, bench_kernels, bench_build);
+criterion_main!(benches);

@@ -232,7 +232,8 @@ impl Builder<'_> {
         // plane goes to both, so no ray along the plane can miss it.
         let (a, pos) = (split.axis, split.pos);
         // Room for everything on both sides: growing a vector mid-partition cost more
-        // than the untouched capacity.
+        // than the untouched capacity. Tried: compacting the left side into the parent's
+        // vector (one allocation per split): bathroom FAST 0.84 s became 1.06 s; not kept.
         let mut left = Vec::with_capacity(n + 8);
         let mut right = Vec::with_capacity(n + 8);
         let (lb, rb) = split_box(&bounds, a, pos);

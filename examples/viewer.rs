@@ -77,6 +77,7 @@ fn main() {
     // Progressive accumulation: linear sums of frames since the camera last moved.
     let mut accum = vec![glam::Vec3::ZERO; (w * h) as usize];
     let mut accumulated = 0u32;
+    let mut present_ms = 0.0f64;
     let mut last_view = Transform::IDENTITY;
     let decode: Vec<f32> = (0..256).map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0)).collect();
     let mut f = 0u32;
@@ -181,12 +182,16 @@ fn main() {
                 }
             }
             let fps = 1.0 / img.seconds.max(1e-9);
+            let st = app.world().resource::<RenderStatus>();
             win.set_title(&format!(
-                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers | {accumulated} samples",
+                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers | {accumulated} samples | trace+shade {:.1} ms, present {present_ms:.1} ms",
                 (w * h) as f64 * fps / 1e6,
-                kernel.name()
+                kernel.name(),
+                st.render_ms
             ));
+            let t = std::time::Instant::now();
             let _ = win.update_with_buffer(&buf, w as usize, h as usize);
+            present_ms = t.elapsed().as_secs_f64() * 1e3;
         }
         f += 1;
     }

@@ -1,6 +1,6 @@
 //! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files, and
 //! kd-tree build plus traversal on random triangles and rays against brute force. A longer
-//! run: `PROPTEST_CASES=100000 cargo test --test fuzz`. Every failure proptest finds is
+//! run: `QUADRAY_FUZZ_SEED=random PROPTEST_CASES=100000 cargo test --test fuzz`. Every failure proptest finds is
 //! kept in `tests/fuzz.proptest-regressions` and replayed first.
 
 use std::path::Path;
@@ -15,6 +15,16 @@ use quadray::kernel::{intersect_batch, occluded_batch, HitBatch, Kernel, KernelS
 /// `PROPTEST_CASES` overrides the bounded default.
 fn cases(default: u32) -> u32 {
     std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+/// A fixed seed, so the suite is the same run every time; `QUADRAY_FUZZ_SEED=random` (or a
+/// number) explores further.
+fn seed() -> proptest::test_runner::RngSeed {
+    match std::env::var("QUADRAY_FUZZ_SEED").ok().as_deref() {
+        Some("random") => proptest::test_runner::RngSeed::Random,
+        Some(n) => n.parse().map(proptest::test_runner::RngSeed::Fixed).unwrap_or(proptest::test_runner::RngSeed::Fixed(0x5eed)),
+        None => proptest::test_runner::RngSeed::Fixed(0x5eed),
+    }
 }
 
 fn default_glb() -> &'static [u8] {
@@ -72,7 +82,7 @@ fn apply(mut b: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(300), failure_persistence: Some(Box::new(proptest::test_runner::FileFailurePersistence::WithSource("proptest-regressions"))), ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(300), rng_seed: seed(), failure_persistence: Some(Box::new(proptest::test_runner::FileFailurePersistence::WithSource("proptest-regressions"))), ..ProptestConfig::default() })]
 
     /// A mutated file loads or fails with an error naming it; it never panics, and what
     /// loads can be prepared and traced.
@@ -99,7 +109,7 @@ fn point() -> impl Strategy<Value = Vec3> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(64), ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(64), rng_seed: seed(), ..ProptestConfig::default() })]
 
     /// Random (often degenerate, axis-aligned, shared-vertex) triangles and rays: every
     /// preset's tree validates, and mono, every packet width and brute force agree.

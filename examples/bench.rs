@@ -156,6 +156,7 @@ fn run(args: Args) -> Result<(), String> {
         "fast" => KdSettings::FAST,
         "balanced" => KdSettings::BALANCED,
         "quality" => KdSettings::QUALITY,
+        "rebuild" => KdSettings::REBUILD,
         p => return Err(format!("unknown preset {p:?}")),
     };
     if let Some(v) = args.ct { kd.traversal_cost = v; }
@@ -168,7 +169,7 @@ fn run(args: Args) -> Result<(), String> {
         let tris = data.triangle_count();
         if args.build_only {
             let mesh = data.flatten();
-            for (name, preset) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY), ("custom", kd)] {
+            for (name, preset) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY), ("rebuild", KdSettings::REBUILD), ("custom", kd)] {
                 let mut ms = Vec::new();
                 let mut last = None;
                 for _ in 0..3 {

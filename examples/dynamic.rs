@@ -96,7 +96,7 @@ fn main() {
     let c = bounds.center();
     let r = bounds.diagonal() * 0.12;
     let blob_center = c + Vec3::new(0.0, r * 1.5, 0.0);
-    let blob_mesh = app.world_mut().spawn(TraceMesh(Arc::new(blob(args.deform_triangles, 0.0, blob_center, r)))).id();
+    let blob_mesh = app.world_mut().spawn((TraceMesh(Arc::new(blob(args.deform_triangles, 0.0, blob_center, r))), quadray::plugin::Deforming)).id();
     app.world_mut().spawn((MeshInstance(blob_mesh), Transform::default()));
     let light = app.world_mut().spawn((TraceLight(quadray::scene_light(c + Vec3::new(0.0, r * 8.0, 0.0), &bounds)), Transform::default())).id();
     let start_instances: Vec<(Entity, Transform)> = {

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use bevy_app::{PluginGroup, PluginGroupBuilder};
 use bevy_ecs::prelude::*;
 
-pub use quadray_accel::plugin::{drop_removed_trees, rebuild_dirty_trees, AccelPlugin, AccelSettings, MeshInstance, QuadraySystems, TraceMesh, TreeCache};
+pub use quadray_accel::plugin::{drop_removed_trees, rebuild_dirty_trees, AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, TraceMesh, TreeCache};
 pub use quadray_kernel::plugin::{KernelCapabilities, KernelPlugin, TraceKernel};
 pub use quadray_sched::plugin::{resize_pool, trace_frames, QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, TraceCamera};
 pub use quadray_shade::plugin::{ShadeEnvironment, ShadePlugin, TraceLight, TraceMaterials};

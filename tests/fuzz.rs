@@ -120,7 +120,7 @@ proptest! {
     ) {
         let soup: Vec<[Vec3; 3]> = tris.iter().map(|(a, b, c)| [*a, *b, *c]).collect();
         let mesh = Mesh::from_soup(&soup);
-        for preset in [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY] {
+        for preset in [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD] {
             let tree = KdTree::build_with(&mesh, &preset);
             prop_assert!(tree.validate(&mesh).is_ok(), "{:?}", tree.validate(&mesh));
             let scene = Scene::from_tree(Arc::new(tree));

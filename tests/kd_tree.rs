@@ -11,7 +11,7 @@ use quadray::kernel::{Kernel, KernelSelection, Ray, Scene};
 use quadray::sched::{render_frame, RenderSettings, WorkerPool};
 use quadray::{prepare, Layout};
 
-const PRESETS: [KdSettings; 3] = [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY];
+const PRESETS: [KdSettings; 4] = [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD];
 
 #[test]
 fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {

@@ -35,7 +35,7 @@ fn frames_run_without_error_and_memory_stays_flat() {
     app.add_plugins(QuadrayPlugins);
     let data = quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     spawn_gltf(app.world_mut(), data, 64, 48);
-    let blob = app.world_mut().spawn(TraceMesh(Arc::new(wobble(0.0)))).id();
+    let blob = app.world_mut().spawn((TraceMesh(Arc::new(wobble(0.0))), quadray::plugin::Deforming)).id();
     app.world_mut().spawn((MeshInstance(blob), Transform::default()));
     let (frames, warm) = (600u32, 200u32);
     let mut at_warm = 0;

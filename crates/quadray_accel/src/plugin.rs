@@ -31,18 +31,26 @@ pub struct TraceMesh(pub Arc<Mesh>);
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MeshInstance(pub Entity);
 
+/// Marks a [`TraceMesh`] whose geometry changes most frames: its tree is built with
+/// [`AccelSettings::rebuild`] (quick builds, shallower trees) instead of
+/// [`AccelSettings::build`].
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Deforming;
+
 /// How trees are built.
 #[derive(Resource, Clone, Copy, Debug)]
 pub struct AccelSettings {
-    /// Builder settings (FAST by default: meshes may be rebuilt every frame).
+    /// Builder settings for meshes (FAST by default).
     pub build: KdSettings,
+    /// Builder settings for [`Deforming`] meshes (REBUILD by default).
+    pub rebuild: KdSettings,
     /// Threads for rebuilding several changed meshes at once.
     pub threads: usize,
 }
 
 impl Default for AccelSettings {
     fn default() -> Self {
-        AccelSettings { build: KdSettings::FAST, threads: 2 }
+        AccelSettings { build: KdSettings::FAST, rebuild: KdSettings::REBUILD, threads: 2 }
     }
 }
 
@@ -66,20 +74,20 @@ pub fn drop_removed_trees(mut removed: RemovedComponents<TraceMesh>, mut cache: 
 }
 
 /// Rebuilds the tree of every mesh whose geometry changed, several in parallel.
-pub fn rebuild_dirty_trees(meshes: Query<(Entity, &TraceMesh), Changed<TraceMesh>>, settings: Res<AccelSettings>, mut cache: ResMut<TreeCache>) {
-    let dirty: Vec<(Entity, Arc<Mesh>)> = meshes.iter().map(|(e, m)| (e, m.0.clone())).collect();
+pub fn rebuild_dirty_trees(meshes: Query<(Entity, &TraceMesh, Has<Deforming>), Changed<TraceMesh>>, settings: Res<AccelSettings>, mut cache: ResMut<TreeCache>) {
+    let dirty: Vec<(Entity, Arc<Mesh>, KdSettings)> =
+        meshes.iter().map(|(e, m, d)| (e, m.0.clone(), if d { settings.rebuild } else { settings.build })).collect();
     if dirty.is_empty() {
         cache.last_rebuild_ms = 0.0;
         return;
     }
     let start = Instant::now();
-    let build = settings.build;
     let threads = settings.threads.max(1).min(dirty.len());
     let built: Vec<(Entity, Arc<KdTree>)> = std::thread::scope(|s| {
         let chunks: Vec<_> = dirty.chunks(dirty.len().div_ceil(threads)).collect();
         let handles: Vec<_> = chunks
             .into_iter()
-            .map(|c| s.spawn(move || c.iter().map(|(e, m)| (*e, Arc::new(KdTree::build_with(m, &build)))).collect::<Vec<_>>()))
+            .map(|c| s.spawn(move || c.iter().map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b)))).collect::<Vec<_>>()))
             .collect();
         handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
     });

@@ -7,15 +7,26 @@
 use std::hint::black_box;
 use std::sync::Arc;
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{Criterion, criterion_group, criterion_main};
 use quadray::accel::{KdSettings, KdTree};
-use quadray::kernel::{intersect_batch, occluded_batch, HitBatch, Kernel, KernelSelection, RayBatch, Scene};
+use quadray::kernel::{
+    HitBatch, Kernel, KernelSelection, RayBatch, Scene, intersect_batch, occluded_batch,
+};
 use quadray::sched::{fill_primary, packet_order, tiles};
 
 fn scene() -> (quadray::PreparedScene, quadray::kernel::PrimaryRays) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
-    let p = quadray::prepare(quadray::gltf::load(path).expect("default scene"), quadray::Layout::Flatten, &KdSettings::default()).expect("prepare");
-    let rays = p.camera.expect("camera").primary_rays(256, 256).expect("rays");
+    let p = quadray::prepare(
+        quadray::gltf::load(path).expect("default scene"),
+        quadray::Layout::Flatten,
+        &KdSettings::default(),
+    )
+    .expect("prepare");
+    let rays = p
+        .camera
+        .expect("camera")
+        .primary_rays(256, 256)
+        .expect("rays");
     (p, rays)
 }
 
@@ -36,7 +47,12 @@ fn bench_kernels(c: &mut Criterion) {
     let (p, rays) = scene();
     let mono = KernelSelection::new(Kernel::Mono).expect("mono");
     let mut g = c.benchmark_group("primary 256x256, default scene");
-    for k in [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16] {
+    for k in [
+        Kernel::Mono,
+        Kernel::Packet4,
+        Kernel::Packet8,
+        Kernel::Packet16,
+    ] {
         let Some(sel) = KernelSelection::new(k) else {
             eprintln!("not run: {} (this CPU lacks the width)", k.name());
             continue;
@@ -72,12 +88,19 @@ fn bench_kernels(c: &mut Criterion) {
 fn bench_build(c: &mut Criterion) {
     let (p, _) = scene();
     let mesh = p.shading.meshes[0].clone();
-    for (name, s) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY)] {
+    for (name, s) in [
+        ("fast", KdSettings::FAST),
+        ("balanced", KdSettings::BALANCED),
+        ("quality", KdSettings::QUALITY),
+    ] {
         let t = KdTree::build_with(&mesh, &s);
         t.validate(&mesh).expect("valid tree");
         let scene = Scene::from_tree(Arc::new(t));
         assert!(scene.bounds().diagonal() > 0.0);
-        c.bench_function(&format!("build {name}, {} triangles", mesh.triangle_count()), |b| b.iter(|| KdTree::build_with(black_box(&mesh), &s)));
+        c.bench_function(
+            &format!("build {name}, {} triangles", mesh.triangle_count()),
+            |b| b.iter(|| KdTree::build_with(black_box(&mesh), &s)),
+        );
     }
 }
 

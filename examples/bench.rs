@@ -13,8 +13,11 @@ use std::time::Instant;
 use clap::Parser;
 use quadray::accel::KdSettings;
 use quadray::kernel::{Camera, Kernel, KernelSelection};
-use quadray::sched::{trace_primary, trace_primary_into, trace_shadows_into, write_pfm, PrimaryPass, ShadowBuffers, WorkerPool, DEFAULT_TILE};
-use quadray::{prepare, Layout};
+use quadray::sched::{
+    DEFAULT_TILE, PrimaryPass, ShadowBuffers, WorkerPool, trace_primary, trace_primary_into,
+    trace_shadows_into, write_pfm,
+};
+use quadray::{Layout, prepare};
 
 #[derive(Parser)]
 #[command(about = "Primary and shadow ray throughput (CONVENTIONS.md)")]
@@ -97,17 +100,30 @@ fn main() {
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
 
 fn manifest_jobs(path: &Path, only: Option<&str>) -> Result<Vec<Job>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let v3 = |v: &serde_json::Value| -> Result<glam::Vec3, String> {
-        let a = v.as_array().filter(|a| a.len() == 3).ok_or("bad vector in manifest")?;
-        let f = |i: usize| a[i].as_f64().map(|x| x as f32).ok_or("bad number in manifest");
+        let a = v
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .ok_or("bad vector in manifest")?;
+        let f = |i: usize| {
+            a[i].as_f64()
+                .map(|x| x as f32)
+                .ok_or("bad number in manifest")
+        };
         Ok(glam::Vec3::new(f(0)?, f(1)?, f(2)?))
     };
     let mut jobs = Vec::new();
@@ -119,7 +135,12 @@ fn manifest_jobs(path: &Path, only: Option<&str>) -> Result<Vec<Job>, String> {
         let c = &s["camera"];
         jobs.push(Job {
             file: dir.join(s["file"].as_str().ok_or("scene without file")?),
-            camera: Camera { eye: v3(&c["eye"])?, target: v3(&c["target"])?, up: v3(&c["up"])?, vfov_deg: c["vfov_deg"].as_f64().ok_or("no vfov")? as f32 },
+            camera: Camera {
+                eye: v3(&c["eye"])?,
+                target: v3(&c["target"])?,
+                up: v3(&c["up"])?,
+                vfov_deg: c["vfov_deg"].as_f64().ok_or("no vfov")? as f32,
+            },
             light: v3(&s["light"]["position"])?,
             name,
         });
@@ -139,17 +160,40 @@ fn run(args: Args) -> Result<(), String> {
     let jobs = if let Some(m) = &args.manifest {
         manifest_jobs(m, args.only.as_deref())?
     } else {
-        let file = args.scene.clone().ok_or("give --scene FILE --camera ... --light ..., or --manifest")?;
+        let file = args
+            .scene
+            .clone()
+            .ok_or("give --scene FILE --camera ... --light ..., or --manifest")?;
         let camera = args.camera.ok_or("--camera is required with --scene")?;
         let light = args.light.ok_or("--light is required with --scene")?;
-        vec![Job { name: file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), file, camera, light }]
+        vec![Job {
+            name: file
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            file,
+            camera,
+            light,
+        }]
     };
     let kernels: Vec<Kernel> = if args.kernel == "all" {
-        vec![Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16]
+        vec![
+            Kernel::Mono,
+            Kernel::Packet4,
+            Kernel::Packet8,
+            Kernel::Packet16,
+        ]
     } else {
-        vec![Kernel::from_name(&args.kernel).ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?]
+        vec![
+            Kernel::from_name(&args.kernel)
+                .ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?,
+        ]
     };
-    let threads: Vec<usize> = args.threads.split(',').map(|t| t.trim().parse().map_err(|e| format!("--threads: {e}"))).collect::<Result<_, _>>()?;
+    let threads: Vec<usize> = args
+        .threads
+        .split(',')
+        .map(|t| t.trim().parse().map_err(|e| format!("--threads: {e}")))
+        .collect::<Result<_, _>>()?;
     let (w, h) = args.size;
     let cpu = cpu_model();
     let mut kd = match args.preset.as_str() {
@@ -159,17 +203,31 @@ fn run(args: Args) -> Result<(), String> {
         "rebuild" => KdSettings::REBUILD,
         p => return Err(format!("unknown preset {p:?}")),
     };
-    if let Some(v) = args.ct { kd.traversal_cost = v; }
-    if let Some(v) = args.ci { kd.intersection_cost = v; }
-    if let Some(v) = args.leaf { kd.leaf_size = v; }
-    if let Some(v) = args.exact { kd.exact_below = v; }
+    if let Some(v) = args.ct {
+        kd.traversal_cost = v;
+    }
+    if let Some(v) = args.ci {
+        kd.intersection_cost = v;
+    }
+    if let Some(v) = args.leaf {
+        kd.leaf_size = v;
+    }
+    if let Some(v) = args.exact {
+        kd.exact_below = v;
+    }
     kd.watertight = args.watertight;
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
         let tris = data.triangle_count();
         if args.build_only {
             let mesh = data.flatten();
-            for (name, preset) in [("fast", KdSettings::FAST), ("balanced", KdSettings::BALANCED), ("quality", KdSettings::QUALITY), ("rebuild", KdSettings::REBUILD), ("custom", kd)] {
+            for (name, preset) in [
+                ("fast", KdSettings::FAST),
+                ("balanced", KdSettings::BALANCED),
+                ("quality", KdSettings::QUALITY),
+                ("rebuild", KdSettings::REBUILD),
+                ("custom", kd),
+            ] {
                 let mut ms = Vec::new();
                 let mut last = None;
                 for _ in 0..3 {
@@ -178,13 +236,16 @@ fn run(args: Args) -> Result<(), String> {
                     last = Some(t);
                 }
                 let st = last.map(|t| t.stats().clone()).unwrap_or_default();
-                println!("{}", serde_json::json!({
-                    "scene": job.name, "triangles": tris, "preset": name, "build_ms": (median(&mut ms) * 10.0).round() / 10.0,
-                    "us_per_triangle": (median(&mut ms) * 1e3 / tris.max(1) as f64 * 100.0).round() / 100.0,
-                    "nodes": st.nodes, "leaves": st.leaves, "max_depth": st.max_depth,
-                    "refs_per_triangle": (st.refs_per_triangle * 100.0).round() / 100.0, "sah_cost": (st.sah_cost * 10.0).round() / 10.0,
-                    "mbytes": (st.bytes as f64 / 1e5).round() / 10.0, "dropped": st.dropped_triangles,
-                }));
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "scene": job.name, "triangles": tris, "preset": name, "build_ms": (median(&mut ms) * 10.0).round() / 10.0,
+                        "us_per_triangle": (median(&mut ms) * 1e3 / tris.max(1) as f64 * 100.0).round() / 100.0,
+                        "nodes": st.nodes, "leaves": st.leaves, "max_depth": st.max_depth,
+                        "refs_per_triangle": (st.refs_per_triangle * 100.0).round() / 100.0, "sah_cost": (st.sah_cost * 10.0).round() / 10.0,
+                        "mbytes": (st.bytes as f64 / 1e5).round() / 10.0, "dropped": st.dropped_triangles,
+                    })
+                );
             }
             continue;
         }
@@ -197,12 +258,18 @@ fn run(args: Args) -> Result<(), String> {
         let rays = job.camera.primary_rays(w, h).map_err(|e| e.to_string())?;
         eprintln!(
             "{}: {tris} triangles, build {build_ms:.0} ms, {} nodes, {:.2} refs/tri, SAH {:.1}, depth {}, {:.1} MB",
-            job.name, st.nodes, st.refs_per_triangle, st.sah_cost, st.max_depth, st.bytes as f64 / 1e6
+            job.name,
+            st.nodes,
+            st.refs_per_triangle,
+            st.sah_cost,
+            st.max_depth,
+            st.bytes as f64 / 1e6
         );
         // Mono's depth image is the reference every kernel is checked against.
         let ref_pool = WorkerPool::new(2).map_err(|e| e.to_string())?;
         let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;
-        let reference = trace_primary(&ref_pool, mono, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
+        let reference = trace_primary(&ref_pool, mono, &prepared.scene, &rays, args.tile)
+            .map_err(|e| e.to_string())?;
         let ref_depth = reference.depth();
         if let Some(p) = &args.depth {
             write_pfm(p, w, h, &ref_depth).map_err(|e| e.to_string())?;
@@ -211,18 +278,28 @@ fn run(args: Args) -> Result<(), String> {
         for &n in &threads {
             let pool = WorkerPool::new(n).map_err(|e| e.to_string())?;
             for &k in &kernels {
-                let sel = if args.portable { Some(KernelSelection::portable(k)) } else { KernelSelection::new(k) };
+                let sel = if args.portable {
+                    Some(KernelSelection::portable(k))
+                } else {
+                    KernelSelection::new(k)
+                };
                 let Some(sel) = sel else {
-                    println!("{}", serde_json::json!({"scene": job.name, "kernel": k.name(), "threads": n, "status": "not run: this CPU lacks the SIMD width"}));
+                    println!(
+                        "{}",
+                        serde_json::json!({"scene": job.name, "kernel": k.name(), "threads": n, "status": "not run: this CPU lacks the SIMD width"})
+                    );
                     continue;
                 };
                 // Check before timing.
-                let check = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile).map_err(|e| e.to_string())?;
+                let check = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile)
+                    .map_err(|e| e.to_string())?;
                 let depth = check.depth();
                 let differ = depth
                     .iter()
                     .zip(&ref_depth)
-                    .filter(|(a, b)| !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag))
+                    .filter(|(a, b)| {
+                        !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag)
+                    })
                     .count();
                 let (mut prim_s, mut shad_s, mut frame_s) = (Vec::new(), Vec::new(), Vec::new());
                 let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
@@ -230,8 +307,18 @@ fn run(args: Args) -> Result<(), String> {
                 let mut sb = ShadowBuffers::default();
                 for f in 0..args.warmup + args.frames.max(1) {
                     let t = Instant::now();
-                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p).map_err(|e| e.to_string())?;
-                    let s = trace_shadows_into(&pool, sel, &prepared.scene, &p, job.light, diag, &mut sb).map_err(|e| e.to_string())?;
+                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
+                        .map_err(|e| e.to_string())?;
+                    let s = trace_shadows_into(
+                        &pool,
+                        sel,
+                        &prepared.scene,
+                        &p,
+                        job.light,
+                        diag,
+                        &mut sb,
+                    )
+                    .map_err(|e| e.to_string())?;
                     let total = t.elapsed().as_secs_f64();
                     if f >= args.warmup {
                         prim_s.push(p.seconds);
@@ -240,8 +327,10 @@ fn run(args: Args) -> Result<(), String> {
                     }
                     shadow_rays = s.rays;
                     let ps = p.stats();
-                    fallback_pct = 100.0 * ps.fallback_packets as f64 / (ps.packets + ps.fallback_packets).max(1) as f64;
-                    shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64 / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
+                    fallback_pct = 100.0 * ps.fallback_packets as f64
+                        / (ps.packets + ps.fallback_packets).max(1) as f64;
+                    shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64
+                        / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
                 }
                 let primary = (w * h) as f64;
                 let line = serde_json::json!({

@@ -19,7 +19,7 @@ use clap::Parser;
 use glam::Vec3;
 use quadray::accel::Mesh;
 use quadray::kernel::Kernel;
-use quadray::plugin::{spawn_gltf, MeshInstance, RenderStatus, TreeCache};
+use quadray::plugin::{MeshInstance, RenderStatus, TreeCache, spawn_gltf};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -70,7 +70,15 @@ fn blob(n: u32, t: f32, center: Vec3, radius: f32) -> Mesh {
 }
 
 fn resident_kib() -> u64 {
-    std::fs::read_to_string("/proc/self/statm").ok().and_then(|s| s.split_whitespace().nth(1).and_then(|p| p.parse::<u64>().ok())).map(|p| p * 4).unwrap_or(0)
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| {
+            s.split_whitespace()
+                .nth(1)
+                .and_then(|p| p.parse::<u64>().ok())
+        })
+        .map(|p| p * 4)
+        .unwrap_or(0)
 }
 
 fn main() {
@@ -91,14 +99,39 @@ fn main() {
     spawn_gltf(app.world_mut(), data, w, h);
     if !had_camera {
         let c = quadray::framing_camera(&bounds, 45.0);
-        app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), Transform::from_translation(c.eye).looking_at(c.target, c.up)));
+        app.world_mut().spawn((
+            TraceCamera {
+                vfov_deg: 45.0,
+                width: w,
+                height: h,
+            },
+            TraceKernel::default(),
+            RenderedImage::default(),
+            Transform::from_translation(c.eye).looking_at(c.target, c.up),
+        ));
     }
     let c = bounds.center();
     let r = bounds.diagonal() * 0.12;
     let blob_center = c + Vec3::new(0.0, r * 1.5, 0.0);
-    let blob_mesh = app.world_mut().spawn((TraceMesh(Arc::new(blob(args.deform_triangles, 0.0, blob_center, r))), quadray::plugin::Deforming)).id();
-    app.world_mut().spawn((MeshInstance(blob_mesh), Transform::default()));
-    let light = app.world_mut().spawn((TraceLight(quadray::scene_light(c + Vec3::new(0.0, r * 8.0, 0.0), &bounds)), Transform::default())).id();
+    let blob_mesh = app
+        .world_mut()
+        .spawn((
+            TraceMesh(Arc::new(blob(args.deform_triangles, 0.0, blob_center, r))),
+            quadray::plugin::Deforming,
+        ))
+        .id();
+    app.world_mut()
+        .spawn((MeshInstance(blob_mesh), Transform::default()));
+    let light = app
+        .world_mut()
+        .spawn((
+            TraceLight(quadray::scene_light(
+                c + Vec3::new(0.0, r * 8.0, 0.0),
+                &bounds,
+            )),
+            Transform::default(),
+        ))
+        .id();
     let start_instances: Vec<(Entity, Transform)> = {
         let world = app.world_mut();
         let mut q = world.query_filtered::<(Entity, &Transform), With<MeshInstance>>();
@@ -114,7 +147,12 @@ fn main() {
     let mut window = if headless {
         None
     } else {
-        match minifb::Window::new("quadray: dynamic", w as usize, h as usize, minifb::WindowOptions::default()) {
+        match minifb::Window::new(
+            "quadray: dynamic",
+            w as usize,
+            h as usize,
+            minifb::WindowOptions::default(),
+        ) {
             Ok(w) => Some(w),
             Err(e) => {
                 eprintln!("error: cannot open a window ({e}); use --out DIR or --no-output");
@@ -133,8 +171,12 @@ fn main() {
             for (i, (e, t0)) in start_instances.iter().enumerate() {
                 if let Some(mut tr) = world.get_mut::<Transform>(*e) {
                     let mut n = *t0;
-                    n.translation += Vec3::new((t + i as f32).sin(), 0.0, (t * 0.7 + i as f32).cos()) * r * 0.2;
-                    n.rotate_around(t0.translation, glam::Quat::from_rotation_y(0.1 * (t + i as f32).sin()));
+                    n.translation +=
+                        Vec3::new((t + i as f32).sin(), 0.0, (t * 0.7 + i as f32).cos()) * r * 0.2;
+                    n.rotate_around(
+                        t0.translation,
+                        glam::Quat::from_rotation_y(0.1 * (t + i as f32).sin()),
+                    );
                     *tr = n;
                 }
             }
@@ -159,7 +201,11 @@ fn main() {
             std::process::exit(1);
         }
         let world = app.world_mut();
-        let (img, kernel) = world.query::<(&RenderedImage, &TraceKernel)>().single(world).map(|(i, k)| (i.clone(), k.0)).unwrap_or((RenderedImage::default(), Kernel::Auto));
+        let (img, kernel) = world
+            .query::<(&RenderedImage, &TraceKernel)>()
+            .single(world)
+            .map(|(i, k)| (i.clone(), k.0))
+            .unwrap_or((RenderedImage::default(), Kernel::Auto));
         let rebuild_ms = app.world().resource::<TreeCache>().last_rebuild_ms;
         let st = app.world().resource::<RenderStatus>();
         if f % args.report_every.max(1) == 0 || f + 1 == args.frames {
@@ -186,7 +232,10 @@ fn main() {
             for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
                 *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
             }
-            win.set_title(&format!("quadray: dynamic | {total_ms:.1} ms | rebuild {rebuild_ms:.1} ms | {}", kernel.name()));
+            win.set_title(&format!(
+                "quadray: dynamic | {total_ms:.1} ms | rebuild {rebuild_ms:.1} ms | {}",
+                kernel.name()
+            ));
             let _ = win.update_with_buffer(&buf, w as usize, h as usize);
         }
     }

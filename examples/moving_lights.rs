@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use bevy_app::App;
 use clap::Parser;
-use quadray::plugin::{spawn_gltf, RenderStatus};
+use quadray::plugin::{RenderStatus, spawn_gltf};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -44,11 +44,25 @@ fn main() {
     spawn_gltf(app.world_mut(), data, w, h);
     if !had_camera {
         let c = quadray::framing_camera(&bounds, 45.0);
-        let t = bevy_transform::components::Transform::from_translation(c.eye).looking_at(c.target, c.up);
-        app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), t));
+        let t = bevy_transform::components::Transform::from_translation(c.eye)
+            .looking_at(c.target, c.up);
+        app.world_mut().spawn((
+            TraceCamera {
+                vfov_deg: 45.0,
+                width: w,
+                height: h,
+            },
+            TraceKernel::default(),
+            RenderedImage::default(),
+            t,
+        ));
     }
     // Two orbiting lights replace the file's.
-    let lights: Vec<_> = app.world_mut().query_filtered::<bevy_ecs::entity::Entity, bevy_ecs::query::With<TraceLight>>().iter(app.world()).collect();
+    let lights: Vec<_> = app
+        .world_mut()
+        .query_filtered::<bevy_ecs::entity::Entity, bevy_ecs::query::With<TraceLight>>()
+        .iter(app.world())
+        .collect();
     for e in lights {
         app.world_mut().despawn(e);
     }
@@ -58,8 +72,15 @@ fn main() {
         let l = quadray::scene_light(c + glam::Vec3::new(r, r * 0.8, 0.0), &bounds);
         let mut light = l;
         light.intensity *= 0.6;
-        light.color = if i == 0 { glam::Vec3::new(1.0, 0.85, 0.7) } else { glam::Vec3::new(0.7, 0.8, 1.0) };
-        app.world_mut().spawn((TraceLight(light), bevy_transform::components::Transform::default()));
+        light.color = if i == 0 {
+            glam::Vec3::new(1.0, 0.85, 0.7)
+        } else {
+            glam::Vec3::new(0.7, 0.8, 1.0)
+        };
+        app.world_mut().spawn((
+            TraceLight(light),
+            bevy_transform::components::Transform::default(),
+        ));
     }
     if let Some(dir) = &args.out {
         if let Err(e) = std::fs::create_dir_all(dir) {
@@ -68,7 +89,12 @@ fn main() {
         }
     }
     let mut window = if args.out.is_none() {
-        match minifb::Window::new("quadray: moving lights", w as usize, h as usize, minifb::WindowOptions::default()) {
+        match minifb::Window::new(
+            "quadray: moving lights",
+            w as usize,
+            h as usize,
+            minifb::WindowOptions::default(),
+        ) {
             Ok(w) => Some(w),
             Err(e) => {
                 eprintln!("error: cannot open a window ({e}); use --out DIR for headless frames");
@@ -91,7 +117,12 @@ fn main() {
             eprintln!("error: frame {f}: {e}");
             std::process::exit(1);
         }
-        let img = app.world_mut().query::<&RenderedImage>().single(app.world()).map(|i| i.clone()).unwrap_or_default();
+        let img = app
+            .world_mut()
+            .query::<&RenderedImage>()
+            .single(app.world())
+            .map(|i| i.clone())
+            .unwrap_or_default();
         if let Some(dir) = &args.out {
             let p = dir.join(format!("frame{f:04}.png"));
             if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
@@ -105,7 +136,10 @@ fn main() {
             for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
                 *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
             }
-            win.set_title(&format!("quadray: moving lights, {:.1} ms/frame", img.seconds * 1e3));
+            win.set_title(&format!(
+                "quadray: moving lights, {:.1} ms/frame",
+                img.seconds * 1e3
+            ));
             let _ = win.update_with_buffer(&buf, w as usize, h as usize);
         }
     }

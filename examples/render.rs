@@ -11,8 +11,10 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use quadray::kernel::{Kernel, KernelSelection};
-use quadray::sched::{render_frame_with_progress, tile_count, write_pfm, write_png, RenderSettings, WorkerPool};
-use quadray::{prepare, Layout};
+use quadray::sched::{
+    RenderSettings, WorkerPool, render_frame_with_progress, tile_count, write_pfm, write_png,
+};
+use quadray::{Layout, prepare};
 
 #[derive(Parser)]
 #[command(about = "Render one frame of a glTF scene (default: the built-in scene) to PNG")]
@@ -73,25 +75,38 @@ fn run(args: Args) -> Result<(), String> {
             p
         }
     };
-    let kernel = Kernel::from_name(&args.kernel).ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?;
-    let sel = KernelSelection::new(kernel).ok_or_else(|| format!("this CPU cannot run {} natively", kernel.name()))?;
+    let kernel = Kernel::from_name(&args.kernel)
+        .ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?;
+    let sel = KernelSelection::new(kernel)
+        .ok_or_else(|| format!("this CPU cannot run {} natively", kernel.name()))?;
     let path = common::scene_path(args.scene.as_deref());
     let data = quadray::gltf::load(&path).map_err(|e| e.to_string())?;
     for w in &data.warnings {
         eprintln!("warning: {w}");
     }
     let has_lights = !data.lights.is_empty();
-    let mut prepared = prepare(data, Layout::Flatten, &Default::default()).map_err(|e| e.to_string())?;
-    let camera = args.camera.or(prepared.camera).unwrap_or_else(|| quadray::framing_camera(&prepared.bounds, 45.0));
+    let mut prepared =
+        prepare(data, Layout::Flatten, &Default::default()).map_err(|e| e.to_string())?;
+    let camera = args
+        .camera
+        .or(prepared.camera)
+        .unwrap_or_else(|| quadray::framing_camera(&prepared.bounds, 45.0));
     if let Some(l) = args.light {
         prepared.shading.lights = vec![quadray::scene_light(l, &prepared.bounds)];
     } else if !has_lights {
-        let above = camera.eye + camera.up.normalize_or_zero() * (0.25 * prepared.bounds.diagonal());
+        let above =
+            camera.eye + camera.up.normalize_or_zero() * (0.25 * prepared.bounds.diagonal());
         prepared.shading.lights = vec![quadray::scene_light(above, &prepared.bounds)];
     }
-    let rays = camera.primary_rays(args.size.0, args.size.1).map_err(|e| e.to_string())?;
+    let rays = camera
+        .primary_rays(args.size.0, args.size.1)
+        .map_err(|e| e.to_string())?;
     let pool = WorkerPool::new(args.threads).map_err(|e| e.to_string())?;
-    let mut settings = RenderSettings { samples_axis: args.spp.max(1), depth: args.depth.is_some(), ..Default::default() };
+    let mut settings = RenderSettings {
+        samples_axis: args.spp.max(1),
+        depth: args.depth.is_some(),
+        ..Default::default()
+    };
     settings.shade.max_depth = args.max_depth;
     settings.shade.simd = !args.no_simd_shading;
     settings.shade.scene_diagonal = prepared.bounds.diagonal();
@@ -106,7 +121,10 @@ fn run(args: Args) -> Result<(), String> {
             while !finished.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(100));
                 if start.elapsed() > Duration::from_secs(1) && !finished.load(Ordering::Relaxed) {
-                    eprint!("\rrendering: {:>3}% of {total} tiles", done.load(Ordering::Relaxed) * 100 / total.max(1));
+                    eprint!(
+                        "\rrendering: {:>3}% of {total} tiles",
+                        done.load(Ordering::Relaxed) * 100 / total.max(1)
+                    );
                     shown = true;
                 }
             }
@@ -114,7 +132,15 @@ fn run(args: Args) -> Result<(), String> {
                 eprintln!("\rrendering: 100% of {total} tiles");
             }
         });
-        let f = render_frame_with_progress(&pool, sel, &prepared.scene, &prepared.shading, &rays, &settings, &done);
+        let f = render_frame_with_progress(
+            &pool,
+            sel,
+            &prepared.scene,
+            &prepared.shading,
+            &rays,
+            &settings,
+            &done,
+        );
         finished.store(true, Ordering::Relaxed);
         f
     })
@@ -122,14 +148,25 @@ fn run(args: Args) -> Result<(), String> {
     if args.repeat > 0 {
         let mut times = Vec::new();
         for _ in 0..args.repeat {
-            let f = render_frame_with_progress(&pool, sel, &prepared.scene, &prepared.shading, &rays, &settings, &AtomicUsize::new(0)).map_err(|e| e.to_string())?;
+            let f = render_frame_with_progress(
+                &pool,
+                sel,
+                &prepared.scene,
+                &prepared.shading,
+                &rays,
+                &settings,
+                &AtomicUsize::new(0),
+            )
+            .map_err(|e| e.to_string())?;
             times.push(f.seconds);
         }
         times.sort_by(|a, b| a.total_cmp(b));
         let med = times[times.len() / 2];
         println!(
             "{{\"scene\":\"{}\",\"kernel\":\"{}\",\"threads\":{},\"width\":{},\"height\":{},\"frames\":{},\"frame_ms\":{:.2},\"fps\":{:.2}}}",
-            path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
             sel.kernel().name(),
             pool.workers(),
             args.size.0,
@@ -139,14 +176,19 @@ fn run(args: Args) -> Result<(), String> {
             1.0 / med
         );
     }
-    write_png(&out, frame.width, frame.height, &frame.rgba8).map_err(|e| format!("{}: {e}", out.display()))?;
+    write_png(&out, frame.width, frame.height, &frame.rgba8)
+        .map_err(|e| format!("{}: {e}", out.display()))?;
     if let (Some(p), Some(d)) = (&args.depth, &frame.depth) {
         write_pfm(p, frame.width, frame.height, d).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     eprintln!(
         "{}: {} triangles, {}x{} with {} ({}) on {} threads: build {:.0} ms, frame {:.1} ms, wrote {}",
         path.display(),
-        prepared.build_stats.iter().map(|s| s.triangles).sum::<usize>(),
+        prepared
+            .build_stats
+            .iter()
+            .map(|s| s.triangles)
+            .sum::<usize>(),
         frame.width,
         frame.height,
         sel.kernel().name(),

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use bevy_app::App;
 use bevy_transform::components::Transform;
 use clap::Parser;
-use quadray::plugin::{spawn_gltf, QuadraySettings, RenderStatus};
+use quadray::plugin::{QuadraySettings, RenderStatus, spawn_gltf};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -49,10 +49,22 @@ fn main() {
     spawn_gltf(app.world_mut(), data, w, h);
     let c = quadray::framing_camera(&bounds, 45.0);
     if !had_camera {
-        app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), Transform::from_translation(c.eye).looking_at(c.target, c.up)));
+        app.world_mut().spawn((
+            TraceCamera {
+                vfov_deg: 45.0,
+                width: w,
+                height: h,
+            },
+            TraceKernel::default(),
+            RenderedImage::default(),
+            Transform::from_translation(c.eye).looking_at(c.target, c.up),
+        ));
     }
     if !had_lights {
-        app.world_mut().spawn(TraceLight(quadray::scene_light(c.eye + glam::Vec3::Y * bounds.diagonal() * 0.3, &bounds)));
+        app.world_mut().spawn(TraceLight(quadray::scene_light(
+            c.eye + glam::Vec3::Y * bounds.diagonal() * 0.3,
+            &bounds,
+        )));
     }
     let speed = bounds.diagonal() * 0.01;
     let headless = args.out.is_some();
@@ -65,10 +77,17 @@ fn main() {
     let mut window = if headless {
         None
     } else {
-        match minifb::Window::new("quadray viewer", w as usize, h as usize, minifb::WindowOptions::default()) {
+        match minifb::Window::new(
+            "quadray viewer",
+            w as usize,
+            h as usize,
+            minifb::WindowOptions::default(),
+        ) {
             Ok(w) => Some(w),
             Err(e) => {
-                eprintln!("error: cannot open a window ({e}); use --frames N --out DIR for headless frames");
+                eprintln!(
+                    "error: cannot open a window ({e}); use --frames N --out DIR for headless frames"
+                );
                 std::process::exit(1);
             }
         }
@@ -79,7 +98,9 @@ fn main() {
     let mut accumulated = 0u32;
     let mut present_ms = 0.0f64;
     let mut last_view = Transform::IDENTITY;
-    let decode: Vec<f32> = (0..256).map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0)).collect();
+    let decode: Vec<f32> = (0..256)
+        .map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0))
+        .collect();
     let mut f = 0u32;
     let mut saved = 0;
     loop {
@@ -95,7 +116,14 @@ fn main() {
                     use minifb::Key;
                     let fwd = t.forward().as_vec3();
                     let right = t.right().as_vec3();
-                    for (key, d) in [(Key::W, fwd), (Key::S, -fwd), (Key::D, right), (Key::A, -right), (Key::E, glam::Vec3::Y), (Key::Q, -glam::Vec3::Y)] {
+                    for (key, d) in [
+                        (Key::W, fwd),
+                        (Key::S, -fwd),
+                        (Key::D, right),
+                        (Key::A, -right),
+                        (Key::E, glam::Vec3::Y),
+                        (Key::Q, -glam::Vec3::Y),
+                    ] {
                         if win.is_key_down(key) {
                             t.translation += d * speed;
                         }
@@ -119,7 +147,8 @@ fn main() {
                     // Headless: orbit the centre.
                     let a = f as f32 * 0.1;
                     let r = (c.eye - c.target).length();
-                    let p = c.target + glam::Vec3::new(r * a.cos(), (c.eye - c.target).y, r * a.sin());
+                    let p =
+                        c.target + glam::Vec3::new(r * a.cos(), (c.eye - c.target).y, r * a.sin());
                     *t = Transform::from_translation(p).looking_at(c.target, glam::Vec3::Y);
                     k.0 = quadray::kernel::Kernel::ALL[f as usize % 5];
                 }
@@ -128,7 +157,11 @@ fn main() {
         // Jitter the next frame's samples while the view rests (R2 sequence offsets).
         let view = {
             let world = app.world_mut();
-            world.query::<(&Transform, &TraceCamera)>().single(world).map(|(t, _)| *t).unwrap_or_default()
+            world
+                .query::<(&Transform, &TraceCamera)>()
+                .single(world)
+                .map(|(t, _)| *t)
+                .unwrap_or_default()
         };
         if view != last_view {
             accumulated = 0;
@@ -136,8 +169,18 @@ fn main() {
         }
         {
             let k = accumulated as f32;
-            let jitter = if accumulated == 0 { (0.0, 0.0) } else { ((0.5 + k * 0.754_877_7).fract() - 0.5, (0.5 + k * 0.569_840_3).fract() - 0.5) };
-            app.world_mut().resource_mut::<QuadraySettings>().render.jitter = jitter;
+            let jitter = if accumulated == 0 {
+                (0.0, 0.0)
+            } else {
+                (
+                    (0.5 + k * 0.754_877_7).fract() - 0.5,
+                    (0.5 + k * 0.569_840_3).fract() - 0.5,
+                )
+            };
+            app.world_mut()
+                .resource_mut::<QuadraySettings>()
+                .render
+                .jitter = jitter;
         }
         app.update();
         if let Some(e) = &app.world().resource::<RenderStatus>().error {
@@ -145,7 +188,11 @@ fn main() {
             std::process::exit(1);
         }
         let world = app.world_mut();
-        let (mut img, kernel) = world.query::<(&RenderedImage, &TraceKernel)>().single(world).map(|(i, k)| (i.clone(), k.0)).unwrap_or_default();
+        let (mut img, kernel) = world
+            .query::<(&RenderedImage, &TraceKernel)>()
+            .single(world)
+            .map(|(i, k)| (i.clone(), k.0))
+            .unwrap_or_default();
         if !headless && img.rgba8.len() == accum.len() * 4 {
             if accumulated == 0 {
                 accum.iter_mut().for_each(|a| *a = glam::Vec3::ZERO);
@@ -153,7 +200,11 @@ fn main() {
             accumulated += 1;
             let inv = 1.0 / accumulated as f32;
             for (a, p) in accum.iter_mut().zip(img.rgba8.chunks_exact_mut(4)) {
-                *a += glam::Vec3::new(decode[p[0] as usize], decode[p[1] as usize], decode[p[2] as usize]);
+                *a += glam::Vec3::new(
+                    decode[p[0] as usize],
+                    decode[p[1] as usize],
+                    decode[p[2] as usize],
+                );
                 p[0] = quadray::shade::linear_to_srgb8(a.x * inv);
                 p[1] = quadray::shade::linear_to_srgb8(a.y * inv);
                 p[2] = quadray::shade::linear_to_srgb8(a.z * inv);

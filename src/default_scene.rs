@@ -15,7 +15,12 @@ struct Geo {
 }
 
 fn sphere(r: f32, seg: u32, rings: u32) -> Geo {
-    let mut g = Geo { pos: vec![], nrm: vec![], uv: vec![], idx: vec![] };
+    let mut g = Geo {
+        pos: vec![],
+        nrm: vec![],
+        uv: vec![],
+        idx: vec![],
+    };
     for j in 0..=rings {
         let v = j as f32 / rings as f32;
         let th = v * std::f32::consts::PI;
@@ -39,8 +44,20 @@ fn sphere(r: f32, seg: u32, rings: u32) -> Geo {
 }
 
 fn cube(h: f32) -> Geo {
-    let mut g = Geo { pos: vec![], nrm: vec![], uv: vec![], idx: vec![] };
-    let axes = [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::Z, Vec3::NEG_Z];
+    let mut g = Geo {
+        pos: vec![],
+        nrm: vec![],
+        uv: vec![],
+        idx: vec![],
+    };
+    let axes = [
+        Vec3::X,
+        Vec3::NEG_X,
+        Vec3::Y,
+        Vec3::NEG_Y,
+        Vec3::Z,
+        Vec3::NEG_Z,
+    ];
     for n in axes {
         let t = if n.y.abs() > 0.5 { Vec3::X } else { Vec3::Y };
         let b = n.cross(t);
@@ -51,15 +68,31 @@ fn cube(h: f32) -> Geo {
             g.uv.push(Vec2::new((du + 1.0) / 2.0, (dv + 1.0) / 2.0));
         }
         // Counter-clockwise seen from outside.
-        g.idx.extend_from_slice(&[base, base + 2, base + 1, base, base + 3, base + 2]);
+        g.idx
+            .extend_from_slice(&[base, base + 2, base + 1, base, base + 3, base + 2]);
     }
     g
 }
 
 fn ground(half: f32, repeats: f32) -> Geo {
-    let pos = vec![Vec3::new(-half, 0.0, -half), Vec3::new(half, 0.0, -half), Vec3::new(half, 0.0, half), Vec3::new(-half, 0.0, half)];
-    let uv = vec![Vec2::new(0.0, 0.0), Vec2::new(repeats, 0.0), Vec2::new(repeats, repeats), Vec2::new(0.0, repeats)];
-    Geo { pos, nrm: vec![Vec3::Y; 4], uv, idx: vec![0, 2, 1, 0, 3, 2] }
+    let pos = vec![
+        Vec3::new(-half, 0.0, -half),
+        Vec3::new(half, 0.0, -half),
+        Vec3::new(half, 0.0, half),
+        Vec3::new(-half, 0.0, half),
+    ];
+    let uv = vec![
+        Vec2::new(0.0, 0.0),
+        Vec2::new(repeats, 0.0),
+        Vec2::new(repeats, repeats),
+        Vec2::new(0.0, repeats),
+    ];
+    Geo {
+        pos,
+        nrm: vec![Vec3::Y; 4],
+        uv,
+        idx: vec![0, 2, 1, 0, 3, 2],
+    }
 }
 
 fn checker_png() -> Vec<u8> {
@@ -68,13 +101,18 @@ fn checker_png() -> Vec<u8> {
     for y in 0..n {
         for x in 0..n {
             let on = ((x / 8) + (y / 8)) % 2 == 0;
-            let c: [u8; 4] = if on { [225, 215, 190, 255] } else { [70, 90, 110, 255] };
+            let c: [u8; 4] = if on {
+                [225, 215, 190, 255]
+            } else {
+                [70, 90, 110, 255]
+            };
             px.extend_from_slice(&c);
         }
     }
     let mut out = Vec::new();
     let enc = image::codecs::png::PngEncoder::new(&mut out);
-    image::ImageEncoder::write_image(enc, &px, n, n, image::ExtendedColorType::Rgba8).expect("encoding a fixed in-memory PNG");
+    image::ImageEncoder::write_image(enc, &px, n, n, image::ExtendedColorType::Rgba8)
+        .expect("encoding a fixed in-memory PNG");
     out
 }
 
@@ -89,17 +127,37 @@ pub fn default_scene_glb() -> Vec<u8> {
         }
         let off = bin.len();
         bin.extend_from_slice(bytes);
-        let t = target.map(|t| format!(",\"target\":{t}")).unwrap_or_default();
-        views.push(format!("{{\"buffer\":0,\"byteOffset\":{off},\"byteLength\":{}{t}}}", bytes.len()));
+        let t = target
+            .map(|t| format!(",\"target\":{t}"))
+            .unwrap_or_default();
+        views.push(format!(
+            "{{\"buffer\":0,\"byteOffset\":{off},\"byteLength\":{}{t}}}",
+            bytes.len()
+        ));
         views.len() - 1
     };
     let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
     let geos = [
         ("ground", ground(6.0, 6.0), Vec3::ZERO, 0),
-        ("diffuse_sphere", sphere(0.8, 48, 24), Vec3::new(-1.6, 0.8, 0.2), 1),
+        (
+            "diffuse_sphere",
+            sphere(0.8, 48, 24),
+            Vec3::new(-1.6, 0.8, 0.2),
+            1,
+        ),
         ("box", cube(0.6), Vec3::new(0.2, 0.6, -1.4), 2),
-        ("mirror_sphere", sphere(0.7, 48, 24), Vec3::new(1.5, 0.7, -0.3), 3),
-        ("glass_sphere", sphere(0.5, 48, 24), Vec3::new(0.1, 0.5, 1.1), 4),
+        (
+            "mirror_sphere",
+            sphere(0.7, 48, 24),
+            Vec3::new(1.5, 0.7, -0.3),
+            3,
+        ),
+        (
+            "glass_sphere",
+            sphere(0.5, 48, 24),
+            Vec3::new(0.1, 0.5, 1.1),
+            4,
+        ),
     ];
     let mut meshes = Vec::new();
     let mut nodes = Vec::new();
@@ -109,26 +167,55 @@ pub fn default_scene_glb() -> Vec<u8> {
             lo = lo.min(*p);
             hi = hi.max(*p);
         }
-        let pv = push_view(&mut bin, &f32s(&g.pos.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()), Some(34962));
-        let nv = push_view(&mut bin, &f32s(&g.nrm.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()), Some(34962));
-        let tv = push_view(&mut bin, &f32s(&g.uv.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()), Some(34962));
-        let iv = push_view(&mut bin, &g.idx.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<_>>(), Some(34963));
+        let pv = push_view(
+            &mut bin,
+            &f32s(&g.pos.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()),
+            Some(34962),
+        );
+        let nv = push_view(
+            &mut bin,
+            &f32s(&g.nrm.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()),
+            Some(34962),
+        );
+        let tv = push_view(
+            &mut bin,
+            &f32s(&g.uv.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>()),
+            Some(34962),
+        );
+        let iv = push_view(
+            &mut bin,
+            &g.idx
+                .iter()
+                .flat_map(|x| x.to_le_bytes())
+                .collect::<Vec<_>>(),
+            Some(34963),
+        );
         let n = g.pos.len();
         let a0 = accessors.len();
         accessors.push(format!(
             "{{\"bufferView\":{pv},\"componentType\":5126,\"count\":{n},\"type\":\"VEC3\",\"min\":[{},{},{}],\"max\":[{},{},{}]}}",
             lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
         ));
-        accessors.push(format!("{{\"bufferView\":{nv},\"componentType\":5126,\"count\":{n},\"type\":\"VEC3\"}}"));
-        accessors.push(format!("{{\"bufferView\":{tv},\"componentType\":5126,\"count\":{n},\"type\":\"VEC2\"}}"));
-        accessors.push(format!("{{\"bufferView\":{iv},\"componentType\":5125,\"count\":{},\"type\":\"SCALAR\"}}", g.idx.len()));
+        accessors.push(format!(
+            "{{\"bufferView\":{nv},\"componentType\":5126,\"count\":{n},\"type\":\"VEC3\"}}"
+        ));
+        accessors.push(format!(
+            "{{\"bufferView\":{tv},\"componentType\":5126,\"count\":{n},\"type\":\"VEC2\"}}"
+        ));
+        accessors.push(format!(
+            "{{\"bufferView\":{iv},\"componentType\":5125,\"count\":{},\"type\":\"SCALAR\"}}",
+            g.idx.len()
+        ));
         meshes.push(format!(
             "{{\"name\":\"{name}\",\"primitives\":[{{\"attributes\":{{\"POSITION\":{a0},\"NORMAL\":{},\"TEXCOORD_0\":{}}},\"indices\":{},\"material\":{mat}}}]}}",
             a0 + 1,
             a0 + 2,
             a0 + 3
         ));
-        nodes.push(format!("{{\"name\":\"{name}\",\"mesh\":{i},\"translation\":[{},{},{}]}}", at.x, at.y, at.z));
+        nodes.push(format!(
+            "{{\"name\":\"{name}\",\"mesh\":{i},\"translation\":[{},{},{}]}}",
+            at.x, at.y, at.z
+        ));
     }
     let img_view = push_view(&mut bin, &checker_png(), None);
     while bin.len() % 4 != 0 {

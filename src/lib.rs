@@ -22,14 +22,17 @@ pub mod plugin;
 mod prepare;
 
 pub use plugin::QuadrayPlugins;
-pub use prepare::{framing_camera, prepare, scene_light, Layout, PreparedScene};
+pub use prepare::{Layout, PreparedScene, framing_camera, prepare, scene_light};
 
 /// The types most users need.
 pub mod prelude {
     pub use crate::accel::prelude::*;
     pub use crate::kernel::prelude::*;
+    pub use crate::plugin::{
+        MeshInstance, QuadraySettings, QuadraySystems, RenderedImage, TraceCamera, TraceKernel,
+        TraceLight, TraceMesh,
+    };
     pub use crate::sched::prelude::*;
     pub use crate::shade::prelude::*;
-    pub use crate::plugin::{MeshInstance, QuadraySettings, QuadraySystems, RenderedImage, TraceCamera, TraceKernel, TraceLight, TraceMesh};
-    pub use crate::{prepare, Layout, PreparedScene, QuadrayPlugins};
+    pub use crate::{Layout, PreparedScene, QuadrayPlugins, prepare};
 }

@@ -9,9 +9,15 @@ use std::sync::Arc;
 use bevy_app::{PluginGroup, PluginGroupBuilder};
 use bevy_ecs::prelude::*;
 
-pub use quadray_accel::plugin::{drop_removed_trees, rebuild_dirty_trees, AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, TraceMesh, TreeCache};
+pub use quadray_accel::plugin::{
+    AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, TraceMesh, TreeCache,
+    drop_removed_trees, rebuild_dirty_trees,
+};
 pub use quadray_kernel::plugin::{KernelCapabilities, KernelPlugin, TraceKernel};
-pub use quadray_sched::plugin::{resize_pool, trace_frames, QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, TraceCamera};
+pub use quadray_sched::plugin::{
+    QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, TraceCamera,
+    resize_pool, trace_frames,
+};
 pub use quadray_shade::plugin::{ShadeEnvironment, ShadePlugin, TraceLight, TraceMaterials};
 
 /// Everything quadray adds to an app: one plugin per crate with ECS work.
@@ -19,25 +25,58 @@ pub struct QuadrayPlugins;
 
 impl PluginGroup for QuadrayPlugins {
     fn build(self) -> PluginGroupBuilder {
-        PluginGroupBuilder::start::<Self>().add(AccelPlugin).add(KernelPlugin).add(ShadePlugin).add(SchedPlugin)
+        PluginGroupBuilder::start::<Self>()
+            .add(AccelPlugin)
+            .add(KernelPlugin)
+            .add(ShadePlugin)
+            .add(SchedPlugin)
     }
 }
 
 /// Spawns a loaded glTF scene: one entity per mesh, one per instance, lights and the first
 /// camera (if any, with the given image size); materials go into [`TraceMaterials`].
-pub fn spawn_gltf(world: &mut World, data: quadray_gltf::GltfScene, width: u32, height: u32) -> Vec<Entity> {
-    let mesh_entities: Vec<Entity> = data.meshes.into_iter().map(|m| world.spawn(TraceMesh(Arc::new(m))).id()).collect();
+pub fn spawn_gltf(
+    world: &mut World,
+    data: quadray_gltf::GltfScene,
+    width: u32,
+    height: u32,
+) -> Vec<Entity> {
+    let mesh_entities: Vec<Entity> = data
+        .meshes
+        .into_iter()
+        .map(|m| world.spawn(TraceMesh(Arc::new(m))).id())
+        .collect();
     let mut out = mesh_entities.clone();
     for inst in &data.instances {
-        let t = bevy_transform::components::Transform::from_matrix(glam::Mat4::from(inst.world_from_object));
-        out.push(world.spawn((MeshInstance(mesh_entities[inst.mesh]), t)).id());
+        let t = bevy_transform::components::Transform::from_matrix(glam::Mat4::from(
+            inst.world_from_object,
+        ));
+        out.push(
+            world
+                .spawn((MeshInstance(mesh_entities[inst.mesh]), t))
+                .id(),
+        );
     }
     for l in data.lights {
         out.push(world.spawn(TraceLight(l)).id());
     }
     if let Some(c) = data.cameras.first() {
-        let t = bevy_transform::components::Transform::from_translation(c.camera.eye).looking_at(c.camera.target, c.camera.up);
-        out.push(world.spawn((TraceCamera { vfov_deg: c.camera.vfov_deg, width, height }, TraceKernel::default(), RenderedImage::default(), t)).id());
+        let t = bevy_transform::components::Transform::from_translation(c.camera.eye)
+            .looking_at(c.camera.target, c.camera.up);
+        out.push(
+            world
+                .spawn((
+                    TraceCamera {
+                        vfov_deg: c.camera.vfov_deg,
+                        width,
+                        height,
+                    },
+                    TraceKernel::default(),
+                    RenderedImage::default(),
+                    t,
+                ))
+                .id(),
+        );
     }
     let mut mats = world.get_resource_or_insert_with(TraceMaterials::default);
     mats.materials = data.materials;

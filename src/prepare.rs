@@ -41,18 +41,37 @@ pub struct PreparedScene {
 ///
 /// # Errors
 /// [`SceneError`] if an instance has a transform that is not invertible.
-pub fn prepare(data: GltfScene, layout: Layout, settings: &KdSettings) -> Result<PreparedScene, SceneError> {
+pub fn prepare(
+    data: GltfScene,
+    layout: Layout,
+    settings: &KdSettings,
+) -> Result<PreparedScene, SceneError> {
     let start = Instant::now();
     let bounds = data.bounds();
     let camera = data.cameras.first().map(|c| c.camera);
     let (meshes, instances): (Vec<Mesh>, Vec<Instance>) = match layout {
-        Layout::Flatten => (vec![data.flatten()], vec![Instance { mesh: 0, world_from_object: glam::Affine3A::IDENTITY }]),
+        Layout::Flatten => (
+            vec![data.flatten()],
+            vec![Instance {
+                mesh: 0,
+                world_from_object: glam::Affine3A::IDENTITY,
+            }],
+        ),
         Layout::Instanced => (
             data.meshes.clone(),
-            data.instances.iter().map(|i| Instance { mesh: i.mesh, world_from_object: i.world_from_object }).collect(),
+            data.instances
+                .iter()
+                .map(|i| Instance {
+                    mesh: i.mesh,
+                    world_from_object: i.world_from_object,
+                })
+                .collect(),
         ),
     };
-    let trees: Vec<Arc<KdTree>> = meshes.iter().map(|m| Arc::new(KdTree::build_with(m, settings))).collect();
+    let trees: Vec<Arc<KdTree>> = meshes
+        .iter()
+        .map(|m| Arc::new(KdTree::build_with(m, settings)))
+        .collect();
     let build_stats = trees.iter().map(|t| t.stats().clone()).collect();
     let build_ms = start.elapsed().as_secs_f64() * 1e3;
     let scene = Scene::new(trees, &instances)?;
@@ -64,16 +83,32 @@ pub fn prepare(data: GltfScene, layout: Layout, settings: &KdSettings) -> Result
         ambient: Vec3::splat(0.06),
         background: Vec3::new(0.55, 0.65, 0.8),
     };
-    Ok(PreparedScene { scene, shading, bounds, build_stats, build_ms, camera })
+    Ok(PreparedScene {
+        scene,
+        shading,
+        bounds,
+        build_stats,
+        build_ms,
+        camera,
+    })
 }
 
 /// A camera that frames `bounds` from the front, above and to the right.
 pub fn framing_camera(bounds: &Aabb, vfov_deg: f32) -> Camera {
-    let c = if bounds.is_empty() { Vec3::ZERO } else { bounds.center() };
+    let c = if bounds.is_empty() {
+        Vec3::ZERO
+    } else {
+        bounds.center()
+    };
     let r = (bounds.diagonal() * 0.5).max(1e-3);
     let dist = r / (vfov_deg.to_radians() * 0.5).tan().max(1e-3) * 1.1;
     let dir = Vec3::new(0.55, 0.4, 0.75).normalize();
-    Camera { eye: c + dir * dist, target: c, up: Vec3::Y, vfov_deg }
+    Camera {
+        eye: c + dir * dist,
+        target: c,
+        up: Vec3::Y,
+        vfov_deg,
+    }
 }
 
 /// A white point light at `position` whose irradiance is about pi (so a white Lambert

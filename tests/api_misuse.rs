@@ -11,36 +11,113 @@ use quadray::prelude::*;
 use quadray::sched::{PoolError, WorkerPool};
 
 fn cam() -> Camera {
-    Camera { eye: Vec3::new(0.0, 0.0, 5.0), target: Vec3::ZERO, up: Vec3::Y, vfov_deg: 45.0 }
+    Camera {
+        eye: Vec3::new(0.0, 0.0, 5.0),
+        target: Vec3::ZERO,
+        up: Vec3::Y,
+        vfov_deg: 45.0,
+    }
 }
 
 #[test]
 fn bad_cameras_and_image_sizes_are_errors() {
-    assert!(matches!(cam().primary_rays(0, 10), Err(CameraError::BadImageSize { .. })));
-    assert!(matches!(cam().primary_rays(10, 0), Err(CameraError::BadImageSize { .. })));
+    assert!(matches!(
+        cam().primary_rays(0, 10),
+        Err(CameraError::BadImageSize { .. })
+    ));
+    assert!(matches!(
+        cam().primary_rays(10, 0),
+        Err(CameraError::BadImageSize { .. })
+    ));
     for vfov in [0.0, 180.0, 200.0, -5.0, f32::NAN] {
-        assert!(matches!(Camera { vfov_deg: vfov, ..cam() }.primary_rays(10, 10), Err(CameraError::BadFieldOfView(_))), "{vfov}");
+        assert!(
+            matches!(
+                Camera {
+                    vfov_deg: vfov,
+                    ..cam()
+                }
+                .primary_rays(10, 10),
+                Err(CameraError::BadFieldOfView(_))
+            ),
+            "{vfov}"
+        );
     }
-    assert_eq!(Camera { up: Vec3::Z, ..cam() }.primary_rays(10, 10).err(), Some(CameraError::UpParallelToView));
-    assert_eq!(Camera { up: Vec3::ZERO, ..cam() }.primary_rays(10, 10).err(), Some(CameraError::UpParallelToView));
-    assert_eq!(Camera { target: cam().eye, ..cam() }.primary_rays(10, 10).err(), Some(CameraError::BadViewDirection));
+    assert_eq!(
+        Camera {
+            up: Vec3::Z,
+            ..cam()
+        }
+        .primary_rays(10, 10)
+        .err(),
+        Some(CameraError::UpParallelToView)
+    );
+    assert_eq!(
+        Camera {
+            up: Vec3::ZERO,
+            ..cam()
+        }
+        .primary_rays(10, 10)
+        .err(),
+        Some(CameraError::UpParallelToView)
+    );
+    assert_eq!(
+        Camera {
+            target: cam().eye,
+            ..cam()
+        }
+        .primary_rays(10, 10)
+        .err(),
+        Some(CameraError::BadViewDirection)
+    );
 }
 
 #[test]
 fn zero_workers_and_bad_meshes_and_transforms_are_errors() {
     assert_eq!(WorkerPool::new(0).err(), Some(PoolError::NoWorkers));
-    assert!(matches!(Mesh::from_triangles(vec![Vec3::ZERO], vec![[0, 0, 3]]), Err(MeshError::IndexOutOfRange { index: 3, .. })));
+    assert!(matches!(
+        Mesh::from_triangles(vec![Vec3::ZERO], vec![[0, 0, 3]]),
+        Err(MeshError::IndexOutOfRange { index: 3, .. })
+    ));
     let tree = Arc::new(KdTree::build(&Mesh::default()));
     let zero = glam::Affine3A::from_scale(Vec3::new(1.0, 0.0, 1.0));
-    assert_eq!(Scene::new(vec![tree.clone()], &[Instance { mesh: 0, world_from_object: zero }]).err(), Some(SceneError::BadTransform { instance: 0 }));
-    assert!(matches!(Scene::new(vec![tree], &[Instance { mesh: 3, world_from_object: glam::Affine3A::IDENTITY }]), Err(SceneError::MeshOutOfRange { .. })));
+    assert_eq!(
+        Scene::new(
+            vec![tree.clone()],
+            &[Instance {
+                mesh: 0,
+                world_from_object: zero
+            }]
+        )
+        .err(),
+        Some(SceneError::BadTransform { instance: 0 })
+    );
+    assert!(matches!(
+        Scene::new(
+            vec![tree],
+            &[Instance {
+                mesh: 3,
+                world_from_object: glam::Affine3A::IDENTITY
+            }]
+        ),
+        Err(SceneError::MeshOutOfRange { .. })
+    ));
 }
 
 fn app_with_camera(w: u32, h: u32) -> App {
     let mut app = App::new();
     app.add_plugins(QuadrayPlugins);
-    let t = bevy_transform::components::Transform::from_xyz(0.0, 0.0, 5.0).looking_at(Vec3::ZERO, Vec3::Y);
-    app.world_mut().spawn((TraceCamera { vfov_deg: 45.0, width: w, height: h }, TraceKernel::default(), RenderedImage::default(), t));
+    let t = bevy_transform::components::Transform::from_xyz(0.0, 0.0, 5.0)
+        .looking_at(Vec3::ZERO, Vec3::Y);
+    app.world_mut().spawn((
+        TraceCamera {
+            vfov_deg: 45.0,
+            width: w,
+            height: h,
+        },
+        TraceKernel::default(),
+        RenderedImage::default(),
+        t,
+    ));
     app
 }
 
@@ -49,7 +126,14 @@ fn the_plugin_reports_misuse_in_render_status() {
     // Zero-size image: an error in RenderStatus, the app goes on.
     let mut app = app_with_camera(0, 10);
     app.update();
-    assert!(app.world().resource::<RenderStatus>().error.as_deref().unwrap_or("").contains("image size"));
+    assert!(
+        app.world()
+            .resource::<RenderStatus>()
+            .error
+            .as_deref()
+            .unwrap_or("")
+            .contains("image size")
+    );
     // Zero workers: an error, no panic, no hang.
     let mut app = app_with_camera(16, 16);
     app.world_mut().resource_mut::<QuadraySettings>().workers = 0;
@@ -57,13 +141,22 @@ fn the_plugin_reports_misuse_in_render_status() {
     assert!(app.world().resource::<RenderStatus>().error.is_some());
     // An empty scene and a mesh with no triangles render the background.
     let mut app = app_with_camera(16, 16);
-    let m = app.world_mut().spawn(TraceMesh(Arc::new(Mesh::default()))).id();
-    app.world_mut().spawn((MeshInstance(m), bevy_transform::components::Transform::default()));
+    let m = app
+        .world_mut()
+        .spawn(TraceMesh(Arc::new(Mesh::default())))
+        .id();
+    app.world_mut().spawn((
+        MeshInstance(m),
+        bevy_transform::components::Transform::default(),
+    ));
     app.update();
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
     let mut q = app.world_mut().query::<&RenderedImage>();
     let img = q.single(app.world()).unwrap().rgba8.clone();
-    assert!(img.chunks(4).all(|p| p == &img[..4]), "empty scene is not uniform background");
+    assert!(
+        img.chunks(4).all(|p| p == &img[..4]),
+        "empty scene is not uniform background"
+    );
     // An instance whose mesh entity is despawned is skipped.
     app.world_mut().despawn(m);
     app.update();
@@ -71,7 +164,10 @@ fn the_plugin_reports_misuse_in_render_status() {
     assert!(app.world().resource::<TreeCache>().trees.is_empty());
     // An instance pointing at an entity that never was a mesh is skipped too.
     let not_mesh = app.world_mut().spawn_empty().id();
-    app.world_mut().spawn((MeshInstance(not_mesh), bevy_transform::components::Transform::default()));
+    app.world_mut().spawn((
+        MeshInstance(not_mesh),
+        bevy_transform::components::Transform::default(),
+    ));
     app.update();
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
 }

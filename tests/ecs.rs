@@ -6,14 +6,15 @@ use bevy_app::App;
 use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use quadray::kernel::Kernel;
-use quadray::plugin::{spawn_gltf, MeshInstance, QuadraySettings, RenderStatus, TreeCache};
+use quadray::plugin::{MeshInstance, QuadraySettings, RenderStatus, TreeCache, spawn_gltf};
 use quadray::prelude::*;
 
 fn app() -> App {
     let mut app = App::new();
     app.add_plugins(QuadrayPlugins);
     app.world_mut().resource_mut::<QuadraySettings>().workers = 2;
-    let data = quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    let data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     spawn_gltf(app.world_mut(), data, 160, 120);
     app
 }
@@ -36,14 +37,24 @@ fn frames_render_and_kernel_swaps_give_identical_images() {
     assert_eq!(first.len(), 160 * 120 * 4);
     assert!(first.chunks(4).any(|p| p[0] != first[0]), "image is flat");
     let mut images = Vec::new();
-    for k in [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16, Kernel::Auto] {
+    for k in [
+        Kernel::Mono,
+        Kernel::Packet4,
+        Kernel::Packet8,
+        Kernel::Packet16,
+        Kernel::Auto,
+    ] {
         let mut q = app.world_mut().query::<&mut TraceKernel>();
         q.single_mut(app.world_mut()).unwrap().0 = k;
         app.update();
         images.push((k, image(&mut app)));
     }
     for (k, img) in &images {
-        assert!(img == &images[0].1, "{} image differs from mono's", k.name());
+        assert!(
+            img == &images[0].1,
+            "{} image differs from mono's",
+            k.name()
+        );
     }
 }
 
@@ -60,7 +71,11 @@ fn moving_the_light_moves_the_shadow() {
     }
     app.update();
     let after = image(&mut app);
-    let changed = before.chunks(4).zip(after.chunks(4)).filter(|(a, b)| a != b).count();
+    let changed = before
+        .chunks(4)
+        .zip(after.chunks(4))
+        .filter(|(a, b)| a != b)
+        .count();
     assert!(changed > 160 * 120 / 10, "only {changed} pixels changed");
 }
 
@@ -71,7 +86,9 @@ fn moving_an_instance_rebuilds_nothing_and_editing_a_mesh_rebuilds_only_it() {
     let base = rebuilds(&app);
     assert_eq!(base, 5, "one tree per mesh of the default scene");
     // Move every instance.
-    let mut q = app.world_mut().query_filtered::<&mut Transform, With<MeshInstance>>();
+    let mut q = app
+        .world_mut()
+        .query_filtered::<&mut Transform, With<MeshInstance>>();
     for mut t in q.iter_mut(app.world_mut()) {
         t.translation.x += 0.3;
         t.rotate_y(0.2);
@@ -89,11 +106,19 @@ fn moving_an_instance_rebuilds_nothing_and_editing_a_mesh_rebuilds_only_it() {
     let old = app.world().resource::<TreeCache>().trees[&target].clone();
     app.update();
     assert_eq!(rebuilds(&app), base + 1, "exactly one tree rebuilt");
-    assert!(!Arc::ptr_eq(&old, &app.world().resource::<TreeCache>().trees[&target]));
+    assert!(!Arc::ptr_eq(
+        &old,
+        &app.world().resource::<TreeCache>().trees[&target]
+    ));
     // Despawn it: its tree is freed.
     app.world_mut().despawn(target);
     app.update();
-    assert!(!app.world().resource::<TreeCache>().trees.contains_key(&target));
+    assert!(
+        !app.world()
+            .resource::<TreeCache>()
+            .trees
+            .contains_key(&target)
+    );
     assert_eq!(app.world().resource::<TreeCache>().trees.len(), 4);
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
 }

@@ -9,12 +9,17 @@ use std::sync::Arc;
 use glam::Vec3;
 use proptest::prelude::*;
 use quadray::accel::{KdSettings, KdTree, Mesh};
-use quadray::gltf::{load_from_slice, LoadOptions};
-use quadray::kernel::{intersect_batch, occluded_batch, HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene};
+use quadray::gltf::{LoadOptions, load_from_slice};
+use quadray::kernel::{
+    HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene, intersect_batch, occluded_batch,
+};
 
 /// `PROPTEST_CASES` overrides the bounded default.
 fn cases(default: u32) -> u32 {
-    std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 /// A fixed seed, so the suite is the same run every time; `QUADRAY_FUZZ_SEED=random` (or a
@@ -22,7 +27,10 @@ fn cases(default: u32) -> u32 {
 fn seed() -> proptest::test_runner::RngSeed {
     match std::env::var("QUADRAY_FUZZ_SEED").ok().as_deref() {
         Some("random") => proptest::test_runner::RngSeed::Random,
-        Some(n) => n.parse().map(proptest::test_runner::RngSeed::Fixed).unwrap_or(proptest::test_runner::RngSeed::Fixed(0x5eed)),
+        Some(n) => n
+            .parse()
+            .map(proptest::test_runner::RngSeed::Fixed)
+            .unwrap_or(proptest::test_runner::RngSeed::Fixed(0x5eed)),
         None => proptest::test_runner::RngSeed::Fixed(0x5eed),
     }
 }
@@ -44,8 +52,16 @@ fn edit() -> impl Strategy<Value = Edit> {
     prop_oneof![
         (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Flip(i, b)),
         any::<usize>().prop_map(Edit::Truncate),
-        (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16)).prop_map(|(i, v)| Edit::Insert(i, v)),
-        (any::<usize>(), prop_oneof![Just(0u32), Just(u32::MAX), Just(0x7fff_ffff), any::<u32>()]).prop_map(|(i, v)| Edit::Overwrite(i, v)),
+        (
+            any::<usize>(),
+            proptest::collection::vec(any::<u8>(), 1..16)
+        )
+            .prop_map(|(i, v)| Edit::Insert(i, v)),
+        (
+            any::<usize>(),
+            prop_oneof![Just(0u32), Just(u32::MAX), Just(0x7fff_ffff), any::<u32>()]
+        )
+            .prop_map(|(i, v)| Edit::Overwrite(i, v)),
     ]
 }
 

@@ -1,7 +1,7 @@
 //! Malformed and hostile glTF input gives typed errors naming the file, never a panic.
 
 use base64::Engine;
-use quadray::gltf::{load, load_from_slice, GltfErrorKind, LoadOptions};
+use quadray::gltf::{GltfErrorKind, LoadOptions, load, load_from_slice};
 use std::path::Path;
 
 fn default_glb() -> Vec<u8> {
@@ -60,26 +60,53 @@ fn truncated_glb_gives_an_error_at_every_offset() {
 fn bad_magic_and_version_are_malformed() {
     let mut glb = default_glb();
     glb[0] = b'X';
-    assert!(matches!(from_bytes(&glb).unwrap_err().kind, GltfErrorKind::Malformed(_)));
+    assert!(matches!(
+        from_bytes(&glb).unwrap_err().kind,
+        GltfErrorKind::Malformed(_)
+    ));
     let mut glb = default_glb();
     glb[4] = 7;
-    assert!(matches!(from_bytes(&glb).unwrap_err().kind, GltfErrorKind::Malformed(_)));
-    assert!(matches!(from_bytes(b"{ not json").unwrap_err().kind, GltfErrorKind::Malformed(_)));
+    assert!(matches!(
+        from_bytes(&glb).unwrap_err().kind,
+        GltfErrorKind::Malformed(_)
+    ));
+    assert!(matches!(
+        from_bytes(b"{ not json").unwrap_err().kind,
+        GltfErrorKind::Malformed(_)
+    ));
 }
 
 #[test]
 fn index_out_of_range_is_reported() {
     let e = from_bytes(triangle_gltf([0, 1, 5], "").as_bytes()).unwrap_err();
-    assert!(matches!(e.kind, GltfErrorKind::IndexOutOfRange { index: 5, vertices: 3, .. }), "{e}");
+    assert!(
+        matches!(
+            e.kind,
+            GltfErrorKind::IndexOutOfRange {
+                index: 5,
+                vertices: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 #[test]
 fn required_draco_is_an_unsupported_extension() {
     let extra = r#""extensionsUsed":["KHR_draco_mesh_compression"],"extensionsRequired":["KHR_draco_mesh_compression"],"#;
     let e = from_bytes(triangle_gltf([0, 1, 2], extra).as_bytes()).unwrap_err();
-    assert!(matches!(&e.kind, GltfErrorKind::UnsupportedExtension(x) if x == "KHR_draco_mesh_compression"), "{e}");
+    assert!(
+        matches!(&e.kind, GltfErrorKind::UnsupportedExtension(x) if x == "KHR_draco_mesh_compression"),
+        "{e}"
+    );
     let extra = r#""extensionsUsed":["EXT_meshopt_compression"],"extensionsRequired":["EXT_meshopt_compression"],"#;
-    assert!(matches!(from_bytes(triangle_gltf([0, 1, 2], extra).as_bytes()).unwrap_err().kind, GltfErrorKind::UnsupportedExtension(_)));
+    assert!(matches!(
+        from_bytes(triangle_gltf([0, 1, 2], extra).as_bytes())
+            .unwrap_err()
+            .kind,
+        GltfErrorKind::UnsupportedExtension(_)
+    ));
 }
 
 fn with_buffer_uri(uri: &str, len: usize) -> String {
@@ -106,7 +133,12 @@ fn uris_outside_the_scene_folder_are_refused() {
     let dir = std::env::temp_dir().join(format!("quadray-uri-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("scene.gltf");
-    for uri in ["../../etc/passwd", "/etc/passwd", "file:///etc/passwd", "..%2F..%2Fetc%2Fpasswd"] {
+    for uri in [
+        "../../etc/passwd",
+        "/etc/passwd",
+        "file:///etc/passwd",
+        "..%2F..%2Fetc%2Fpasswd",
+    ] {
         std::fs::write(&path, with_buffer_uri(uri, 44)).unwrap();
         let e = load(&path).unwrap_err();
         assert!(matches!(e.kind, GltfErrorKind::RefusedUri(_)), "{uri}: {e}");
@@ -116,8 +148,12 @@ fn uris_outside_the_scene_folder_are_refused() {
 
 #[test]
 fn a_buffer_declaring_100_gb_is_refused_before_reading() {
-    let text = triangle_gltf([0, 1, 2], "").replace("\"byteLength\":44", "\"byteLength\":100000000000");
-    assert!(matches!(from_bytes(text.as_bytes()).unwrap_err().kind, GltfErrorKind::BufferSize(_)));
+    let text =
+        triangle_gltf([0, 1, 2], "").replace("\"byteLength\":44", "\"byteLength\":100000000000");
+    assert!(matches!(
+        from_bytes(text.as_bytes()).unwrap_err().kind,
+        GltfErrorKind::BufferSize(_)
+    ));
 }
 
 fn crc32(data: &[u8]) -> u32 {
@@ -125,7 +161,11 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= b as u32;
         for _ in 0..8 {
-            c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
+            c = if c & 1 != 0 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
         }
     }
     !c
@@ -135,7 +175,14 @@ fn crc32(data: &[u8]) -> u32 {
 fn png_claiming(w: u32, h: u32) -> Vec<u8> {
     let mut png = Vec::new();
     let enc = image::codecs::png::PngEncoder::new(&mut png);
-    image::ImageEncoder::write_image(enc, &[255, 0, 0, 255], 1, 1, image::ExtendedColorType::Rgba8).unwrap();
+    image::ImageEncoder::write_image(
+        enc,
+        &[255, 0, 0, 255],
+        1,
+        1,
+        image::ExtendedColorType::Rgba8,
+    )
+    .unwrap();
     // IHDR data starts at byte 16 (8 signature + 4 length + 4 type).
     png[16..20].copy_from_slice(&w.to_be_bytes());
     png[20..24].copy_from_slice(&h.to_be_bytes());
@@ -175,7 +222,13 @@ fn with_image(png: &[u8]) -> String {
 
 #[test]
 fn images_of_zero_size_and_decompression_bombs_are_refused_without_allocating() {
-    assert_eq!(from_bytes(with_image(&png_claiming(1, 1)).as_bytes()).unwrap().textures.len(), 1);
+    assert_eq!(
+        from_bytes(with_image(&png_claiming(1, 1)).as_bytes())
+            .unwrap()
+            .textures
+            .len(),
+        1
+    );
     for (w, h) in [(0, 0), (0, 5), (100_000, 100_000), (16385, 1)] {
         let e = from_bytes(with_image(&png_claiming(w, h)).as_bytes()).unwrap_err();
         assert!(matches!(e.kind, GltfErrorKind::Image(_)), "{w}x{h}: {e}");
@@ -187,10 +240,22 @@ fn accessors_past_their_views_and_absurd_counts_are_refused() {
     let base = triangle_gltf([0, 1, 2], "");
     for (from, to) in [
         (r#""count":3,"type":"VEC3""#, r#""count":4,"type":"VEC3""#),
-        (r#""count":3,"type":"VEC3""#, r#""count":4000000000,"type":"VEC3""#),
-        (r#""count":3,"type":"SCALAR""#, r#""count":18446744073709551615,"type":"SCALAR""#),
-        (r#""byteOffset":36,"byteLength":6"#, r#""byteOffset":36,"byteLength":600"#),
-        (r#""byteOffset":0,"byteLength":36"#, r#""byteOffset":4294967295,"byteLength":36"#),
+        (
+            r#""count":3,"type":"VEC3""#,
+            r#""count":4000000000,"type":"VEC3""#,
+        ),
+        (
+            r#""count":3,"type":"SCALAR""#,
+            r#""count":18446744073709551615,"type":"SCALAR""#,
+        ),
+        (
+            r#""byteOffset":36,"byteLength":6"#,
+            r#""byteOffset":36,"byteLength":600"#,
+        ),
+        (
+            r#""byteOffset":0,"byteLength":36"#,
+            r#""byteOffset":4294967295,"byteLength":36"#,
+        ),
     ] {
         let doc = base.replace(from, to);
         assert_ne!(doc, base);
@@ -198,21 +263,36 @@ fn accessors_past_their_views_and_absurd_counts_are_refused() {
     }
     // Negative counts are not JSON glTF accepts.
     let doc = base.replace(r#""count":3,"type":"VEC3""#, r#""count":-3,"type":"VEC3""#);
-    assert!(matches!(from_bytes(doc.as_bytes()).unwrap_err().kind, GltfErrorKind::Malformed(_)));
+    assert!(matches!(
+        from_bytes(doc.as_bytes()).unwrap_err().kind,
+        GltfErrorKind::Malformed(_)
+    ));
 }
 
 #[test]
 fn node_cycles_non_finite_matrices_and_zero_scale_are_handled() {
     let base = triangle_gltf([0, 1, 2], "");
     // A cycle: node 0 is its own grandchild.
-    let cyclic = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#);
+    let cyclic = base.replace(
+        r#""nodes":[{"mesh":0}]"#,
+        r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#,
+    );
     assert_ne!(cyclic, base);
     assert!(from_bytes(cyclic.as_bytes()).is_err());
     // A matrix entry that overflows f32 to infinity.
-    let inf = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"matrix":[1e39,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]}]"#);
-    assert!(matches!(from_bytes(inf.as_bytes()).unwrap_err().kind, GltfErrorKind::NodeGraph(_)));
+    let inf = base.replace(
+        r#""nodes":[{"mesh":0}]"#,
+        r#""nodes":[{"mesh":0,"matrix":[1e39,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]}]"#,
+    );
+    assert!(matches!(
+        from_bytes(inf.as_bytes()).unwrap_err().kind,
+        GltfErrorKind::NodeGraph(_)
+    ));
     // Zero scale: documented recovery, the instance is skipped with a warning.
-    let zero = base.replace(r#""nodes":[{"mesh":0}]"#, r#""nodes":[{"mesh":0,"scale":[0,0,0]}]"#);
+    let zero = base.replace(
+        r#""nodes":[{"mesh":0}]"#,
+        r#""nodes":[{"mesh":0,"scale":[0,0,0]}]"#,
+    );
     let s = from_bytes(zero.as_bytes()).unwrap();
     assert!(s.instances.is_empty() && s.warnings.iter().any(|w| w.contains("zero-scale")));
 }
@@ -221,7 +301,14 @@ fn node_cycles_non_finite_matrices_and_zero_scale_are_handled() {
 fn nan_and_infinite_positions_load_and_are_dropped_from_the_tree() {
     // Documented recovery: such triangles load, then the builder drops and counts them.
     let mut bin = Vec::new();
-    for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [f32::NAN, 0.0, 0.0], [f32::INFINITY, 1.0, 0.0], [0.0, 0.0, 1.0]] {
+    for v in [
+        [0.0f32, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [f32::NAN, 0.0, 0.0],
+        [f32::INFINITY, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ] {
         for c in v {
             bin.extend_from_slice(&c.to_le_bytes());
         }

@@ -8,10 +8,15 @@ use std::sync::Arc;
 use glam::Vec3;
 use quadray::accel::{KdSettings, KdTree, Mesh};
 use quadray::kernel::{Kernel, KernelSelection, Ray, Scene};
-use quadray::sched::{render_frame, RenderSettings, WorkerPool};
-use quadray::{prepare, Layout};
+use quadray::sched::{RenderSettings, WorkerPool, render_frame};
+use quadray::{Layout, prepare};
 
-const PRESETS: [KdSettings; 4] = [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD];
+const PRESETS: [KdSettings; 4] = [
+    KdSettings::FAST,
+    KdSettings::BALANCED,
+    KdSettings::QUALITY,
+    KdSettings::REBUILD,
+];
 
 #[test]
 fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {
@@ -28,20 +33,43 @@ fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {
             let r = rays.ray(x, y);
             let kd = p.scene.intersect(&r);
             let bf = p.scene.intersect_brute(&r);
-            assert_eq!(kd.is_hit(), bf.is_hit(), "{} ray {i} pixel ({x},{y}): kd {kd:?} brute {bf:?}", s.name);
+            assert_eq!(
+                kd.is_hit(),
+                bf.is_hit(),
+                "{} ray {i} pixel ({x},{y}): kd {kd:?} brute {bf:?}",
+                s.name
+            );
             if kd.is_hit() {
                 hits += 1;
-                assert_eq!(kd.t, bf.t, "{} ray {i} pixel ({x},{y}): kd {kd:?} brute {bf:?}", s.name);
+                assert_eq!(
+                    kd.t, bf.t,
+                    "{} ray {i} pixel ({x},{y}): kd {kd:?} brute {bf:?}",
+                    s.name
+                );
                 ties += (kd.prim != bf.prim) as usize;
                 // Any-hit agrees with closest hit.
-                assert!(p.scene.occluded(&Ray::new(r.origin, r.dir, 0.0, kd.t * 1.0001)), "{} ray {i}", s.name);
-                assert!(!p.scene.occluded(&Ray::new(r.origin, r.dir, 0.0, kd.t * 0.9999)) || ties > 0, "{} ray {i}", s.name);
+                assert!(
+                    p.scene
+                        .occluded(&Ray::new(r.origin, r.dir, 0.0, kd.t * 1.0001)),
+                    "{} ray {i}",
+                    s.name
+                );
+                assert!(
+                    !p.scene
+                        .occluded(&Ray::new(r.origin, r.dir, 0.0, kd.t * 0.9999))
+                        || ties > 0,
+                    "{} ray {i}",
+                    s.name
+                );
             } else {
                 assert!(!p.scene.occluded(&r), "{} ray {i}", s.name);
             }
         }
         assert!(hits > n / 10, "{}: only {hits} of {n} rays hit", s.name);
-        println!("{}: {hits} hits of {n} rays agree with brute force ({ties} exact ties)", s.name);
+        println!(
+            "{}: {hits} hits of {n} rays agree with brute force ({ties} exact ties)",
+            s.name
+        );
     }
 }
 
@@ -62,13 +90,22 @@ fn validate_holds_on_degenerate_inputs_for_every_preset() {
     for t in check(&Mesh::default(), "empty") {
         assert_eq!(t.stats().leaves, 1);
         let scene = Scene::from_tree(Arc::new(t));
-        assert!(!scene.intersect(&Ray::new(Vec3::ZERO, Vec3::X, 0.0, f32::INFINITY)).is_hit());
+        assert!(
+            !scene
+                .intersect(&Ray::new(Vec3::ZERO, Vec3::X, 0.0, f32::INFINITY))
+                .is_hit()
+        );
     }
     // One triangle.
     let one = Mesh::from_soup(&[[Vec3::ZERO, Vec3::X, Vec3::Y]]);
     for t in check(&one, "one") {
         let scene = Scene::from_tree(Arc::new(t));
-        let h = scene.intersect(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::NEG_Z, 0.0, f32::INFINITY));
+        let h = scene.intersect(&Ray::new(
+            Vec3::new(0.2, 0.2, 1.0),
+            Vec3::NEG_Z,
+            0.0,
+            f32::INFINITY,
+        ));
         assert!(h.is_hit() && (h.t - 1.0).abs() < 1e-6);
     }
     // All coplanar (a grid in z = 0.5), including rays along the plane.
@@ -83,25 +120,52 @@ fn validate_holds_on_degenerate_inputs_for_every_preset() {
     let grid = Mesh::from_soup(&tris);
     for t in check(&grid, "coplanar") {
         let scene = Scene::from_tree(Arc::new(t));
-        let h = scene.intersect(&Ray::new(Vec3::new(3.3, 4.6, 2.0), Vec3::NEG_Z, 0.0, f32::INFINITY));
+        let h = scene.intersect(&Ray::new(
+            Vec3::new(3.3, 4.6, 2.0),
+            Vec3::NEG_Z,
+            0.0,
+            f32::INFINITY,
+        ));
         assert!(h.is_hit() && (h.t - 1.5).abs() < 1e-5);
         // Parallel to the plane, in it: defined, no NaN, no panic.
-        let along = scene.intersect(&Ray::new(Vec3::new(-1.0, 3.5, 0.5), Vec3::X, 0.0, f32::INFINITY));
+        let along = scene.intersect(&Ray::new(
+            Vec3::new(-1.0, 3.5, 0.5),
+            Vec3::X,
+            0.0,
+            f32::INFINITY,
+        ));
         assert!(!along.t.is_nan());
     }
     // Duplicates.
     let dup = Mesh::from_soup(&vec![[Vec3::ZERO, Vec3::X, Vec3::Y]; 100]);
     for t in check(&dup, "duplicates") {
         let scene = Scene::from_tree(Arc::new(t));
-        assert!(scene.intersect(&Ray::new(Vec3::new(0.1, 0.1, 1.0), Vec3::NEG_Z, 0.0, f32::INFINITY)).is_hit());
+        assert!(
+            scene
+                .intersect(&Ray::new(
+                    Vec3::new(0.1, 0.1, 1.0),
+                    Vec3::NEG_Z,
+                    0.0,
+                    f32::INFINITY
+                ))
+                .is_hit()
+        );
     }
     // Huge and tiny coordinates.
     for scale in [1e-20f32, 1e-6, 1e6, 1e18] {
         let mut rng = common::Rng(3);
         let tris: Vec<[Vec3; 3]> = (0..300)
             .map(|_| {
-                let c = Vec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
-                [c * scale, (c + Vec3::new(0.1, 0.0, 0.02)) * scale, (c + Vec3::new(0.0, 0.1, -0.03)) * scale]
+                let c = Vec3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
+                [
+                    c * scale,
+                    (c + Vec3::new(0.1, 0.0, 0.02)) * scale,
+                    (c + Vec3::new(0.0, 0.1, -0.03)) * scale,
+                ]
             })
             .collect();
         let mesh = Mesh::from_soup(&tris);
@@ -109,7 +173,12 @@ fn validate_holds_on_degenerate_inputs_for_every_preset() {
             let scene = Scene::from_tree(Arc::new(t));
             for _ in 0..200 {
                 let o = Vec3::new(rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), 3.0) * scale;
-                let r = Ray::new(o, Vec3::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), -1.0).normalize(), 0.0, f32::INFINITY);
+                let r = Ray::new(
+                    o,
+                    Vec3::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), -1.0).normalize(),
+                    0.0,
+                    f32::INFINITY,
+                );
                 let (a, b) = (scene.intersect(&r), scene.intersect_brute(&r));
                 assert_eq!(a.is_hit(), b.is_hit(), "scale {scale}: {r:?}");
                 if a.is_hit() {
@@ -130,14 +199,23 @@ fn validate_holds_on_degenerate_inputs_for_every_preset() {
         assert_eq!(t.stats().dropped_triangles, 4);
         assert_eq!(t.stats().non_finite_triangles, 2);
         let scene = Scene::from_tree(Arc::new(t));
-        let h = scene.intersect(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::NEG_Z, 0.0, f32::INFINITY));
+        let h = scene.intersect(&Ray::new(
+            Vec3::new(0.2, 0.2, 1.0),
+            Vec3::NEG_Z,
+            0.0,
+            f32::INFINITY,
+        ));
         assert_eq!(h.prim, 0);
     }
 }
 
 #[test]
 fn rays_with_nan_or_inverted_intervals_hit_nothing() {
-    let mesh = Mesh::from_soup(&[[Vec3::new(-1.0, -1.0, 0.0), Vec3::new(1.0, -1.0, 0.0), Vec3::new(0.0, 1.0, 0.0)]]);
+    let mesh = Mesh::from_soup(&[[
+        Vec3::new(-1.0, -1.0, 0.0),
+        Vec3::new(1.0, -1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    ]]);
     let scene = Scene::from_tree(Arc::new(KdTree::build(&mesh)));
     let o = Vec3::new(0.0, 0.0, 1.0);
     for r in [
@@ -145,7 +223,12 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
         Ray::new(o, Vec3::new(f32::NAN, 0.0, -1.0), 0.0, f32::INFINITY),
         Ray::new(o, Vec3::NEG_Z, 2.0, 1.0),
         Ray::new(o, Vec3::ZERO, 0.0, f32::INFINITY),
-        Ray::new(Vec3::new(f32::INFINITY, 0.0, 1.0), Vec3::NEG_Z, 0.0, f32::INFINITY),
+        Ray::new(
+            Vec3::new(f32::INFINITY, 0.0, 1.0),
+            Vec3::NEG_Z,
+            0.0,
+            f32::INFINITY,
+        ),
     ] {
         assert!(!scene.intersect(&r).is_hit(), "{r:?}");
         assert!(!scene.occluded(&r), "{r:?}");
@@ -155,13 +238,29 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
 #[test]
 fn default_scene_depth_image_matches_brute_force_on_every_pixel() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
-    let p = prepare(quadray::gltf::load(path).unwrap(), Layout::Flatten, &KdSettings::default()).unwrap();
+    let p = prepare(
+        quadray::gltf::load(path).unwrap(),
+        Layout::Flatten,
+        &KdSettings::default(),
+    )
+    .unwrap();
     let cam = p.camera.unwrap();
     let (w, h) = (400, 300);
     let rays = cam.primary_rays(w, h).unwrap();
     let pool = WorkerPool::new(2).unwrap();
-    let settings = RenderSettings { depth: true, ..Default::default() };
-    let frame = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+    let settings = RenderSettings {
+        depth: true,
+        ..Default::default()
+    };
+    let frame = render_frame(
+        &pool,
+        KernelSelection::auto(),
+        &p.scene,
+        &p.shading,
+        &rays,
+        &settings,
+    )
+    .unwrap();
     let depth = frame.depth.unwrap();
     let d = p.bounds.diagonal();
     let mut hits = 0;
@@ -171,7 +270,11 @@ fn default_scene_depth_image_matches_brute_force_on_every_pixel() {
             let t = depth[(y * w + x) as usize];
             if bf.is_hit() {
                 hits += 1;
-                assert!((t - bf.t).abs() <= 1e-4 * d, "pixel ({x},{y}): {t} vs brute {}", bf.t);
+                assert!(
+                    (t - bf.t).abs() <= 1e-4 * d,
+                    "pixel ({x},{y}): {t} vs brute {}",
+                    bf.t
+                );
             } else {
                 assert!(t.is_infinite(), "pixel ({x},{y}): {t} vs brute miss");
             }
@@ -183,6 +286,10 @@ fn default_scene_depth_image_matches_brute_force_on_every_pixel() {
 
 #[test]
 fn shipped_default_scene_is_what_the_generator_makes() {
-    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
-    assert!(shipped == quadray::default_scene::default_scene_glb(), "assets/default.glb is stale: run cargo run --example make_default_scene");
+    let shipped =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    assert!(
+        shipped == quadray::default_scene::default_scene_glb(),
+        "assets/default.glb is stale: run cargo run --example make_default_scene"
+    );
 }

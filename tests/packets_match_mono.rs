@@ -8,8 +8,8 @@ use std::sync::Arc;
 
 use quadray::accel::KdTree;
 use quadray::kernel::{Camera, Kernel, KernelSelection, Scene};
-use quadray::sched::{trace_primary, trace_shadows, PrimaryPass, WorkerPool};
-use quadray::{prepare, Layout};
+use quadray::sched::{PrimaryPass, WorkerPool, trace_primary, trace_shadows};
+use quadray::{Layout, prepare};
 
 fn widths() -> Vec<(String, KernelSelection)> {
     let mut out = Vec::new();
@@ -26,7 +26,14 @@ fn widths() -> Vec<(String, KernelSelection)> {
 
 /// Compares a pass with mono's: same misses, same triangle unless t ties, t within 1e-6
 /// relative. Returns the number of exact-tie pixels.
-fn compare(name: &str, what: &str, mono: &PrimaryPass, other: &PrimaryPass, scene: &Scene, rays: &quadray::kernel::PrimaryRays) -> usize {
+fn compare(
+    name: &str,
+    what: &str,
+    mono: &PrimaryPass,
+    other: &PrimaryPass,
+    scene: &Scene,
+    rays: &quadray::kernel::PrimaryRays,
+) -> usize {
     let (dm, dp) = (mono.depth(), other.depth());
     let (im, ip) = (mono.ids(), other.ids());
     let mut ties = 0;
@@ -38,28 +45,59 @@ fn compare(name: &str, what: &str, mono: &PrimaryPass, other: &PrimaryPass, scen
             // with the packet: mono's ray slipped past a cell corner (a known kd-tree leak;
             // the packet visited the cell for a neighbouring lane). Counted and bounded.
             let bf = scene.intersect_brute(&rays.ray(x, y));
-            assert_eq!(bf.t, dp[i], "{name} {what}: pixel ({x},{y}) packet t {} < mono {} but brute force says {}", dp[i], dm[i], bf.t);
+            assert_eq!(
+                bf.t, dp[i],
+                "{name} {what}: pixel ({x},{y}) packet t {} < mono {} but brute force says {}",
+                dp[i], dm[i], bf.t
+            );
             leaks += 1;
             continue;
         }
-        assert_eq!(im[i].0 == u32::MAX, ip[i].0 == u32::MAX, "{name} {what}: pixel ({x},{y}) hit/miss differs: mono {} vs {}", dm[i], dp[i]);
+        assert_eq!(
+            im[i].0 == u32::MAX,
+            ip[i].0 == u32::MAX,
+            "{name} {what}: pixel ({x},{y}) hit/miss differs: mono {} vs {}",
+            dm[i],
+            dp[i]
+        );
         if im[i].0 == u32::MAX {
             continue;
         }
         let rel = (dm[i] - dp[i]).abs() / dm[i].abs().max(1e-30);
-        assert!(rel <= 1e-6, "{name} {what}: pixel ({x},{y}) t {} vs mono {} (tri {:?} vs {:?})", dp[i], dm[i], ip[i], im[i]);
+        assert!(
+            rel <= 1e-6,
+            "{name} {what}: pixel ({x},{y}) t {} vs mono {} (tri {:?} vs {:?})",
+            dp[i],
+            dm[i],
+            ip[i],
+            im[i]
+        );
         if im[i] != ip[i] {
             ties += 1;
         }
     }
     if leaks > 0 {
-        println!("{name} {what}: {leaks} pixels where mono leaked and the packet found the brute-force hit");
+        println!(
+            "{name} {what}: {leaks} pixels where mono leaked and the packet found the brute-force hit"
+        );
     }
-    assert!(leaks <= dm.len() / 10_000 + 1, "{name} {what}: {leaks} mono leaks");
+    assert!(
+        leaks <= dm.len() / 10_000 + 1,
+        "{name} {what}: {leaks} mono leaks"
+    );
     ties + leaks
 }
 
-fn check_camera(name: &str, scene: &Scene, camera: &Camera, light: glam::Vec3, diag: f32, w: u32, h: u32, pool: &WorkerPool) {
+fn check_camera(
+    name: &str,
+    scene: &Scene,
+    camera: &Camera,
+    light: glam::Vec3,
+    diag: f32,
+    w: u32,
+    h: u32,
+    pool: &WorkerPool,
+) {
     let rays = camera.primary_rays(w, h).unwrap();
     let mono = KernelSelection::new(Kernel::Mono).unwrap();
     let m = trace_primary(pool, mono, scene, &rays, 16).unwrap();
@@ -68,7 +106,10 @@ fn check_camera(name: &str, scene: &Scene, camera: &Camera, light: glam::Vec3, d
     for (label, sel) in widths() {
         let p = trace_primary(pool, sel, scene, &rays, 16).unwrap();
         let ties = compare(name, &label, &m, &p, scene, &rays);
-        assert!(ties <= hits / 1000 + 2, "{name} {label}: {ties} pixels differ in triangle at equal t");
+        assert!(
+            ties <= hits / 1000 + 2,
+            "{name} {label}: {ties} pixels differ in triangle at equal t"
+        );
         // Shadow answers, pixel by pixel (slot orders differ between widths).
         let (_, p_shadow) = trace_shadows(pool, sel, scene, &p, light, diag).unwrap();
         let blocked = |pass: &PrimaryPass, occ: &Vec<Vec<bool>>| {
@@ -84,7 +125,10 @@ fn check_camera(name: &str, scene: &Scene, camera: &Camera, light: glam::Vec3, d
         };
         let (bm, bp) = (blocked(&m, &m_shadow), blocked(&p, &p_shadow));
         let differ = bm.iter().zip(&bp).filter(|(a, b)| a != b).count();
-        assert!(differ <= ties, "{name} {label}: {differ} shadow answers differ from mono");
+        assert!(
+            differ <= ties,
+            "{name} {label}: {differ} shadow answers differ from mono"
+        );
     }
 }
 
@@ -97,16 +141,45 @@ fn every_packet_width_matches_mono_on_every_shared_scene() {
         let prepared = prepare(data, Layout::Flatten, &Default::default()).unwrap();
         let diag = prepared.bounds.diagonal();
         // The scene's own camera at an odd size: partial packets on the right and bottom.
-        check_camera(&s.name, &prepared.scene, &s.camera, s.light, diag, 803, 601, &pool);
+        check_camera(
+            &s.name,
+            &prepared.scene,
+            &s.camera,
+            s.light,
+            diag,
+            803,
+            601,
+            &pool,
+        );
         // Seeded random cameras inside the bounds looking at random points.
         for _ in 0..2 {
             let b = prepared.bounds;
-            let p = |rng: &mut common::Rng| glam::Vec3::new(rng.range(b.min.x, b.max.x), rng.range(b.min.y, b.max.y), rng.range(b.min.z, b.max.z));
-            let cam = Camera { eye: p(&mut rng), target: p(&mut rng), up: glam::Vec3::Y, vfov_deg: rng.range(30.0, 90.0) };
+            let p = |rng: &mut common::Rng| {
+                glam::Vec3::new(
+                    rng.range(b.min.x, b.max.x),
+                    rng.range(b.min.y, b.max.y),
+                    rng.range(b.min.z, b.max.z),
+                )
+            };
+            let cam = Camera {
+                eye: p(&mut rng),
+                target: p(&mut rng),
+                up: glam::Vec3::Y,
+                vfov_deg: rng.range(30.0, 90.0),
+            };
             if cam.primary_rays(8, 8).is_err() {
                 continue;
             }
-            check_camera(&s.name, &prepared.scene, &cam, s.light, diag, 203, 151, &pool);
+            check_camera(
+                &s.name,
+                &prepared.scene,
+                &cam,
+                s.light,
+                diag,
+                203,
+                151,
+                &pool,
+            );
         }
     }
 }
@@ -115,16 +188,51 @@ fn every_packet_width_matches_mono_on_every_shared_scene() {
 fn instanced_packets_match_mono_through_transforms() {
     // The default scene, one tree per mesh placed by instances, against itself flattened.
     let pool = WorkerPool::new(2).unwrap();
-    let data = quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    let data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     let inst = prepare(data.clone(), Layout::Instanced, &Default::default()).unwrap();
     let cam = inst.camera.unwrap();
     let diag = inst.bounds.diagonal();
-    check_camera("default-instanced", &inst.scene, &cam, glam::Vec3::new(2.5, 5.0, 3.0), diag, 321, 243, &pool);
+    check_camera(
+        "default-instanced",
+        &inst.scene,
+        &cam,
+        glam::Vec3::new(2.5, 5.0, 3.0),
+        diag,
+        321,
+        243,
+        &pool,
+    );
     // A rotated, scaled copy of one mesh, so rays really are transformed.
     let mesh = &data.meshes[1];
     let tree = Arc::new(KdTree::build(mesh));
-    let xf = glam::Affine3A::from_scale_rotation_translation(glam::Vec3::new(1.5, 0.7, 1.0), glam::Quat::from_rotation_y(0.7), glam::Vec3::new(0.3, 0.2, -0.1));
-    let scene = Scene::new(vec![tree], &[quadray::kernel::Instance { mesh: 0, world_from_object: xf }]).unwrap();
-    let cam = Camera { eye: glam::Vec3::new(3.0, 2.0, 4.0), target: glam::Vec3::ZERO, up: glam::Vec3::Y, vfov_deg: 40.0 };
-    check_camera("transformed", &scene, &cam, glam::Vec3::new(2.0, 4.0, 1.0), 4.0, 157, 99, &pool);
+    let xf = glam::Affine3A::from_scale_rotation_translation(
+        glam::Vec3::new(1.5, 0.7, 1.0),
+        glam::Quat::from_rotation_y(0.7),
+        glam::Vec3::new(0.3, 0.2, -0.1),
+    );
+    let scene = Scene::new(
+        vec![tree],
+        &[quadray::kernel::Instance {
+            mesh: 0,
+            world_from_object: xf,
+        }],
+    )
+    .unwrap();
+    let cam = Camera {
+        eye: glam::Vec3::new(3.0, 2.0, 4.0),
+        target: glam::Vec3::ZERO,
+        up: glam::Vec3::Y,
+        vfov_deg: 40.0,
+    };
+    check_camera(
+        "transformed",
+        &scene,
+        &cam,
+        glam::Vec3::new(2.0, 4.0, 1.0),
+        4.0,
+        157,
+        99,
+        &pool,
+    );
 }

@@ -5,8 +5,11 @@ use std::sync::Arc;
 use glam::{Vec2, Vec3, Vec4};
 use quadray::accel::{KdTree, Mesh};
 use quadray::kernel::{Camera, KernelSelection, Ray, Scene};
-use quadray::sched::{render_frame, RenderSettings, WorkerPool};
-use quadray::shade::{linear_to_srgb8, refract, srgb_to_linear, AlphaMode, Filter, Image, Light, Material, Sampler, ShadingScene, Texture, Wrap};
+use quadray::sched::{RenderSettings, WorkerPool, render_frame};
+use quadray::shade::{
+    AlphaMode, Filter, Image, Light, Material, Sampler, ShadingScene, Texture, Wrap,
+    linear_to_srgb8, refract, srgb_to_linear,
+};
 
 fn sphere(r: f32, seg: u32, rings: u32) -> Mesh {
     let (mut pos, mut nrm, mut idx) = (vec![], vec![], vec![]);
@@ -32,9 +35,26 @@ fn sphere(r: f32, seg: u32, rings: u32) -> Mesh {
 
 /// A quad in the plane y = `y`, x and z in [-h, h], facing +y, UVs over [0, 1].
 fn quad_y(y: f32, h: f32, material: u32) -> Mesh {
-    let pos = vec![Vec3::new(-h, y, -h), Vec3::new(h, y, -h), Vec3::new(h, y, h), Vec3::new(-h, y, h)];
-    let uv = vec![Vec2::new(0.0, 0.0), Vec2::new(1.0, 0.0), Vec2::new(1.0, 1.0), Vec2::new(0.0, 1.0)];
-    Mesh::try_new(pos, vec![[0, 2, 1], [0, 3, 2]], Some(vec![Vec3::Y; 4]), Some(uv), vec![material; 2]).unwrap()
+    let pos = vec![
+        Vec3::new(-h, y, -h),
+        Vec3::new(h, y, -h),
+        Vec3::new(h, y, h),
+        Vec3::new(-h, y, h),
+    ];
+    let uv = vec![
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.0, 0.0),
+        Vec2::new(1.0, 1.0),
+        Vec2::new(0.0, 1.0),
+    ];
+    Mesh::try_new(
+        pos,
+        vec![[0, 2, 1], [0, 3, 2]],
+        Some(vec![Vec3::Y; 4]),
+        Some(uv),
+        vec![material; 2],
+    )
+    .unwrap()
 }
 
 struct Setup {
@@ -42,13 +62,26 @@ struct Setup {
     shading: ShadingScene,
 }
 
-fn setup(meshes: Vec<Mesh>, materials: Vec<Material>, textures: Vec<Texture>, lights: Vec<Light>, background: Vec3) -> Setup {
+fn setup(
+    meshes: Vec<Mesh>,
+    materials: Vec<Material>,
+    textures: Vec<Texture>,
+    lights: Vec<Light>,
+    background: Vec3,
+) -> Setup {
     let mut all = Mesh::default();
     for m in &meshes {
         all.append_transformed(m, &glam::Affine3A::IDENTITY, 0);
     }
     let scene = Scene::from_tree(Arc::new(KdTree::build(&all)));
-    let shading = ShadingScene { meshes: vec![Arc::new(all)], materials, textures, lights, ambient: Vec3::ZERO, background };
+    let shading = ShadingScene {
+        meshes: vec![Arc::new(all)],
+        materials,
+        textures,
+        lights,
+        ambient: Vec3::ZERO,
+        background,
+    };
     Setup { scene, shading }
 }
 
@@ -57,7 +90,16 @@ fn render(s: &Setup, cam: &Camera, w: u32, h: u32) -> Vec<u8> {
     let mut settings = RenderSettings::default();
     settings.shade.scene_diagonal = s.scene.bounds().diagonal();
     let rays = cam.primary_rays(w, h).unwrap();
-    render_frame(&pool, KernelSelection::auto(), &s.scene, &s.shading, &rays, &settings).unwrap().rgba8
+    render_frame(
+        &pool,
+        KernelSelection::auto(),
+        &s.scene,
+        &s.shading,
+        &rays,
+        &settings,
+    )
+    .unwrap()
+    .rgba8
 }
 
 fn px(img: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
@@ -74,9 +116,23 @@ fn lambert_sphere_matches_the_formula() {
     let albedo = 0.5;
     let light = Vec3::new(2.0, 3.0, 10.0);
     let intensity = 400.0;
-    let mat = Material { base_color: Vec4::new(albedo, albedo, albedo, 1.0), ..Default::default() };
-    let s = setup(vec![sphere(1.0, 256, 128)], vec![mat], vec![], vec![Light::point(light, intensity)], Vec3::ZERO);
-    let cam = Camera { eye: Vec3::new(0.0, 0.0, 5.0), target: Vec3::ZERO, up: Vec3::Y, vfov_deg: 30.0 };
+    let mat = Material {
+        base_color: Vec4::new(albedo, albedo, albedo, 1.0),
+        ..Default::default()
+    };
+    let s = setup(
+        vec![sphere(1.0, 256, 128)],
+        vec![mat],
+        vec![],
+        vec![Light::point(light, intensity)],
+        Vec3::ZERO,
+    );
+    let cam = Camera {
+        eye: Vec3::new(0.0, 0.0, 5.0),
+        target: Vec3::ZERO,
+        up: Vec3::Y,
+        vfov_deg: 30.0,
+    };
     let (w, h) = (101, 101);
     let img = render(&s, &cam, w, h);
     let rays = cam.primary_rays(w, h).unwrap();
@@ -97,7 +153,10 @@ fn lambert_sphere_matches_the_formula() {
             let e = intensity / l.length_squared() * n.dot(l.normalize()).max(0.0);
             let expect = enc(albedo * e / std::f32::consts::PI);
             let got = px(&img, w, x, y)[0];
-            assert!((got as i32 - expect as i32).abs() <= 3, "pixel ({x},{y}): {got} vs formula {expect}");
+            assert!(
+                (got as i32 - expect as i32).abs() <= 3,
+                "pixel ({x},{y}): {got} vs formula {expect}"
+            );
             checked += 1;
         }
     }
@@ -107,9 +166,18 @@ fn lambert_sphere_matches_the_formula() {
 #[test]
 fn a_mirror_shows_the_background_colour() {
     let bg = Vec3::new(0.2, 0.5, 0.8);
-    let mirror = Material { metallic: 1.0, roughness: 0.0, ..Default::default() };
+    let mirror = Material {
+        metallic: 1.0,
+        roughness: 0.0,
+        ..Default::default()
+    };
     let s = setup(vec![quad_y(0.0, 5.0, 0)], vec![mirror], vec![], vec![], bg);
-    let cam = Camera { eye: Vec3::new(0.0, 3.0, 0.0), target: Vec3::ZERO, up: Vec3::Z, vfov_deg: 40.0 };
+    let cam = Camera {
+        eye: Vec3::new(0.0, 3.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    };
     let img = render(&s, &cam, 32, 32);
     assert_eq!(px(&img, 32, 16, 16), [enc(bg.x), enc(bg.y), enc(bg.z)]);
 }
@@ -145,7 +213,12 @@ fn a_glass_slab_offsets_a_ray_by_the_textbook_amount() {
     let scene = Scene::from_tree(Arc::new(KdTree::build(&slab)));
     let th = 35f32.to_radians();
     let dir = Vec3::new(th.sin(), -th.cos(), 0.0);
-    let r0 = Ray::new(Vec3::new(0.0, 1.0, 0.0) - dir * 0.0, dir, 0.0, f32::INFINITY);
+    let r0 = Ray::new(
+        Vec3::new(0.0, 1.0, 0.0) - dir * 0.0,
+        dir,
+        0.0,
+        f32::INFINITY,
+    );
     let h1 = scene.intersect(&r0);
     let p1 = r0.at(h1.t);
     let (d1, _) = refract(dir, Vec3::Y, 1.0, 1.5).unwrap();
@@ -153,24 +226,39 @@ fn a_glass_slab_offsets_a_ray_by_the_textbook_amount() {
     let h2 = scene.intersect(&r1);
     let p2 = r1.at(h2.t);
     let (d2, _) = refract(d1, Vec3::Y, 1.5, 1.0).unwrap();
-    assert!((d2 - dir).length() < 1e-5, "exit direction {d2} vs entry {dir}");
+    assert!(
+        (d2 - dir).length() < 1e-5,
+        "exit direction {d2} vs entry {dir}"
+    );
     // Lateral offset: t sin(th - th_t) / cos(th_t).
     let th_t = (th.sin() / 1.5).asin();
     let expect = t * (th - th_t).sin() / th_t.cos();
     let undeviated = p1 + dir * ((p2.y - p1.y) / dir.y);
     let offset = (undeviated - p2).length() * (th.cos());
-    assert!((offset - expect).abs() < 1e-4, "offset {offset} vs {expect}");
+    assert!(
+        (offset - expect).abs() < 1e-4,
+        "offset {offset} vs {expect}"
+    );
 }
 
 fn checker_2x2() -> Arc<Image> {
     // Texels: (0,0) black, (1,0) white, (0,1) white, (1,1) black; sRGB 0 and 255.
-    let p = [0, 0, 0, 255, 255, 255, 255, 255, 255, 255, 255, 255, 0, 0, 0, 255];
+    let p = [
+        0, 0, 0, 255, 255, 255, 255, 255, 255, 255, 255, 255, 0, 0, 0, 255,
+    ];
     Arc::new(Image::from_srgb8(2, 2, &p).unwrap())
 }
 
 #[test]
 fn checker_texture_samples_bilinearly_with_each_wrap_mode() {
-    let tex = |wrap, filter| Texture { image: checker_2x2(), sampler: Sampler { wrap_u: wrap, wrap_v: wrap, filter } };
+    let tex = |wrap, filter| Texture {
+        image: checker_2x2(),
+        sampler: Sampler {
+            wrap_u: wrap,
+            wrap_v: wrap,
+            filter,
+        },
+    };
     let lin = tex(Wrap::Repeat, Filter::Linear);
     // Texel centres read the texel; the image centre averages all four.
     assert_eq!(lin.sample(Vec2::new(0.25, 0.25)).x, 0.0);
@@ -181,17 +269,47 @@ fn checker_texture_samples_bilinearly_with_each_wrap_mode() {
     // Repeat: u = 1.25 is u = 0.25.
     assert_eq!(lin.sample(Vec2::new(1.25, 0.25)).x, 0.0);
     // Mirrored repeat: u = 1.25 mirrors to 0.75.
-    assert_eq!(tex(Wrap::MirroredRepeat, Filter::Linear).sample(Vec2::new(1.25, 0.25)).x, 1.0);
+    assert_eq!(
+        tex(Wrap::MirroredRepeat, Filter::Linear)
+            .sample(Vec2::new(1.25, 0.25))
+            .x,
+        1.0
+    );
     // Clamp to edge: far outside reads the edge texel.
-    assert_eq!(tex(Wrap::ClampToEdge, Filter::Linear).sample(Vec2::new(7.0, 0.25)).x, 1.0);
-    assert_eq!(tex(Wrap::ClampToEdge, Filter::Linear).sample(Vec2::new(-7.0, 0.25)).x, 0.0);
+    assert_eq!(
+        tex(Wrap::ClampToEdge, Filter::Linear)
+            .sample(Vec2::new(7.0, 0.25))
+            .x,
+        1.0
+    );
+    assert_eq!(
+        tex(Wrap::ClampToEdge, Filter::Linear)
+            .sample(Vec2::new(-7.0, 0.25))
+            .x,
+        0.0
+    );
     // At u = 0 with repeat, bilinear blends the wrapped neighbour: half and half.
     assert!((lin.sample(Vec2::new(0.0, 0.25)).x - 0.5).abs() < 1e-6);
     // With clamp, the same point is the edge texel alone.
-    assert_eq!(tex(Wrap::ClampToEdge, Filter::Linear).sample(Vec2::new(0.0, 0.25)).x, 0.0);
+    assert_eq!(
+        tex(Wrap::ClampToEdge, Filter::Linear)
+            .sample(Vec2::new(0.0, 0.25))
+            .x,
+        0.0
+    );
     // Nearest: no blending.
-    assert_eq!(tex(Wrap::Repeat, Filter::Nearest).sample(Vec2::new(0.49, 0.49)).x, 0.0);
-    assert_eq!(tex(Wrap::Repeat, Filter::Nearest).sample(Vec2::new(0.51, 0.49)).x, 1.0);
+    assert_eq!(
+        tex(Wrap::Repeat, Filter::Nearest)
+            .sample(Vec2::new(0.49, 0.49))
+            .x,
+        0.0
+    );
+    assert_eq!(
+        tex(Wrap::Repeat, Filter::Nearest)
+            .sample(Vec2::new(0.51, 0.49))
+            .x,
+        1.0
+    );
     // sRGB decoding: mid grey 188 is about 0.5 linear.
     assert!((srgb_to_linear(188.0 / 255.0) - 0.5).abs() < 0.01);
 }
@@ -206,19 +324,45 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
         }
     }
     let img = Arc::new(Image::from_srgb8(4, 4, &p).unwrap());
-    let mask_tex = Texture { image: img, sampler: Sampler { wrap_u: Wrap::ClampToEdge, wrap_v: Wrap::ClampToEdge, filter: Filter::Nearest } };
-    let ground = Material { base_color: Vec4::splat(0.8), ..Default::default() };
-    let leaf = Material { base_color_texture: Some(0), alpha_mode: AlphaMode::Mask(0.5), ..Default::default() };
+    let mask_tex = Texture {
+        image: img,
+        sampler: Sampler {
+            wrap_u: Wrap::ClampToEdge,
+            wrap_v: Wrap::ClampToEdge,
+            filter: Filter::Nearest,
+        },
+    };
+    let ground = Material {
+        base_color: Vec4::splat(0.8),
+        ..Default::default()
+    };
+    let leaf = Material {
+        base_color_texture: Some(0),
+        alpha_mode: AlphaMode::Mask(0.5),
+        ..Default::default()
+    };
     let s = setup(
         vec![quad_y(0.0, 4.0, 0), quad_y(1.0, 1.0, 1)],
         vec![ground, leaf],
         vec![mask_tex],
-        vec![Light { kind: quadray::shade::LightKind::Directional { direction: Vec3::NEG_Y }, color: Vec3::ONE, intensity: 3.0, range: None }],
+        vec![Light {
+            kind: quadray::shade::LightKind::Directional {
+                direction: Vec3::NEG_Y,
+            },
+            color: Vec3::ONE,
+            intensity: 3.0,
+            range: None,
+        }],
         Vec3::ZERO,
     );
     // Look at the ground from below the quad's height at a slant, so the ground under the
     // quad is visible beside it: sample ground points directly by rays from below.
-    let cam = Camera { eye: Vec3::new(0.0, 0.5, 3.5), target: Vec3::new(0.0, 0.0, 0.0), up: Vec3::Y, vfov_deg: 60.0 };
+    let cam = Camera {
+        eye: Vec3::new(0.0, 0.5, 3.5),
+        target: Vec3::new(0.0, 0.0, 0.0),
+        up: Vec3::Y,
+        vfov_deg: 60.0,
+    };
     let (w, h) = (200, 150);
     let img = render(&s, &cam, w, h);
     let rays = cam.primary_rays(w, h).unwrap();
@@ -251,15 +395,42 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
 #[test]
 fn packet_shading_matches_mono_shading_on_the_default_scene() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
-    let p = quadray::prepare(quadray::gltf::load(path).unwrap(), quadray::Layout::Flatten, &Default::default()).unwrap();
+    let p = quadray::prepare(
+        quadray::gltf::load(path).unwrap(),
+        quadray::Layout::Flatten,
+        &Default::default(),
+    )
+    .unwrap();
     let cam = p.camera.unwrap();
     let rays = cam.primary_rays(321, 241).unwrap();
     let pool = WorkerPool::new(2).unwrap();
     let mut settings = RenderSettings::default();
     settings.shade.scene_diagonal = p.bounds.diagonal();
-    let mono = render_frame(&pool, KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(), &p.scene, &p.shading, &rays, &settings).unwrap();
-    let packet = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
-    let worst = mono.rgba8.iter().zip(&packet.rgba8).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
+    let mono = render_frame(
+        &pool,
+        KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(),
+        &p.scene,
+        &p.shading,
+        &rays,
+        &settings,
+    )
+    .unwrap();
+    let packet = render_frame(
+        &pool,
+        KernelSelection::auto(),
+        &p.scene,
+        &p.shading,
+        &rays,
+        &settings,
+    )
+    .unwrap();
+    let worst = mono
+        .rgba8
+        .iter()
+        .zip(&packet.rgba8)
+        .map(|(a, b)| (*a as i32 - *b as i32).abs())
+        .max()
+        .unwrap();
     assert!(worst <= 1, "largest channel difference {worst}");
 }
 
@@ -268,13 +439,27 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
     #[path = "common/mod.rs"]
     mod common;
     let pool = WorkerPool::new(2).unwrap();
-    let mut scenes: Vec<(String, std::path::PathBuf, Option<Camera>, Option<Vec3>)> =
-        vec![("default".into(), concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb").into(), None, None)];
+    let mut scenes: Vec<(String, std::path::PathBuf, Option<Camera>, Option<Vec3>)> = vec![(
+        "default".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb").into(),
+        None,
+        None,
+    )];
     for s in common::shared_scenes() {
-        scenes.push((s.name.clone(), s.file.clone(), Some(s.camera), Some(s.light)));
+        scenes.push((
+            s.name.clone(),
+            s.file.clone(),
+            Some(s.camera),
+            Some(s.light),
+        ));
     }
     for (name, file, camera, light) in scenes {
-        let mut p = quadray::prepare(quadray::gltf::load(&file).unwrap(), quadray::Layout::Flatten, &Default::default()).unwrap();
+        let mut p = quadray::prepare(
+            quadray::gltf::load(&file).unwrap(),
+            quadray::Layout::Flatten,
+            &Default::default(),
+        )
+        .unwrap();
         if let Some(l) = light {
             p.shading.lights = vec![quadray::scene_light(l, &p.bounds)];
         }
@@ -282,14 +467,47 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
         let rays = cam.primary_rays(240, 180).unwrap();
         let mut settings = RenderSettings::default();
         settings.shade.scene_diagonal = p.bounds.diagonal();
-        let simd = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        let simd = render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &p.scene,
+            &p.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap();
         settings.shade.simd = false;
-        let scalar = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+        let scalar = render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &p.scene,
+            &p.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap();
         assert_eq!(scalar.simd_slots, 0);
-        assert!(simd.simd_slots > 240 * 180 / 20, "{name}: only {} slots took the SIMD path", simd.simd_slots);
-        let worst = simd.rgba8.iter().zip(&scalar.rgba8).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
-        println!("{name}: {} of {} slots shaded in SIMD, largest channel difference {worst}", simd.simd_slots, 240 * 180);
-        assert!(worst <= 1, "{name}: SIMD and one-by-one shading differ by {worst}/255");
+        assert!(
+            simd.simd_slots > 240 * 180 / 20,
+            "{name}: only {} slots took the SIMD path",
+            simd.simd_slots
+        );
+        let worst = simd
+            .rgba8
+            .iter()
+            .zip(&scalar.rgba8)
+            .map(|(a, b)| (*a as i32 - *b as i32).abs())
+            .max()
+            .unwrap();
+        println!(
+            "{name}: {} of {} slots shaded in SIMD, largest channel difference {worst}",
+            simd.simd_slots,
+            240 * 180
+        );
+        assert!(
+            worst <= 1,
+            "{name}: SIMD and one-by-one shading differ by {worst}/255"
+        );
     }
 }
 
@@ -299,16 +517,51 @@ fn packet_shading_matches_mono_shading_on_every_shared_scene() {
     mod common;
     let pool = WorkerPool::new(2).unwrap();
     for s in common::shared_scenes() {
-        let mut p = quadray::prepare(quadray::gltf::load(&s.file).unwrap(), quadray::Layout::Flatten, &Default::default()).unwrap();
+        let mut p = quadray::prepare(
+            quadray::gltf::load(&s.file).unwrap(),
+            quadray::Layout::Flatten,
+            &Default::default(),
+        )
+        .unwrap();
         p.shading.lights = vec![quadray::scene_light(s.light, &p.bounds)];
         let rays = s.camera.primary_rays(240, 180).unwrap();
         let mut settings = RenderSettings::default();
         settings.shade.scene_diagonal = p.bounds.diagonal();
-        let mono = render_frame(&pool, KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(), &p.scene, &p.shading, &rays, &settings).unwrap();
-        let packet = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
-        let diffs: Vec<i32> = mono.rgba8.chunks(4).zip(packet.rgba8.chunks(4)).map(|(a, b)| (0..3).map(|c| (a[c] as i32 - b[c] as i32).abs()).max().unwrap()).collect();
+        let mono = render_frame(
+            &pool,
+            KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(),
+            &p.scene,
+            &p.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap();
+        let packet = render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &p.scene,
+            &p.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap();
+        let diffs: Vec<i32> = mono
+            .rgba8
+            .chunks(4)
+            .zip(packet.rgba8.chunks(4))
+            .map(|(a, b)| {
+                (0..3)
+                    .map(|c| (a[c] as i32 - b[c] as i32).abs())
+                    .max()
+                    .unwrap()
+            })
+            .collect();
         let off = diffs.iter().filter(|d| **d > 1).count();
-        println!("{}: {off} of {} pixels differ by more than 1/255 between packet and mono shading", s.name, diffs.len());
+        println!(
+            "{}: {off} of {} pixels differ by more than 1/255 between packet and mono shading",
+            s.name,
+            diffs.len()
+        );
         assert_eq!(off, 0, "{}: {off} pixels differ by more than 1/255", s.name);
     }
 }

@@ -9,11 +9,15 @@ use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use glam::Vec3;
 use quadray::accel::Mesh;
-use quadray::plugin::{spawn_gltf, MeshInstance, RenderStatus, TreeCache};
+use quadray::plugin::{MeshInstance, RenderStatus, TreeCache, spawn_gltf};
 use quadray::prelude::*;
 
 fn resident_kib() -> u64 {
-    std::fs::read_to_string("/proc/self/statm").ok().and_then(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok()).map(|p| p * 4).unwrap_or(0)
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok())
+        .map(|p| p * 4)
+        .unwrap_or(0)
 }
 
 fn wobble(t: f32) -> Mesh {
@@ -33,10 +37,15 @@ fn wobble(t: f32) -> Mesh {
 fn frames_run_without_error_and_memory_stays_flat() {
     let mut app = App::new();
     app.add_plugins(QuadrayPlugins);
-    let data = quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    let data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     spawn_gltf(app.world_mut(), data, 64, 48);
-    let blob = app.world_mut().spawn((TraceMesh(Arc::new(wobble(0.0))), quadray::plugin::Deforming)).id();
-    app.world_mut().spawn((MeshInstance(blob), Transform::default()));
+    let blob = app
+        .world_mut()
+        .spawn((TraceMesh(Arc::new(wobble(0.0))), quadray::plugin::Deforming))
+        .id();
+    app.world_mut()
+        .spawn((MeshInstance(blob), Transform::default()));
     let (frames, warm) = (600u32, 200u32);
     let mut at_warm = 0;
     for f in 0..frames {
@@ -62,14 +71,26 @@ fn frames_run_without_error_and_memory_stays_flat() {
             }
         }
         app.update();
-        assert_eq!(app.world().resource::<RenderStatus>().error, None, "frame {f}");
+        assert_eq!(
+            app.world().resource::<RenderStatus>().error,
+            None,
+            "frame {f}"
+        );
         if f == warm {
             at_warm = resident_kib();
         }
     }
     let end = resident_kib();
     let rebuilds = app.world().resource::<TreeCache>().rebuilds;
-    println!("resident {at_warm} KiB at frame {warm}, {end} KiB at frame {frames}; {rebuilds} tree builds");
-    assert!(rebuilds >= frames as u64, "the deforming mesh was not rebuilt every frame");
-    assert!((end as f64) < at_warm as f64 * 1.05 + 1024.0, "resident memory grew from {at_warm} to {end} KiB");
+    println!(
+        "resident {at_warm} KiB at frame {warm}, {end} KiB at frame {frames}; {rebuilds} tree builds"
+    );
+    assert!(
+        rebuilds >= frames as u64,
+        "the deforming mesh was not rebuilt every frame"
+    );
+    assert!(
+        (end as f64) < at_warm as f64 * 1.05 + 1024.0,
+        "resident memory grew from {at_warm} to {end} KiB"
+    );
 }

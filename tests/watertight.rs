@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use quadray::accel::{KdSettings, KdTree, Mesh};
-use quadray::kernel::{intersect_batch, HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene};
+use quadray::kernel::{HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene, intersect_batch};
 
 fn sphere(seg: u32, rings: u32) -> Mesh {
     let mut pos = Vec::new();
@@ -54,7 +54,8 @@ fn cube(n: u32) -> Mesh {
                         p[v] = -1.0 + 2.0 * (j + dj) as f32 / n as f32;
                         p
                     };
-                    let q = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)].map(|p| vid(p, &mut pos));
+                    let q = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)]
+                        .map(|p| vid(p, &mut pos));
                     idx.push([q[0], q[1], q[2]]);
                     idx.push([q[0], q[2], q[3]]);
                 }
@@ -93,12 +94,17 @@ fn leaks(scene: &Scene, sel: KernelSelection, targets: &[Vec3], rounds: u32) -> 
         for (k, t) in targets.iter().enumerate() {
             for l in 0..16 {
                 let o = base + Vec3::new(rnd(), rnd(), rnd()) * 0.02;
-                rays.set(k * 16 + l, &Ray::new(o, (*t - o).normalize(), 0.0, f32::INFINITY));
+                rays.set(
+                    k * 16 + l,
+                    &Ray::new(o, (*t - o).normalize(), 0.0, f32::INFINITY),
+                );
             }
         }
         intersect_batch(sel, scene, &rays, &mut hits);
         shot += (targets.len() * 16) as u64;
-        missed += (0..targets.len() * 16).filter(|&i| hits.prim[i] == u32::MAX).count() as u64;
+        missed += (0..targets.len() * 16)
+            .filter(|&i| hits.prim[i] == u32::MAX)
+            .count() as u64;
     }
     (shot, missed)
 }
@@ -117,12 +123,27 @@ fn the_watertight_test_lets_no_ray_through_shared_edges_and_vertices() {
         let t = targets(&mesh);
         let rounds = (1_000_000 / (t.len() * 16)).max(1) as u32;
         let plain = Scene::from_tree(Arc::new(KdTree::build_with(&mesh, &KdSettings::BALANCED)));
-        let tight = Scene::from_tree(Arc::new(KdTree::build_with(&mesh, &KdSettings { watertight: true, ..KdSettings::BALANCED })));
+        let tight = Scene::from_tree(Arc::new(KdTree::build_with(
+            &mesh,
+            &KdSettings {
+                watertight: true,
+                ..KdSettings::BALANCED
+            },
+        )));
         for sel in &selections {
             let (shot, wald_leaks) = leaks(&plain, *sel, &t, rounds);
             let (_, woop_leaks) = leaks(&tight, *sel, &t, rounds);
-            println!("{name} {}/{}: {shot} rays, {wald_leaks} leak with Wald's test, {woop_leaks} with the watertight test", sel.kernel().name(), sel.backend().name());
-            assert_eq!(woop_leaks, 0, "{name} {:?}: {woop_leaks} of {shot} rays slipped through the watertight mesh", sel.kernel());
+            println!(
+                "{name} {}/{}: {shot} rays, {wald_leaks} leak with Wald's test, {woop_leaks} with the watertight test",
+                sel.kernel().name(),
+                sel.backend().name()
+            );
+            assert_eq!(
+                woop_leaks,
+                0,
+                "{name} {:?}: {woop_leaks} of {shot} rays slipped through the watertight mesh",
+                sel.kernel()
+            );
         }
     }
 }
@@ -130,7 +151,13 @@ fn the_watertight_test_lets_no_ray_through_shared_edges_and_vertices() {
 #[test]
 fn watertight_trees_agree_with_brute_force() {
     let mesh = sphere(31, 17);
-    let scene = Scene::from_tree(Arc::new(KdTree::build_with(&mesh, &KdSettings { watertight: true, ..KdSettings::BALANCED })));
+    let scene = Scene::from_tree(Arc::new(KdTree::build_with(
+        &mesh,
+        &KdSettings {
+            watertight: true,
+            ..KdSettings::BALANCED
+        },
+    )));
     let mut seed = 7u32;
     let mut rnd = || {
         seed ^= seed << 13;

@@ -8,7 +8,10 @@ use quadray::kernel::Camera;
 
 /// Parses `x,y,z`.
 pub fn parse_vec3(s: &str) -> Result<Vec3, String> {
-    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|e| format!("{s:?}: {e}"))).collect::<Result<_, _>>()?;
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f32>().map_err(|e| format!("{s:?}: {e}")))
+        .collect::<Result<_, _>>()?;
     if v.len() != 3 {
         return Err(format!("{s:?}: expected x,y,z"));
     }
@@ -31,7 +34,9 @@ pub fn parse_camera(s: &str) -> Result<Camera, String> {
 
 /// Parses `WxH`.
 pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s.split_once('x').ok_or_else(|| format!("{s:?}: expected WxH"))?;
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| format!("{s:?}: expected WxH"))?;
     let w: u32 = w.parse().map_err(|e| format!("{s:?}: {e}"))?;
     let h: u32 = h.parse().map_err(|e| format!("{s:?}: {e}"))?;
     if w == 0 || h == 0 {
@@ -44,6 +49,7 @@ pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
 pub fn scene_path(arg: Option<&Path>) -> PathBuf {
     match arg {
         Some(p) => p.to_path_buf(),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(quadray::default_scene::DEFAULT_SCENE_PATH),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join(quadray::default_scene::DEFAULT_SCENE_PATH),
     }
 }

@@ -32,7 +32,11 @@ pub struct SharedScene {
 }
 
 fn v3(v: &serde_json::Value) -> Vec3 {
-    Vec3::new(v[0].as_f64().unwrap() as f32, v[1].as_f64().unwrap() as f32, v[2].as_f64().unwrap() as f32)
+    Vec3::new(
+        v[0].as_f64().unwrap() as f32,
+        v[1].as_f64().unwrap() as f32,
+        v[2].as_f64().unwrap() as f32,
+    )
 }
 
 /// Every scene of the manifest, smallest first.

@@ -20,7 +20,10 @@ impl Default for Aabb {
 
 impl Aabb {
     /// The box containing nothing.
-    pub const EMPTY: Aabb = Aabb { min: Vec3::splat(f32::INFINITY), max: Vec3::splat(f32::NEG_INFINITY) };
+    pub const EMPTY: Aabb = Aabb {
+        min: Vec3::splat(f32::INFINITY),
+        max: Vec3::splat(f32::NEG_INFINITY),
+    };
 
     /// A box from two corners (not reordered).
     pub fn new(min: Vec3, max: Vec3) -> Self {
@@ -35,7 +38,10 @@ impl Aabb {
 
     /// The smallest box holding both.
     pub fn union(&self, o: &Aabb) -> Aabb {
-        Aabb { min: self.min.min(o.min), max: self.max.max(o.max) }
+        Aabb {
+            min: self.min.min(o.min),
+            max: self.max.max(o.max),
+        }
     }
 
     /// True when the box holds no point.
@@ -45,7 +51,11 @@ impl Aabb {
 
     /// Edge lengths (zero for an empty box).
     pub fn extent(&self) -> Vec3 {
-        if self.is_empty() { Vec3::ZERO } else { self.max - self.min }
+        if self.is_empty() {
+            Vec3::ZERO
+        } else {
+            self.max - self.min
+        }
     }
 
     /// Length of the diagonal, the scene size `D` of CONVENTIONS.md.

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use glam::Vec3;
 
-use crate::tree::{split_box, BuildStats, KdNode, KdTree, MAX_TREE_DEPTH};
+use crate::tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, split_box};
 use crate::{Aabb, Mesh, WaldTriangle};
 
 /// Settings of the SAH builder. The costs are relative: only their ratio matters.
@@ -53,18 +53,36 @@ impl KdSettings {
         watertight: false,
     };
     /// Quicker builds for meshes rebuilt every frame: fewer bins, larger leaves.
-    pub const FAST: KdSettings = KdSettings { bins: 16, leaf_size: 2, traversal_cost: 3.0, ..Self::BALANCED };
+    pub const FAST: KdSettings = KdSettings {
+        bins: 16,
+        leaf_size: 2,
+        traversal_cost: 3.0,
+        ..Self::BALANCED
+    };
     /// Builds for meshes rebuilt every frame (deforming characters, cloth): high traversal
     /// cost and leaves of up to 8 triangles give shallow trees. Measured on sibenik (one
     /// core): 70 ms (0.96 µs per triangle) against FAST's 136 ms, at twice the SAH cost.
-    pub const REBUILD: KdSettings = KdSettings { bins: 16, leaf_size: 8, traversal_cost: 8.0, ..Self::BALANCED };
+    pub const REBUILD: KdSettings = KdSettings {
+        bins: 16,
+        leaf_size: 8,
+        traversal_cost: 8.0,
+        ..Self::BALANCED
+    };
     /// Slower builds: the exact event sweep for nodes of up to 256 references.
-    pub const QUALITY: KdSettings = KdSettings { bins: 64, exact_below: 256, ..Self::BALANCED };
+    pub const QUALITY: KdSettings = KdSettings {
+        bins: 64,
+        exact_below: 256,
+        ..Self::BALANCED
+    };
 
     /// The depth limit for a mesh of `n` triangles.
     pub fn depth_limit(&self, n: usize) -> u32 {
         let auto = (8.0 + 1.3 * (n.max(1) as f32).log2()).round() as u32;
-        let d = if self.max_depth == 0 { auto } else { self.max_depth };
+        let d = if self.max_depth == 0 {
+            auto
+        } else {
+            self.max_depth
+        };
         d.min(MAX_TREE_DEPTH)
     }
 }
@@ -124,10 +142,21 @@ impl KdTree {
         let start = Instant::now();
         let mut s = *settings;
         s.bins = s.bins.clamp(2, 256);
-        s.traversal_cost = if s.traversal_cost.is_finite() && s.traversal_cost > 0.0 { s.traversal_cost } else { 1.0 };
-        s.intersection_cost =
-            if s.intersection_cost.is_finite() && s.intersection_cost > 0.0 { s.intersection_cost } else { 1.5 };
-        s.empty_bonus = if s.empty_bonus.is_finite() { s.empty_bonus.clamp(0.0, 0.99) } else { 0.0 };
+        s.traversal_cost = if s.traversal_cost.is_finite() && s.traversal_cost > 0.0 {
+            s.traversal_cost
+        } else {
+            1.0
+        };
+        s.intersection_cost = if s.intersection_cost.is_finite() && s.intersection_cost > 0.0 {
+            s.intersection_cost
+        } else {
+            1.5
+        };
+        s.empty_bonus = if s.empty_bonus.is_finite() {
+            s.empty_bonus.clamp(0.0, 0.99)
+        } else {
+            0.0
+        };
 
         // Step 1: precompute the Wald records; keep the triangles that can be hit.
         let n = mesh.triangle_count();
@@ -144,7 +173,11 @@ impl KdTree {
                     let hi = a.max(b).max(c);
                     bounds.grow(lo);
                     bounds.grow(hi);
-                    refs.push(Ref { tri: i as u32, lo: lo.to_array(), hi: hi.to_array() });
+                    refs.push(Ref {
+                        tri: i as u32,
+                        lo: lo.to_array(),
+                        hi: hi.to_array(),
+                    });
                 }
                 None => {
                     if !(a.is_finite() && b.is_finite() && c.is_finite()) {
@@ -177,8 +210,17 @@ impl KdTree {
             bld.subdivide(0, bounds, refs, 0);
         }
 
-        let Builder { nodes, leaf_tris, max_depth_seen, leaves, empty_leaves, .. } = bld;
-        let bytes = nodes.len() * 8 + leaf_tris.len() * 4 + tris.len() * std::mem::size_of::<WaldTriangle>();
+        let Builder {
+            nodes,
+            leaf_tris,
+            max_depth_seen,
+            leaves,
+            empty_leaves,
+            ..
+        } = bld;
+        let bytes = nodes.len() * 8
+            + leaf_tris.len() * 4
+            + tris.len() * std::mem::size_of::<WaldTriangle>();
         let mut tree = KdTree {
             stats: BuildStats {
                 triangles: n,
@@ -188,17 +230,29 @@ impl KdTree {
                 leaves,
                 empty_leaves,
                 max_depth: max_depth_seen,
-                refs_per_triangle: if kept == 0 { 0.0 } else { leaf_tris.len() as f32 / kept as f32 },
+                refs_per_triangle: if kept == 0 {
+                    0.0
+                } else {
+                    leaf_tris.len() as f32 / kept as f32
+                },
                 sah_cost: 0.0,
                 bytes,
                 build_ms: 0.0,
             },
             nodes,
             leaf_tris,
-            verts: if s.watertight { (0..n).map(|i| mesh.triangle(i)).collect() } else { Vec::new() },
+            verts: if s.watertight {
+                (0..n).map(|i| mesh.triangle(i)).collect()
+            } else {
+                Vec::new()
+            },
             tris,
             bounds: if kept == 0 { Aabb::EMPTY } else { bounds },
-            clip_bounds: if kept == 0 { Aabb::EMPTY } else { crate::tree::padded(&bounds) },
+            clip_bounds: if kept == 0 {
+                Aabb::EMPTY
+            } else {
+                crate::tree::padded(&bounds)
+            },
             settings: s,
         };
         tree.stats.build_ms = start.elapsed().as_secs_f64() * 1e3;
@@ -225,7 +279,11 @@ impl Builder<'_> {
             self.make_leaf(node, &refs, depth);
             return;
         }
-        let split = if n <= self.s.exact_below as usize { self.exact_split(&refs, &bounds) } else { self.binned_split(&refs, &bounds) };
+        let split = if n <= self.s.exact_below as usize {
+            self.exact_split(&refs, &bounds)
+        } else {
+            self.binned_split(&refs, &bounds)
+        };
         let leaf_cost = self.s.intersection_cost * n as f32;
         let Some(split) = split.filter(|sp| sp.cost < leaf_cost) else {
             self.make_leaf(node, &refs, depth);
@@ -359,7 +417,8 @@ impl Builder<'_> {
         let wr = b.max[axis] - pos;
         let sal = 2.0 * (cross + wl * perim);
         let sar = 2.0 * (cross + wr * perim);
-        let mut c = self.s.traversal_cost + self.s.intersection_cost * (sal * nl as f32 + sar * nr as f32) * inv_sa;
+        let mut c = self.s.traversal_cost
+            + self.s.intersection_cost * (sal * nl as f32 + sar * nr as f32) * inv_sa;
         if nl == 0 || nr == 0 {
             c *= 1.0 - self.s.empty_bonus;
         }
@@ -417,7 +476,11 @@ impl Builder<'_> {
                 }
                 let c = self.cost(b, inv_sa, a, pos, nl, n - ne);
                 if best.as_ref().is_none_or(|s| c < s.cost) {
-                    best = Some(Split { axis: a, pos, cost: c });
+                    best = Some(Split {
+                        axis: a,
+                        pos,
+                        cost: c,
+                    });
                 }
             }
         }
@@ -472,7 +535,11 @@ impl Builder<'_> {
                     // Planar references go to both sides (see the partition).
                     let c = self.cost(b, inv_sa, a, p, nl + pp, nr + pp);
                     if best.as_ref().is_none_or(|s| c < s.cost) {
-                        best = Some(Split { axis: a, pos: p, cost: c });
+                        best = Some(Split {
+                            axis: a,
+                            pos: p,
+                            cost: c,
+                        });
                     }
                 }
                 nl += ps + pp;

@@ -7,18 +7,18 @@
 //! Leaves to other crates: traversal and ray types (`quadray_kernel`), shading
 //! (`quadray_shade`), and ECS systems (the umbrella crate's plugins).
 
-#[cfg(feature = "plugin")]
-pub mod plugin;
 mod aabb;
 mod builder;
 mod mesh;
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod tree;
 mod wald;
 
 pub use aabb::Aabb;
 pub use builder::KdSettings;
 pub use mesh::{Mesh, MeshError};
-pub use tree::{padded, BuildStats, KdNode, KdTree, ValidateError, MAX_TREE_DEPTH};
+pub use tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, ValidateError, padded};
 pub use wald::WaldTriangle;
 
 /// The types most users need.

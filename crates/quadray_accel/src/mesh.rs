@@ -40,16 +40,32 @@ pub enum MeshError {
 impl std::fmt::Display for MeshError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            MeshError::IndexOutOfRange { triangle, index, vertices } => {
-                write!(f, "triangle {triangle} uses vertex {index}, but the mesh has {vertices} vertices")
+            MeshError::IndexOutOfRange {
+                triangle,
+                index,
+                vertices,
+            } => {
+                write!(
+                    f,
+                    "triangle {triangle} uses vertex {index}, but the mesh has {vertices} vertices"
+                )
             }
-            MeshError::AttributeLength { attribute, len, vertices } => {
+            MeshError::AttributeLength {
+                attribute,
+                len,
+                vertices,
+            } => {
                 write!(f, "{attribute} has {len} entries for {vertices} vertices")
             }
             MeshError::MaterialIdsLength { len, triangles } => {
-                write!(f, "material_ids has {len} entries for {triangles} triangles")
+                write!(
+                    f,
+                    "material_ids has {len} entries for {triangles} triangles"
+                )
             }
-            MeshError::TooManyTriangles(n) => write!(f, "{n} triangles is more than the 2^30 a tree holds"),
+            MeshError::TooManyTriangles(n) => {
+                write!(f, "{n} triangles is more than the 2^30 a tree holds")
+            }
         }
     }
 }
@@ -87,7 +103,13 @@ impl Mesh {
         uvs: Option<Vec<Vec2>>,
         material_ids: Vec<u32>,
     ) -> Result<Mesh, MeshError> {
-        let mesh = Mesh { positions, indices, normals, uvs, material_ids };
+        let mesh = Mesh {
+            positions,
+            indices,
+            normals,
+            uvs,
+            material_ids,
+        };
         mesh.check()?;
         Ok(mesh)
     }
@@ -103,8 +125,14 @@ impl Mesh {
     /// A mesh of unshared triangles (a "soup"), three positions each.
     pub fn from_soup(triangles: &[[Vec3; 3]]) -> Mesh {
         let positions: Vec<Vec3> = triangles.iter().flatten().copied().collect();
-        let indices = (0..triangles.len() as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
-        Mesh { positions, indices, ..Default::default() }
+        let indices = (0..triangles.len() as u32)
+            .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
+            .collect();
+        Mesh {
+            positions,
+            indices,
+            ..Default::default()
+        }
     }
 
     /// Re-checks the invariants (after editing the public fields).
@@ -119,22 +147,37 @@ impl Mesh {
         for (t, tri) in self.indices.iter().enumerate() {
             for &i in tri {
                 if i as usize >= n {
-                    return Err(MeshError::IndexOutOfRange { triangle: t, index: i, vertices: n });
+                    return Err(MeshError::IndexOutOfRange {
+                        triangle: t,
+                        index: i,
+                        vertices: n,
+                    });
                 }
             }
         }
         if let Some(nr) = &self.normals {
             if nr.len() != n {
-                return Err(MeshError::AttributeLength { attribute: "normals", len: nr.len(), vertices: n });
+                return Err(MeshError::AttributeLength {
+                    attribute: "normals",
+                    len: nr.len(),
+                    vertices: n,
+                });
             }
         }
         if let Some(uv) = &self.uvs {
             if uv.len() != n {
-                return Err(MeshError::AttributeLength { attribute: "uvs", len: uv.len(), vertices: n });
+                return Err(MeshError::AttributeLength {
+                    attribute: "uvs",
+                    len: uv.len(),
+                    vertices: n,
+                });
             }
         }
         if !self.material_ids.is_empty() && self.material_ids.len() != self.indices.len() {
-            return Err(MeshError::MaterialIdsLength { len: self.material_ids.len(), triangles: self.indices.len() });
+            return Err(MeshError::MaterialIdsLength {
+                len: self.material_ids.len(),
+                triangles: self.indices.len(),
+            });
         }
         Ok(())
     }
@@ -149,7 +192,11 @@ impl Mesh {
     /// Panics if `i` is out of range (an invariant, not user data).
     pub fn triangle(&self, i: usize) -> [Vec3; 3] {
         let [a, b, c] = self.indices[i];
-        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+        [
+            self.positions[a as usize],
+            self.positions[b as usize],
+            self.positions[c as usize],
+        ]
     }
 
     /// Material of triangle `i` (0 when the mesh has none).
@@ -173,20 +220,43 @@ impl Mesh {
 
     /// Appends `other`, transformed by `world_from_object`, with its material ids offset by
     /// `material_offset` (used to flatten a scene into one world-space mesh).
-    pub fn append_transformed(&mut self, other: &Mesh, world_from_object: &glam::Affine3A, material_offset: u32) {
+    pub fn append_transformed(
+        &mut self,
+        other: &Mesh,
+        world_from_object: &glam::Affine3A,
+        material_offset: u32,
+    ) {
         let base = self.positions.len() as u32;
         let had_tris = self.indices.len();
         let had_verts = self.positions.len();
-        self.positions.extend(other.positions.iter().map(|p| world_from_object.transform_point3(*p)));
-        self.indices.extend(other.indices.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        self.positions.extend(
+            other
+                .positions
+                .iter()
+                .map(|p| world_from_object.transform_point3(*p)),
+        );
+        self.indices.extend(
+            other
+                .indices
+                .iter()
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
         // Normals: use the inverse transpose so non-uniform scale keeps them perpendicular.
-        let normal_from_object = glam::Mat3A::from(world_from_object.matrix3).inverse().transpose();
+        let normal_from_object = glam::Mat3A::from(world_from_object.matrix3)
+            .inverse()
+            .transpose();
         match (&mut self.normals, &other.normals) {
-            (Some(dst), Some(src)) => dst.extend(src.iter().map(|n| (normal_from_object * *n).normalize_or_zero())),
+            (Some(dst), Some(src)) => dst.extend(
+                src.iter()
+                    .map(|n| (normal_from_object * *n).normalize_or_zero()),
+            ),
             (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec3::ZERO, other.positions.len())),
             (None, Some(src)) => {
                 let mut v = vec![Vec3::ZERO; had_verts];
-                v.extend(src.iter().map(|n| (normal_from_object * *n).normalize_or_zero()));
+                v.extend(
+                    src.iter()
+                        .map(|n| (normal_from_object * *n).normalize_or_zero()),
+                );
                 self.normals = Some(v);
             }
             (None, None) => {}
@@ -206,7 +276,8 @@ impl Mesh {
                 self.material_ids = vec![0; had_tris];
             }
             for i in 0..other.indices.len() {
-                self.material_ids.push(other.material_of(i) + material_offset);
+                self.material_ids
+                    .push(other.material_of(i) + material_offset);
             }
         }
     }

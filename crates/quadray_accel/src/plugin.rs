@@ -50,7 +50,11 @@ pub struct AccelSettings {
 
 impl Default for AccelSettings {
     fn default() -> Self {
-        AccelSettings { build: KdSettings::FAST, rebuild: KdSettings::REBUILD, threads: 2 }
+        AccelSettings {
+            build: KdSettings::FAST,
+            rebuild: KdSettings::REBUILD,
+            threads: 2,
+        }
     }
 }
 
@@ -74,9 +78,21 @@ pub fn drop_removed_trees(mut removed: RemovedComponents<TraceMesh>, mut cache: 
 }
 
 /// Rebuilds the tree of every mesh whose geometry changed, several in parallel.
-pub fn rebuild_dirty_trees(meshes: Query<(Entity, &TraceMesh, Has<Deforming>), Changed<TraceMesh>>, settings: Res<AccelSettings>, mut cache: ResMut<TreeCache>) {
-    let dirty: Vec<(Entity, Arc<Mesh>, KdSettings)> =
-        meshes.iter().map(|(e, m, d)| (e, m.0.clone(), if d { settings.rebuild } else { settings.build })).collect();
+pub fn rebuild_dirty_trees(
+    meshes: Query<(Entity, &TraceMesh, Has<Deforming>), Changed<TraceMesh>>,
+    settings: Res<AccelSettings>,
+    mut cache: ResMut<TreeCache>,
+) {
+    let dirty: Vec<(Entity, Arc<Mesh>, KdSettings)> = meshes
+        .iter()
+        .map(|(e, m, d)| {
+            (
+                e,
+                m.0.clone(),
+                if d { settings.rebuild } else { settings.build },
+            )
+        })
+        .collect();
     if dirty.is_empty() {
         cache.last_rebuild_ms = 0.0;
         return;
@@ -87,9 +103,18 @@ pub fn rebuild_dirty_trees(meshes: Query<(Entity, &TraceMesh, Has<Deforming>), C
         let chunks: Vec<_> = dirty.chunks(dirty.len().div_ceil(threads)).collect();
         let handles: Vec<_> = chunks
             .into_iter()
-            .map(|c| s.spawn(move || c.iter().map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b)))).collect::<Vec<_>>()))
+            .map(|c| {
+                s.spawn(move || {
+                    c.iter()
+                        .map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b))))
+                        .collect::<Vec<_>>()
+                })
+            })
             .collect();
-        handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_default())
+            .collect()
     });
     cache.rebuilds += built.len() as u64;
     for (e, t) in built {
@@ -105,12 +130,23 @@ pub struct AccelPlugin;
 
 impl Plugin for AccelPlugin {
     fn build(&self, app: &mut App) {
-        app.init_resource::<TreeCache>().init_resource::<AccelSettings>();
+        app.init_resource::<TreeCache>()
+            .init_resource::<AccelSettings>();
         if !app.is_plugin_added::<TransformPlugin>() {
             app.add_plugins(TransformPlugin);
         }
         // Rebuild after transforms propagate; render after rebuilds.
-        app.configure_sets(PostUpdate, (QuadraySystems::Rebuild, QuadraySystems::Render).chain().after(TransformSystems::Propagate));
-        app.add_systems(PostUpdate, (drop_removed_trees, rebuild_dirty_trees).chain().in_set(QuadraySystems::Rebuild));
+        app.configure_sets(
+            PostUpdate,
+            (QuadraySystems::Rebuild, QuadraySystems::Render)
+                .chain()
+                .after(TransformSystems::Propagate),
+        );
+        app.add_systems(
+            PostUpdate,
+            (drop_removed_trees, rebuild_dirty_trees)
+                .chain()
+                .in_set(QuadraySystems::Rebuild),
+        );
     }
 }

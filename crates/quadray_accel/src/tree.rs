@@ -23,11 +23,17 @@ const _: () = assert!(std::mem::size_of::<KdNode>() == 8);
 impl KdNode {
     pub(crate) fn inner(axis: usize, split: f32, first_child: u32) -> Self {
         debug_assert!(axis < 3 && first_child < (1 << 30));
-        KdNode { a: split.to_bits(), b: (first_child << 2) | axis as u32 }
+        KdNode {
+            a: split.to_bits(),
+            b: (first_child << 2) | axis as u32,
+        }
     }
     pub(crate) fn leaf(offset: u32, count: u32) -> Self {
         debug_assert!(count < (1 << 30));
-        KdNode { a: offset, b: (count << 2) | 3 }
+        KdNode {
+            a: offset,
+            b: (count << 2) | 3,
+        }
     }
     /// True for a leaf.
     #[inline(always)]
@@ -211,14 +217,21 @@ impl KdTree {
     pub fn validate(&self, mesh: &Mesh) -> Result<(), ValidateError> {
         let err = |s: String| Err(ValidateError(s));
         if self.tris.len() != mesh.triangle_count() {
-            return err(format!("{} triangle records for {} triangles", self.tris.len(), mesh.triangle_count()));
+            return err(format!(
+                "{} triangle records for {} triangles",
+                self.tris.len(),
+                mesh.triangle_count()
+            ));
         }
         if self.nodes.is_empty() {
             return err("no root node".into());
         }
         let mut seen = vec![false; self.tris.len()];
         let mut visits = vec![0u8; self.nodes.len()];
-        let max_depth = self.settings.depth_limit(mesh.triangle_count()).min(MAX_TREE_DEPTH);
+        let max_depth = self
+            .settings
+            .depth_limit(mesh.triangle_count())
+            .min(MAX_TREE_DEPTH);
         let mut stack = vec![(0usize, self.bounds, 0u32)];
         while let Some((i, b, depth)) = stack.pop() {
             if i >= self.nodes.len() {
@@ -229,18 +242,26 @@ impl KdTree {
                 return err(format!("node {i} reached twice"));
             }
             if depth > max_depth {
-                return err(format!("node {i} at depth {depth} beyond the limit {max_depth}"));
+                return err(format!(
+                    "node {i} at depth {depth} beyond the limit {max_depth}"
+                ));
             }
             let n = self.nodes[i];
             if n.is_leaf() {
                 let (o, c) = (n.leaf_offset(), n.leaf_count());
                 if o + c > self.leaf_tris.len() {
-                    return err(format!("leaf {i} range {o}+{c} past {} ids", self.leaf_tris.len()));
+                    return err(format!(
+                        "leaf {i} range {o}+{c} past {} ids",
+                        self.leaf_tris.len()
+                    ));
                 }
                 for &t in &self.leaf_tris[o..o + c] {
                     let t = t as usize;
                     if t >= self.tris.len() {
-                        return err(format!("leaf {i} names triangle {t} of {}", self.tris.len()));
+                        return err(format!(
+                            "leaf {i} names triangle {t} of {}",
+                            self.tris.len()
+                        ));
                     }
                     if self.tris[t].is_degenerate() {
                         return err(format!("leaf {i} holds degenerate triangle {t}"));
@@ -253,7 +274,9 @@ impl KdTree {
                     let slack = glam::Vec3::splat(1e-5 * (1.0 + self.bounds.diagonal()));
                     let grown = Aabb::new(b.min - slack, b.max + slack);
                     if !tb.overlaps(&grown) {
-                        return err(format!("leaf {i} holds triangle {t} whose bounds miss the leaf"));
+                        return err(format!(
+                            "leaf {i} holds triangle {t} whose bounds miss the leaf"
+                        ));
                     }
                     seen[t] = true;
                 }
@@ -266,7 +289,10 @@ impl KdTree {
                     ));
                 }
                 if c + 1 >= self.nodes.len() {
-                    return err(format!("node {i} children {c} past {} nodes", self.nodes.len()));
+                    return err(format!(
+                        "node {i} children {c} past {} nodes",
+                        self.nodes.len()
+                    ));
                 }
                 let (l, r) = split_box(&b, axis, s);
                 stack.push((c, l, depth + 1));

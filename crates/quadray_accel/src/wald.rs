@@ -42,8 +42,18 @@ const _: () = assert!(std::mem::size_of::<WaldTriangle>() == 40);
 
 impl WaldTriangle {
     /// The record of a degenerate triangle.
-    pub const DEGENERATE: WaldTriangle =
-        WaldTriangle { k: 3, nu: 0.0, nv: 0.0, nd: 0.0, bnu: 0.0, bnv: 0.0, cnu: 0.0, cnv: 0.0, au: 0.0, av: 0.0 };
+    pub const DEGENERATE: WaldTriangle = WaldTriangle {
+        k: 3,
+        nu: 0.0,
+        nv: 0.0,
+        nd: 0.0,
+        bnu: 0.0,
+        bnv: 0.0,
+        cnu: 0.0,
+        cnv: 0.0,
+        au: 0.0,
+        av: 0.0,
+    };
 
     /// Precomputes the test for triangle `(a, b, c)`; `None` when it has zero area or a
     /// non-finite corner, so it cannot be hit.
@@ -80,8 +90,14 @@ impl WaldTriangle {
             au: a[u],
             av: a[v],
         };
-        let all = [rec.nu, rec.nv, rec.nd, rec.bnu, rec.bnv, rec.cnu, rec.cnv, rec.au, rec.av];
-        if all.iter().all(|x| x.is_finite()) { Some(rec) } else { None }
+        let all = [
+            rec.nu, rec.nv, rec.nd, rec.bnu, rec.bnv, rec.cnu, rec.cnv, rec.au, rec.av,
+        ];
+        if all.iter().all(|x| x.is_finite()) {
+            Some(rec)
+        } else {
+            None
+        }
     }
 
     /// True for the record of a triangle that can never be hit.

@@ -51,10 +51,16 @@ impl std::fmt::Display for GltfError {
         match &self.kind {
             GltfErrorKind::Io(e) => write!(f, "{p}: cannot read: {e}"),
             GltfErrorKind::Malformed(s) => write!(f, "{p}: malformed glTF: {s}"),
-            GltfErrorKind::UnsupportedExtension(s) => write!(f, "{p}: requires unsupported extension {s}"),
+            GltfErrorKind::UnsupportedExtension(s) => {
+                write!(f, "{p}: requires unsupported extension {s}")
+            }
             GltfErrorKind::Unsupported(s) => write!(f, "{p}: unsupported: {s}"),
             GltfErrorKind::OutOfBounds(s) => write!(f, "{p}: out of bounds: {s}"),
-            GltfErrorKind::IndexOutOfRange { mesh, index, vertices } => {
+            GltfErrorKind::IndexOutOfRange {
+                mesh,
+                index,
+                vertices,
+            } => {
                 write!(f, "{p}: mesh {mesh} uses vertex {index} of {vertices}")
             }
             GltfErrorKind::BufferSize(s) => write!(f, "{p}: bad buffer size: {s}"),

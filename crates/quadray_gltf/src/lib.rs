@@ -12,4 +12,6 @@ mod error;
 mod load;
 
 pub use error::{GltfError, GltfErrorKind};
-pub use load::{load, load_from_slice, load_with, GltfCamera, GltfScene, LoadOptions, MeshInstance};
+pub use load::{
+    GltfCamera, GltfScene, LoadOptions, MeshInstance, load, load_from_slice, load_with,
+};

@@ -9,7 +9,9 @@ use glam::{Affine3A, Mat4, Vec2, Vec3, Vec4};
 use gltf::accessor::{DataType, Dimensions};
 use quadray_accel::{Aabb, Mesh};
 use quadray_kernel::Camera;
-use quadray_shade::{AlphaMode, Filter, Image, Light, LightKind, Material, Sampler, Texture, Wrap, MAX_TEXTURE_SIDE};
+use quadray_shade::{
+    AlphaMode, Filter, Image, Light, LightKind, MAX_TEXTURE_SIDE, Material, Sampler, Texture, Wrap,
+};
 
 use crate::{GltfError, GltfErrorKind as K};
 
@@ -39,7 +41,11 @@ pub struct LoadOptions {
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { allow_outside_uris: false, max_buffer_bytes: 4 << 30, max_texture_side: MAX_TEXTURE_SIDE }
+        LoadOptions {
+            allow_outside_uris: false,
+            max_buffer_bytes: 4 << 30,
+            max_texture_side: MAX_TEXTURE_SIDE,
+        }
     }
 }
 
@@ -88,14 +94,21 @@ pub struct GltfScene {
 impl GltfScene {
     /// Triangles of every instance.
     pub fn triangle_count(&self) -> usize {
-        self.instances.iter().map(|i| self.meshes[i.mesh].triangle_count()).sum()
+        self.instances
+            .iter()
+            .map(|i| self.meshes[i.mesh].triangle_count())
+            .sum()
     }
 
     /// World-space bounds of every instance.
     pub fn bounds(&self) -> Aabb {
         let mut b = Aabb::EMPTY;
         for i in &self.instances {
-            b = b.union(&self.meshes[i.mesh].bounds().transformed(&i.world_from_object));
+            b = b.union(
+                &self.meshes[i.mesh]
+                    .bounds()
+                    .transformed(&i.world_from_object),
+            );
         }
         b
     }
@@ -127,7 +140,10 @@ pub fn load(path: impl AsRef<Path>) -> Result<GltfScene, GltfError> {
 /// # Errors
 /// As [`load`].
 pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError> {
-    let bytes = std::fs::read(path).map_err(|e| GltfError { path: path.to_path_buf(), kind: K::Io(e) })?;
+    let bytes = std::fs::read(path).map_err(|e| GltfError {
+        path: path.to_path_buf(),
+        kind: K::Io(e),
+    })?;
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
     load_from_slice(&bytes, Some(&base), path, opts)
 }
@@ -137,14 +153,33 @@ pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError
 ///
 /// # Errors
 /// As [`load`].
-pub fn load_from_slice(bytes: &[u8], base: Option<&Path>, name: &Path, opts: &LoadOptions) -> Result<GltfScene, GltfError> {
-    let err = |kind| GltfError { path: name.to_path_buf(), kind };
+pub fn load_from_slice(
+    bytes: &[u8],
+    base: Option<&Path>,
+    name: &Path,
+    opts: &LoadOptions,
+) -> Result<GltfScene, GltfError> {
+    let err = |kind| GltfError {
+        path: name.to_path_buf(),
+        kind,
+    };
     // Last line of defence: a panic inside the third-party parser on input nobody
     // anticipated becomes an error for this file, never a crash of the host app.
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| Loader { base, opts, warnings: Vec::new() }.run(bytes))) {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        Loader {
+            base,
+            opts,
+            warnings: Vec::new(),
+        }
+        .run(bytes)
+    })) {
         Ok(r) => r.map_err(err),
         Err(p) => {
-            let m = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
+            let m = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
             Err(err(K::Malformed(format!("the parser panicked: {m}"))))
         }
     }
@@ -183,17 +218,29 @@ impl Loader<'_> {
         for b in doc.buffers() {
             let declared = b.length() as u64;
             if declared > self.opts.max_buffer_bytes {
-                return Err(K::BufferSize(format!("buffer {} declares {declared} bytes, over the limit", b.index())));
+                return Err(K::BufferSize(format!(
+                    "buffer {} declares {declared} bytes, over the limit",
+                    b.index()
+                )));
             }
             let data = match b.source() {
                 gltf::buffer::Source::Bin => {
-                    let blob = gltf.blob.as_deref().ok_or_else(|| K::Malformed(format!("buffer {} names a missing GLB BIN chunk", b.index())))?;
+                    let blob = gltf.blob.as_deref().ok_or_else(|| {
+                        K::Malformed(format!(
+                            "buffer {} names a missing GLB BIN chunk",
+                            b.index()
+                        ))
+                    })?;
                     blob.to_vec()
                 }
                 gltf::buffer::Source::Uri(uri) => self.read_uri(uri, declared)?,
             };
             if (data.len() as u64) < declared {
-                return Err(K::BufferSize(format!("buffer {} declares {declared} bytes but holds {}", b.index(), data.len())));
+                return Err(K::BufferSize(format!(
+                    "buffer {} declares {declared} bytes but holds {}",
+                    b.index(),
+                    data.len()
+                )));
             }
             buffers.push(data);
         }
@@ -221,11 +268,21 @@ impl Loader<'_> {
                 Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
                 _ => Filter::Linear,
             };
-            textures.push(Texture { image, sampler: Sampler { wrap_u: wrap(s.wrap_s()), wrap_v: wrap(s.wrap_t()), filter } });
+            textures.push(Texture {
+                image,
+                sampler: Sampler {
+                    wrap_u: wrap(s.wrap_s()),
+                    wrap_v: wrap(s.wrap_t()),
+                    filter,
+                },
+            });
         }
         let mut materials: Vec<Material> = doc.materials().map(|m| self.material(&m)).collect();
         let default_material = materials.len() as u32;
-        materials.push(Material { name: "default".into(), ..Default::default() });
+        materials.push(Material {
+            name: "default".into(),
+            ..Default::default()
+        });
 
         // Step 4: meshes, primitives merged.
         let mut meshes = Vec::new();
@@ -234,25 +291,44 @@ impl Loader<'_> {
         }
 
         // Step 5: walk the default scene's node graph.
-        let mut scene = GltfScene { meshes, materials, textures, ..Default::default() };
+        let mut scene = GltfScene {
+            meshes,
+            materials,
+            textures,
+            ..Default::default()
+        };
         let root_scene = doc.default_scene().or_else(|| doc.scenes().next());
         if let Some(s) = root_scene {
-            let mut stack: Vec<(gltf::Node, Mat4, usize)> = s.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+            let mut stack: Vec<(gltf::Node, Mat4, usize)> =
+                s.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
             while let Some((node, parent, depth)) = stack.pop() {
                 if depth > MAX_NODE_DEPTH {
-                    return Err(K::NodeGraph(format!("node {} is deeper than {MAX_NODE_DEPTH} levels (a cycle?)", node.index())));
+                    return Err(K::NodeGraph(format!(
+                        "node {} is deeper than {MAX_NODE_DEPTH} levels (a cycle?)",
+                        node.index()
+                    )));
                 }
                 let local = Mat4::from_cols_array_2d(&node.transform().matrix());
                 let world = parent * local;
                 if !world.is_finite() {
-                    return Err(K::NodeGraph(format!("node {} has a non-finite transform", node.index())));
+                    return Err(K::NodeGraph(format!(
+                        "node {} has a non-finite transform",
+                        node.index()
+                    )));
                 }
                 let affine = Affine3A::from_mat4(world);
                 if let Some(m) = node.mesh() {
                     if affine.matrix3.determinant() == 0.0 {
-                        self.warnings.push(format!("node {}: zero-scale transform, mesh skipped", node.index()));
+                        self.warnings.push(format!(
+                            "node {}: zero-scale transform, mesh skipped",
+                            node.index()
+                        ));
                     } else {
-                        scene.instances.push(MeshInstance { mesh: m.index(), world_from_object: affine, name: node.name().map(String::from) });
+                        scene.instances.push(MeshInstance {
+                            mesh: m.index(),
+                            world_from_object: affine,
+                            name: node.name().map(String::from),
+                        });
                     }
                 }
                 if let Some(l) = node.light() {
@@ -265,18 +341,29 @@ impl Loader<'_> {
                             let fwd = affine.transform_vector3(Vec3::NEG_Z).normalize_or_zero();
                             let up = affine.transform_vector3(Vec3::Y).normalize_or_zero();
                             let vfov_deg = p.yfov().to_degrees();
-                            if fwd != Vec3::ZERO && up != Vec3::ZERO && vfov_deg > 0.0 && vfov_deg < 180.0 {
+                            if fwd != Vec3::ZERO
+                                && up != Vec3::ZERO
+                                && vfov_deg > 0.0
+                                && vfov_deg < 180.0
+                            {
                                 scene.cameras.push(GltfCamera {
-                                    camera: Camera { eye, target: eye + fwd, up, vfov_deg },
+                                    camera: Camera {
+                                        eye,
+                                        target: eye + fwd,
+                                        up,
+                                        vfov_deg,
+                                    },
                                     aspect: p.aspect_ratio(),
                                     name: c.name().map(String::from),
                                 });
                             } else {
-                                self.warnings.push(format!("camera {}: degenerate, skipped", c.index()));
+                                self.warnings
+                                    .push(format!("camera {}: degenerate, skipped", c.index()));
                             }
                         }
                         gltf::camera::Projection::Orthographic(_) => {
-                            self.warnings.push(format!("camera {}: orthographic, skipped", c.index()));
+                            self.warnings
+                                .push(format!("camera {}: orthographic, skipped", c.index()));
                         }
                     }
                 }
@@ -305,31 +392,48 @@ impl Loader<'_> {
         let path = self.resolve(uri)?;
         let meta = std::fs::metadata(&path).map_err(K::Io)?;
         if meta.len() > self.opts.max_buffer_bytes {
-            return Err(K::BufferSize(format!("{} is {} bytes, over the limit", path.display(), meta.len())));
+            return Err(K::BufferSize(format!(
+                "{} is {} bytes, over the limit",
+                path.display(),
+                meta.len()
+            )));
         }
         std::fs::read(&path).map_err(K::Io)
     }
 
     /// A relative URI inside the base folder; anything else is refused unless allowed.
     fn resolve(&self, uri: &str) -> Result<PathBuf, K> {
-        let decoded = percent_decode(uri).ok_or_else(|| K::RefusedUri(format!("{uri}: bad percent-encoding")))?;
+        let decoded = percent_decode(uri)
+            .ok_or_else(|| K::RefusedUri(format!("{uri}: bad percent-encoding")))?;
         if decoded.contains("://") || decoded.starts_with("file:") {
-            return Err(K::RefusedUri(format!("{uri}: only relative paths and data: URIs are read")));
+            return Err(K::RefusedUri(format!(
+                "{uri}: only relative paths and data: URIs are read"
+            )));
         }
         let rel = Path::new(&decoded);
         let Some(base) = self.base else {
             return Err(K::RefusedUri(format!("{uri}: no folder to resolve it in")));
         };
-        let escapes = rel.is_absolute() || rel.components().any(|c| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_)));
+        let escapes = rel.is_absolute()
+            || rel.components().any(|c| {
+                matches!(
+                    c,
+                    Component::ParentDir | Component::RootDir | Component::Prefix(_)
+                )
+            });
         if escapes && !self.opts.allow_outside_uris {
-            return Err(K::RefusedUri(format!("{uri}: points outside the scene's folder")));
+            return Err(K::RefusedUri(format!(
+                "{uri}: points outside the scene's folder"
+            )));
         }
         let path = base.join(rel);
         if !self.opts.allow_outside_uris {
             // Symbolic links must not lead out either.
             if let (Ok(b), Ok(p)) = (base.canonicalize(), path.canonicalize()) {
                 if !p.starts_with(&b) {
-                    return Err(K::RefusedUri(format!("{uri}: resolves outside the scene's folder")));
+                    return Err(K::RefusedUri(format!(
+                        "{uri}: resolves outside the scene's folder"
+                    )));
                 }
             }
         }
@@ -356,16 +460,23 @@ impl Loader<'_> {
         limits.max_image_height = Some(self.opts.max_texture_side);
         limits.max_alloc = Some(1 << 30);
         reader.limits(limits);
-        let decoded = reader.decode().map_err(|e| K::Image(format!("image {}: {e}", img.index())))?;
+        let decoded = reader
+            .decode()
+            .map_err(|e| K::Image(format!("image {}: {e}", img.index())))?;
         let rgba = decoded.to_rgba8();
-        Image::from_srgb8(rgba.width(), rgba.height(), rgba.as_raw()).map_err(|e| K::Image(format!("image {}: {e}", img.index())))
+        Image::from_srgb8(rgba.width(), rgba.height(), rgba.as_raw())
+            .map_err(|e| K::Image(format!("image {}: {e}", img.index())))
     }
 
     fn material(&mut self, m: &gltf::Material) -> Material {
         let pbr = m.pbr_metallic_roughness();
         let base_color_texture = pbr.base_color_texture().map(|info| {
             if info.tex_coord() != 0 {
-                self.warnings.push(format!("material {:?}: texture uses TEXCOORD_{}, read as TEXCOORD_0", m.name(), info.tex_coord()));
+                self.warnings.push(format!(
+                    "material {:?}: texture uses TEXCOORD_{}, read as TEXCOORD_0",
+                    m.name(),
+                    info.tex_coord()
+                ));
             }
             info.texture().index()
         });
@@ -383,26 +494,46 @@ impl Loader<'_> {
             emissive: Vec3::from_array(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
             emissive_texture: m.emissive_texture().map(|info| info.texture().index()),
             alpha_mode,
-            transmission: m.transmission().map(|t| t.transmission_factor()).unwrap_or(0.0),
+            transmission: m
+                .transmission()
+                .map(|t| t.transmission_factor())
+                .unwrap_or(0.0),
             ior: m.ior().unwrap_or(1.5),
             double_sided: m.double_sided(),
         }
     }
 
-    fn mesh(&mut self, m: &gltf::Mesh, buffers: &[Vec<u8>], default_material: u32) -> Result<Mesh, K> {
-        let mesh_name = m.name().map(String::from).unwrap_or_else(|| m.index().to_string());
+    fn mesh(
+        &mut self,
+        m: &gltf::Mesh,
+        buffers: &[Vec<u8>],
+        default_material: u32,
+    ) -> Result<Mesh, K> {
+        let mesh_name = m
+            .name()
+            .map(String::from)
+            .unwrap_or_else(|| m.index().to_string());
         let mut out = Mesh::default();
         let mut normals: Vec<Vec3> = Vec::new();
         let mut uvs: Vec<Vec2> = Vec::new();
         let (mut any_normals, mut any_uvs) = (false, false);
         for p in m.primitives() {
             let mode = p.mode();
-            if !matches!(mode, gltf::mesh::Mode::Triangles | gltf::mesh::Mode::TriangleStrip | gltf::mesh::Mode::TriangleFan) {
-                self.warnings.push(format!("mesh {mesh_name}: primitive of mode {mode:?} skipped"));
+            if !matches!(
+                mode,
+                gltf::mesh::Mode::Triangles
+                    | gltf::mesh::Mode::TriangleStrip
+                    | gltf::mesh::Mode::TriangleFan
+            ) {
+                self.warnings.push(format!(
+                    "mesh {mesh_name}: primitive of mode {mode:?} skipped"
+                ));
                 continue;
             }
             let Some(pos_acc) = p.get(&gltf::Semantic::Positions) else {
-                self.warnings.push(format!("mesh {mesh_name}: primitive without POSITION skipped"));
+                self.warnings.push(format!(
+                    "mesh {mesh_name}: primitive without POSITION skipped"
+                ));
                 continue;
             };
             let positions = read_vec3(&pos_acc, buffers, "POSITION")?;
@@ -415,10 +546,15 @@ impl Loader<'_> {
                 Some(a) => Some(read_vec2(&a, buffers)?),
                 None => None,
             };
-            for (attr, len) in [("NORMAL", prim_normals.as_ref().map(Vec::len)), ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len))] {
+            for (attr, len) in [
+                ("NORMAL", prim_normals.as_ref().map(Vec::len)),
+                ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len)),
+            ] {
                 if let Some(len) = len {
                     if len != nv {
-                        return Err(K::Malformed(format!("mesh {mesh_name}: {attr} has {len} entries for {nv} positions")));
+                        return Err(K::Malformed(format!(
+                            "mesh {mesh_name}: {attr} has {len} entries for {nv} positions"
+                        )));
                     }
                 }
             }
@@ -431,14 +567,24 @@ impl Loader<'_> {
             for t in &tris {
                 for &i in t {
                     if i as usize >= nv {
-                        return Err(K::IndexOutOfRange { mesh: mesh_name.clone(), index: i, vertices: nv });
+                        return Err(K::IndexOutOfRange {
+                            mesh: mesh_name.clone(),
+                            index: i,
+                            vertices: nv,
+                        });
                     }
                 }
             }
-            let material = p.material().index().map(|i| i as u32).unwrap_or(default_material);
+            let material = p
+                .material()
+                .index()
+                .map(|i| i as u32)
+                .unwrap_or(default_material);
             out.positions.extend_from_slice(&positions);
-            out.indices.extend(tris.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
-            out.material_ids.extend(std::iter::repeat_n(material, tris.len()));
+            out.indices
+                .extend(tris.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+            out.material_ids
+                .extend(std::iter::repeat_n(material, tris.len()));
             any_normals |= prim_normals.is_some();
             any_uvs |= prim_uvs.is_some();
             normals.extend(prim_normals.unwrap_or_else(|| vec![Vec3::ZERO; nv]));
@@ -447,7 +593,8 @@ impl Loader<'_> {
         // A zero normal means "none here": shading uses the flat normal.
         out.normals = any_normals.then_some(normals);
         out.uvs = any_uvs.then_some(uvs);
-        out.check().map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
+        out.check()
+            .map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
         Ok(out)
     }
 }
@@ -458,8 +605,16 @@ fn check_what_the_parser_unwraps(root: &gltf::json::Root) -> Result<(), K> {
     use gltf::json::validation::Checked;
     for (i, img) in root.images.iter().enumerate() {
         match (&img.buffer_view, &img.uri, &img.mime_type) {
-            (Some(_), _, None) => return Err(K::Malformed(format!("image {i} has a bufferView but no mimeType"))),
-            (None, None, _) => return Err(K::Malformed(format!("image {i} has neither uri nor bufferView"))),
+            (Some(_), _, None) => {
+                return Err(K::Malformed(format!(
+                    "image {i} has a bufferView but no mimeType"
+                )));
+            }
+            (None, None, _) => {
+                return Err(K::Malformed(format!(
+                    "image {i} has neither uri nor bufferView"
+                )));
+            }
             _ => {}
         }
     }
@@ -470,10 +625,16 @@ fn check_what_the_parser_unwraps(root: &gltf::json::Root) -> Result<(), K> {
             Checked::Invalid => false,
         };
         if !ok {
-            return Err(K::Malformed(format!("camera {i} lacks the projection its type names")));
+            return Err(K::Malformed(format!(
+                "camera {i} lacks the projection its type names"
+            )));
         }
     }
-    if let Some(ext) = root.extensions.as_ref().and_then(|e| e.khr_lights_punctual.as_ref()) {
+    if let Some(ext) = root
+        .extensions
+        .as_ref()
+        .and_then(|e| e.khr_lights_punctual.as_ref())
+    {
         for (i, l) in ext.lights.iter().enumerate() {
             use gltf::json::extensions::scene::khr_lights_punctual::Type;
             let ok = match l.type_ {
@@ -495,40 +656,72 @@ fn light(l: &gltf::khr_lights_punctual::Light, world: &Affine3A) -> Light {
     let kind = match l.kind() {
         gltf::khr_lights_punctual::Kind::Directional => LightKind::Directional { direction },
         gltf::khr_lights_punctual::Kind::Point => LightKind::Point { position },
-        gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => {
-            LightKind::Spot { position, direction, inner_cone: inner_cone_angle, outer_cone: outer_cone_angle }
-        }
+        gltf::khr_lights_punctual::Kind::Spot {
+            inner_cone_angle,
+            outer_cone_angle,
+        } => LightKind::Spot {
+            position,
+            direction,
+            inner_cone: inner_cone_angle,
+            outer_cone: outer_cone_angle,
+        },
     };
-    Light { kind, color: Vec3::from_array(l.color()), intensity: l.intensity(), range: l.range() }
+    Light {
+        kind,
+        color: Vec3::from_array(l.color()),
+        intensity: l.intensity(),
+        range: l.range(),
+    }
 }
 
 /// Triangles from an index list in the primitive's mode (strips and fans converted).
 fn assemble(list: &[u32], mode: gltf::mesh::Mode) -> Vec<[u32; 3]> {
     match mode {
         gltf::mesh::Mode::TriangleStrip => (2..list.len())
-            .map(|i| if i % 2 == 0 { [list[i - 2], list[i - 1], list[i]] } else { [list[i - 1], list[i - 2], list[i]] })
+            .map(|i| {
+                if i % 2 == 0 {
+                    [list[i - 2], list[i - 1], list[i]]
+                } else {
+                    [list[i - 1], list[i - 2], list[i]]
+                }
+            })
             .collect(),
-        gltf::mesh::Mode::TriangleFan => (2..list.len()).map(|i| [list[0], list[i - 1], list[i]]).collect(),
+        gltf::mesh::Mode::TriangleFan => (2..list.len())
+            .map(|i| [list[0], list[i - 1], list[i]])
+            .collect(),
         _ => list.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
     }
 }
 
 fn view_bytes<'b>(view: &gltf::buffer::View, buffers: &'b [Vec<u8>]) -> Result<&'b [u8], K> {
-    let buf = buffers.get(view.buffer().index()).ok_or_else(|| K::OutOfBounds(format!("view {} names a missing buffer", view.index())))?;
+    let buf = buffers
+        .get(view.buffer().index())
+        .ok_or_else(|| K::OutOfBounds(format!("view {} names a missing buffer", view.index())))?;
     let (off, len) = (view.offset(), view.length());
     off.checked_add(len)
         .filter(|&end| end <= buf.len())
         .map(|end| &buf[off..end])
-        .ok_or_else(|| K::OutOfBounds(format!("buffer view {} ({off}+{len}) past buffer of {} bytes", view.index(), buf.len())))
+        .ok_or_else(|| {
+            K::OutOfBounds(format!(
+                "buffer view {} ({off}+{len}) past buffer of {} bytes",
+                view.index(),
+                buf.len()
+            ))
+        })
 }
 
 /// The bytes of an accessor's elements: the view slice, the first element's offset in it,
 /// the stride and the element size; every element is checked to lie inside the view.
-fn accessor_layout<'b>(a: &gltf::Accessor, buffers: &'b [Vec<u8>]) -> Result<(&'b [u8], usize, usize, usize), K> {
+fn accessor_layout<'b>(
+    a: &gltf::Accessor,
+    buffers: &'b [Vec<u8>],
+) -> Result<(&'b [u8], usize, usize, usize), K> {
     if a.sparse().is_some() {
         return Err(K::Unsupported(format!("accessor {} is sparse", a.index())));
     }
-    let view = a.view().ok_or_else(|| K::Unsupported(format!("accessor {} has no buffer view", a.index())))?;
+    let view = a
+        .view()
+        .ok_or_else(|| K::Unsupported(format!("accessor {} has no buffer view", a.index())))?;
     let bytes = view_bytes(&view, buffers)?;
     let elem = a.size();
     let stride = view.stride().unwrap_or(elem).max(elem);
@@ -556,7 +749,12 @@ fn f32_at(b: &[u8], o: usize) -> f32 {
 
 fn read_vec3(a: &gltf::Accessor, buffers: &[Vec<u8>], what: &str) -> Result<Vec<Vec3>, K> {
     if a.dimensions() != Dimensions::Vec3 || a.data_type() != DataType::F32 {
-        return Err(K::Unsupported(format!("{what} accessor {} is {:?} {:?}, not float VEC3", a.index(), a.data_type(), a.dimensions())));
+        return Err(K::Unsupported(format!(
+            "{what} accessor {} is {:?} {:?}, not float VEC3",
+            a.index(),
+            a.data_type(),
+            a.dimensions()
+        )));
     }
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
     Ok((0..a.count())
@@ -569,14 +767,23 @@ fn read_vec3(a: &gltf::Accessor, buffers: &[Vec<u8>], what: &str) -> Result<Vec<
 
 fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec2>, K> {
     if a.dimensions() != Dimensions::Vec2 {
-        return Err(K::Unsupported(format!("TEXCOORD_0 accessor {} is {:?}, not VEC2", a.index(), a.dimensions())));
+        return Err(K::Unsupported(format!(
+            "TEXCOORD_0 accessor {} is {:?}, not VEC2",
+            a.index(),
+            a.dimensions()
+        )));
     }
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let read: fn(&[u8], usize) -> f32 = match a.data_type() {
         DataType::F32 => f32_at,
         DataType::U8 => |b, o| b[o] as f32 / 255.0,
         DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as f32 / 65535.0,
-        t => return Err(K::Unsupported(format!("TEXCOORD_0 accessor {} has component type {t:?}", a.index()))),
+        t => {
+            return Err(K::Unsupported(format!(
+                "TEXCOORD_0 accessor {} has component type {t:?}",
+                a.index()
+            )));
+        }
     };
     let cs = a.data_type().size();
     Ok((0..a.count())
@@ -589,14 +796,23 @@ fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec2>, K> {
 
 fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> {
     if a.dimensions() != Dimensions::Scalar {
-        return Err(K::Unsupported(format!("index accessor {} is {:?}, not SCALAR", a.index(), a.dimensions())));
+        return Err(K::Unsupported(format!(
+            "index accessor {} is {:?}, not SCALAR",
+            a.index(),
+            a.dimensions()
+        )));
     }
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let read: fn(&[u8], usize) -> u32 = match a.data_type() {
         DataType::U8 => |b, o| b[o] as u32,
         DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as u32,
         DataType::U32 => |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]),
-        t => return Err(K::Unsupported(format!("index accessor {} has component type {t:?}", a.index()))),
+        t => {
+            return Err(K::Unsupported(format!(
+                "index accessor {} has component type {t:?}",
+                a.index()
+            )));
+        }
     };
     Ok((0..a.count()).map(|i| read(b, off + i * stride)).collect())
 }

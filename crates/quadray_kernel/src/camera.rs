@@ -23,10 +23,16 @@ pub enum CameraError {
 impl std::fmt::Display for CameraError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            CameraError::BadImageSize { width, height } => write!(f, "image size {width}x{height} is not drawable"),
-            CameraError::BadFieldOfView(v) => write!(f, "vertical field of view {v} degrees is not in (0, 180)"),
+            CameraError::BadImageSize { width, height } => {
+                write!(f, "image size {width}x{height} is not drawable")
+            }
+            CameraError::BadFieldOfView(v) => {
+                write!(f, "vertical field of view {v} degrees is not in (0, 180)")
+            }
             CameraError::BadViewDirection => write!(f, "eye and target coincide or are not finite"),
-            CameraError::UpParallelToView => write!(f, "the up vector is zero or parallel to the view direction"),
+            CameraError::UpParallelToView => {
+                write!(f, "the up vector is zero or parallel to the view direction")
+            }
         }
     }
 }
@@ -73,18 +79,31 @@ impl Camera {
             return Err(CameraError::BadFieldOfView(self.vfov_deg));
         }
         let fwd = self.target - self.eye;
-        if !(self.eye.is_finite() && self.target.is_finite() && self.up.is_finite()) || fwd.length_squared() == 0.0 {
+        if !(self.eye.is_finite() && self.target.is_finite() && self.up.is_finite())
+            || fwd.length_squared() == 0.0
+        {
             return Err(CameraError::BadViewDirection);
         }
         let f = fwd.normalize();
         let c = f.cross(self.up);
-        if !(c.length_squared() > 1e-12 * self.up.length_squared().max(1e-30)) || c.length_squared() == 0.0 {
+        if !(c.length_squared() > 1e-12 * self.up.length_squared().max(1e-30))
+            || c.length_squared() == 0.0
+        {
             return Err(CameraError::UpParallelToView);
         }
         let r = c.normalize();
         let u = r.cross(f);
         let h = (self.vfov_deg.to_radians() / 2.0).tan();
-        Ok(PrimaryRays { eye: self.eye, f, r, u, h, a: width as f32 / height as f32, width, height })
+        Ok(PrimaryRays {
+            eye: self.eye,
+            f,
+            r,
+            u,
+            h,
+            a: width as f32 / height as f32,
+            width,
+            height,
+        })
     }
 }
 

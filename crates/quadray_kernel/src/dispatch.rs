@@ -9,8 +9,8 @@
 use std::sync::OnceLock;
 
 use crate::packet::{intersect_packet, occluded_packet};
-use crate::simd::portable::Portable;
 use crate::simd::Lanes;
+use crate::simd::portable::Portable;
 use crate::{HitBatch, RayBatch, Scene, TraceStats};
 
 /// The ray kernel a caller asks for.
@@ -31,7 +31,13 @@ pub enum Kernel {
 
 impl Kernel {
     /// Every kernel, in the order benchmarks list them.
-    pub const ALL: [Kernel; 5] = [Kernel::Mono, Kernel::Packet4, Kernel::Packet8, Kernel::Packet16, Kernel::Auto];
+    pub const ALL: [Kernel; 5] = [
+        Kernel::Mono,
+        Kernel::Packet4,
+        Kernel::Packet8,
+        Kernel::Packet16,
+        Kernel::Auto,
+    ];
 
     /// The name used on command lines and in benchmark output.
     pub fn name(&self) -> &'static str {
@@ -102,11 +108,17 @@ pub fn cpu_features() -> CpuFeatures {
     *F.get_or_init(|| {
         #[cfg(target_arch = "x86_64")]
         {
-            CpuFeatures { avx2: is_x86_feature_detected!("avx2"), avx512f: is_x86_feature_detected!("avx512f") }
+            CpuFeatures {
+                avx2: is_x86_feature_detected!("avx2"),
+                avx512f: is_x86_feature_detected!("avx512f"),
+            }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            CpuFeatures { avx2: false, avx512f: false }
+            CpuFeatures {
+                avx2: false,
+                avx512f: false,
+            }
         }
     })
 }
@@ -115,7 +127,10 @@ pub fn cpu_features() -> CpuFeatures {
 /// packet width then runs on the portable backend.
 pub fn scalar_forced() -> bool {
     static F: OnceLock<bool> = OnceLock::new();
-    *F.get_or_init(|| cfg!(feature = "force-scalar") || std::env::var("QUADRAY_FORCE_SCALAR").is_ok_and(|v| v == "1"))
+    *F.get_or_init(|| {
+        cfg!(feature = "force-scalar")
+            || std::env::var("QUADRAY_FORCE_SCALAR").is_ok_and(|v| v == "1")
+    })
 }
 
 /// A kernel resolved for this CPU: a width and the backend that runs it.
@@ -138,7 +153,10 @@ impl KernelSelection {
             k => k,
         };
         if kernel == Kernel::Mono {
-            return Some(KernelSelection { kernel, backend: Backend::Mono });
+            return Some(KernelSelection {
+                kernel,
+                backend: Backend::Mono,
+            });
         }
         if scalar_forced() {
             return Some(Self::portable(kernel));
@@ -158,15 +176,27 @@ impl KernelSelection {
     /// checked against. `Auto` becomes `Packet4`.
     pub fn portable(kernel: Kernel) -> KernelSelection {
         match kernel {
-            Kernel::Mono => KernelSelection { kernel, backend: Backend::Mono },
-            Kernel::Auto => KernelSelection { kernel: Kernel::Packet4, backend: Backend::Portable },
-            k => KernelSelection { kernel: k, backend: Backend::Portable },
+            Kernel::Mono => KernelSelection {
+                kernel,
+                backend: Backend::Mono,
+            },
+            Kernel::Auto => KernelSelection {
+                kernel: Kernel::Packet4,
+                backend: Backend::Portable,
+            },
+            k => KernelSelection {
+                kernel: k,
+                backend: Backend::Portable,
+            },
         }
     }
 
     /// The best kernel this CPU has.
     pub fn auto() -> KernelSelection {
-        Self::new(Kernel::Auto).unwrap_or(KernelSelection { kernel: Kernel::Packet4, backend: Backend::Portable })
+        Self::new(Kernel::Auto).unwrap_or(KernelSelection {
+            kernel: Kernel::Packet4,
+            backend: Backend::Portable,
+        })
     }
 
     /// The resolved width (never `Auto`).
@@ -199,7 +229,12 @@ impl KernelSelection {
 
 /// Closest hits of every ray of `rays` into `hits` (resized to match). Packet kernels take
 /// each run of [`KernelSelection::lanes`] consecutive rays as one packet.
-pub fn intersect_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, hits: &mut HitBatch) -> TraceStats {
+pub fn intersect_batch(
+    sel: KernelSelection,
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+) -> TraceStats {
     if hits.len() != rays.len() {
         hits.resize(rays.len());
     }
@@ -223,7 +258,9 @@ pub fn intersect_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, hit
         // SAFETY: a selection with the AVX-512 backend is only made after detecting AVX-512F.
         (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "aarch64")]
-        (Backend::Neon, _) => intersect_loop::<crate::simd::neon::Neon>(scene, rays, hits, &mut stats),
+        (Backend::Neon, _) => {
+            intersect_loop::<crate::simd::neon::Neon>(scene, rays, hits, &mut stats)
+        }
         (_, 4) => intersect_loop::<Portable<4>>(scene, rays, hits, &mut stats),
         (_, 8) => intersect_loop::<Portable<8>>(scene, rays, hits, &mut stats),
         (_, _) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
@@ -232,13 +269,24 @@ pub fn intersect_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, hit
 }
 
 /// Occlusion of every ray of `rays` into `out` (resized to match).
-pub fn occluded_batch(sel: KernelSelection, scene: &Scene, rays: &RayBatch, out: &mut Vec<bool>) -> TraceStats {
+pub fn occluded_batch(
+    sel: KernelSelection,
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut Vec<bool>,
+) -> TraceStats {
     occluded_batch_first(sel, scene, rays, rays.len(), out)
 }
 
 /// Occlusion of the first `n` rays of `rays` (rounded up to a multiple of
 /// [`RayBatch::ALIGN`], at most its length) into `out` (resized to that count).
-pub fn occluded_batch_first(sel: KernelSelection, scene: &Scene, rays: &RayBatch, n: usize, out: &mut Vec<bool>) -> TraceStats {
+pub fn occluded_batch_first(
+    sel: KernelSelection,
+    scene: &Scene,
+    rays: &RayBatch,
+    n: usize,
+    out: &mut Vec<bool>,
+) -> TraceStats {
     let n = (n.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN).min(rays.len());
     out.clear();
     out.resize(n, false);
@@ -262,7 +310,9 @@ pub fn occluded_batch_first(sel: KernelSelection, scene: &Scene, rays: &RayBatch
         // SAFETY: made only after detecting AVX-512F.
         (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "aarch64")]
-        (Backend::Neon, _) => occluded_loop::<crate::simd::neon::Neon>(scene, rays, out, &mut stats),
+        (Backend::Neon, _) => {
+            occluded_loop::<crate::simd::neon::Neon>(scene, rays, out, &mut stats)
+        }
         (_, 4) => occluded_loop::<Portable<4>>(scene, rays, out, &mut stats),
         (_, 8) => occluded_loop::<Portable<8>>(scene, rays, out, &mut stats),
         (_, _) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),
@@ -271,7 +321,12 @@ pub fn occluded_batch_first(sel: KernelSelection, scene: &Scene, rays: &RayBatch
 }
 
 #[inline(always)]
-fn intersect_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+fn intersect_loop<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
     debug_assert!(rays.len() % L::N == 0);
     let mut base = 0;
     while base + L::N <= rays.len() {
@@ -281,7 +336,12 @@ fn intersect_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch,
 }
 
 #[inline(always)]
-fn occluded_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
+fn occluded_loop<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
     debug_assert!(out.len() % L::N == 0 && out.len() <= rays.len());
     let mut base = 0;
     while base + L::N <= out.len() {
@@ -292,7 +352,12 @@ fn occluded_loop<L: Lanes>(scene: &Scene, rays: &RayBatch, out: &mut [bool], sta
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn intersect_avx2(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+unsafe fn intersect_avx2(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
     intersect_loop::<crate::simd::avx2::Avx2>(scene, rays, hits, stats)
 }
 #[cfg(target_arch = "x86_64")]
@@ -302,11 +367,21 @@ unsafe fn occluded_avx2(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats:
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn intersect_avx512(scene: &Scene, rays: &RayBatch, hits: &mut HitBatch, stats: &mut TraceStats) {
+unsafe fn intersect_avx512(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
     intersect_loop::<crate::simd::avx512::Avx512>(scene, rays, hits, stats)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn occluded_avx512(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
+unsafe fn occluded_avx512(
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
     occluded_loop::<crate::simd::avx512::Avx512>(scene, rays, out, stats)
 }

@@ -12,19 +12,22 @@
 //! Triangles with zero area or non-finite corners are never in a tree. A ray parallel to a
 //! split plane uses a large finite reciprocal, so no kernel makes a NaN.
 
-#[cfg(feature = "plugin")]
-pub mod plugin;
 mod camera;
 mod dispatch;
 mod mono;
 mod packet;
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod ray;
 mod scene;
 mod simd;
 
 pub use camera::{Camera, CameraError, PrimaryRays};
-pub use dispatch::{cpu_features, intersect_batch, occluded_batch, occluded_batch_first, scalar_forced, Backend, CpuFeatures, Kernel, KernelSelection};
-pub use ray::{safe_rcp, Hit, HitBatch, Ray, RayBatch, TraceStats};
+pub use dispatch::{
+    Backend, CpuFeatures, Kernel, KernelSelection, cpu_features, intersect_batch, occluded_batch,
+    occluded_batch_first, scalar_forced,
+};
+pub use ray::{Hit, HitBatch, Ray, RayBatch, TraceStats, safe_rcp};
 pub use scene::{Instance, Scene, SceneError};
 
 /// The types most users need.

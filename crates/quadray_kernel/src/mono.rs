@@ -47,7 +47,16 @@ pub(crate) struct MonoRay {
 impl MonoRay {
     #[inline(always)]
     pub fn new(o: [f32; 3], d: [f32; 3], tmin: f32) -> MonoRay {
-        MonoRay { o, d, rcp: [crate::safe_rcp(d[0]), crate::safe_rcp(d[1]), crate::safe_rcp(d[2])], tmin }
+        MonoRay {
+            o,
+            d,
+            rcp: [
+                crate::safe_rcp(d[0]),
+                crate::safe_rcp(d[1]),
+                crate::safe_rcp(d[2]),
+            ],
+            tmin,
+        }
     }
 }
 
@@ -61,7 +70,13 @@ fn on_plane(r: &MonoRay, a: usize, split: f32) -> bool {
 /// Wald's test of one ray against one record, in the exact operation order of the packet
 /// kernel, so both give bit-identical `t`, `u` and `v`. Returns a hit in `(tmin, tbest)`.
 #[inline(always)]
-pub(crate) fn wald_test(rec: &WaldTriangle, o: &[f32; 3], d: &[f32; 3], tmin: f32, tbest: f32) -> Option<(f32, f32, f32)> {
+pub(crate) fn wald_test(
+    rec: &WaldTriangle,
+    o: &[f32; 3],
+    d: &[f32; 3],
+    tmin: f32,
+    tbest: f32,
+) -> Option<(f32, f32, f32)> {
     let k = rec.k as usize;
     if k > 2 {
         return None;
@@ -77,7 +92,11 @@ pub(crate) fn wald_test(rec: &WaldTriangle, o: &[f32; 3], d: &[f32; 3], tmin: f3
     let hv = (o[kv] + t * d[kv]) - rec.av;
     let u = hv * rec.bnu + hu * rec.bnv;
     let v = hu * rec.cnu + hv * rec.cnv;
-    if u >= 0.0 && v >= 0.0 && (u + v) <= 1.0 { Some((t, u, v)) } else { None }
+    if u >= 0.0 && v >= 0.0 && (u + v) <= 1.0 {
+        Some((t, u, v))
+    } else {
+        None
+    }
 }
 
 /// The per-ray shear of the watertight test (Woop, Benthin and Wald 2013): axis `kz` is
@@ -102,13 +121,26 @@ impl Shear {
         if d[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
-        Shear { kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+        Shear {
+            kx,
+            ky,
+            kz,
+            sx: d[kx] / d[kz],
+            sy: d[ky] / d[kz],
+            sz: 1.0 / d[kz],
+        }
     }
     /// The shear along the dominant axis of `d`.
     #[inline(always)]
     pub fn of(d: &[f32; 3]) -> Shear {
         let a = [d[0].abs(), d[1].abs(), d[2].abs()];
-        let kz = if a[0] > a[1] { if a[0] > a[2] { 0 } else { 2 } } else if a[1] > a[2] { 1 } else { 2 };
+        let kz = if a[0] > a[1] {
+            if a[0] > a[2] { 0 } else { 2 }
+        } else if a[1] > a[2] {
+            1
+        } else {
+            2
+        };
         Shear::along(d, kz)
     }
 }
@@ -118,7 +150,13 @@ impl Shear {
 /// shared edge or vertex hits at least one of the triangles there. Returns a hit in
 /// `(tmin, tbest)` with the barycentric weights of the second and third corners.
 #[inline(always)]
-pub(crate) fn woop_test(v: &[glam::Vec3; 3], o: &[f32; 3], sh: &Shear, tmin: f32, tbest: f32) -> Option<(f32, f32, f32)> {
+pub(crate) fn woop_test(
+    v: &[glam::Vec3; 3],
+    o: &[f32; 3],
+    sh: &Shear,
+    tmin: f32,
+    tbest: f32,
+) -> Option<(f32, f32, f32)> {
     let rel = |p: glam::Vec3| [p.x - o[0], p.y - o[1], p.z - o[2]];
     let (a, b, c) = (rel(v[0]), rel(v[1]), rel(v[2]));
     let (ax, ay) = (a[sh.kx] - sh.sx * a[sh.kz], a[sh.ky] - sh.sy * a[sh.kz]);
@@ -169,13 +207,19 @@ fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
 /// Closest hit in `(r.tmin, best.t)`; updates `best` (with instance id `inst`) and returns
 /// true when it found a closer hit.
 pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u32) -> bool {
-    let Some((mut tn, mut tf)) = clip_root(tree, r, best.t) else { return false };
+    let Some((mut tn, mut tf)) = clip_root(tree, r, best.t) else {
+        return false;
+    };
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let corners = tree.corners();
     let shear = tree.watertight().then(|| Shear::of(&r.d));
-    let neg = [(r.rcp[0] < 0.0) as usize, (r.rcp[1] < 0.0) as usize, (r.rcp[2] < 0.0) as usize];
+    let neg = [
+        (r.rcp[0] < 0.0) as usize,
+        (r.rcp[1] < 0.0) as usize,
+        (r.rcp[2] < 0.0) as usize,
+    ];
     let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
     let mut node = 0usize;
@@ -213,7 +257,13 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
                 Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, best.t),
             };
             if let Some((t, u, v)) = h {
-                *best = Hit { t, u, v, prim: ti, inst };
+                *best = Hit {
+                    t,
+                    u,
+                    v,
+                    prim: ti,
+                    inst,
+                };
                 found = true;
             }
         }
@@ -239,13 +289,19 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
 
 /// Any hit in `(r.tmin, tmax)`.
 pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
-    let Some((mut tn, mut tf)) = clip_root(tree, r, tmax) else { return false };
+    let Some((mut tn, mut tf)) = clip_root(tree, r, tmax) else {
+        return false;
+    };
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let corners = tree.corners();
     let shear = tree.watertight().then(|| Shear::of(&r.d));
-    let neg = [(r.rcp[0] < 0.0) as usize, (r.rcp[1] < 0.0) as usize, (r.rcp[2] < 0.0) as usize];
+    let neg = [
+        (r.rcp[0] < 0.0) as usize,
+        (r.rcp[1] < 0.0) as usize,
+        (r.rcp[2] < 0.0) as usize,
+    ];
     let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
     let mut node = 0usize;
@@ -300,11 +356,19 @@ pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: 
     let shear = tree.watertight().then(|| Shear::of(&r.d));
     for (i, rec) in tree.triangles().iter().enumerate() {
         let h = match &shear {
-            Some(sh) if !rec.is_degenerate() => woop_test(&tree.corners()[i], &r.o, sh, r.tmin, best.t),
+            Some(sh) if !rec.is_degenerate() => {
+                woop_test(&tree.corners()[i], &r.o, sh, r.tmin, best.t)
+            }
             _ => wald_test(rec, &r.o, &r.d, r.tmin, best.t),
         };
         if let Some((t, u, v)) = h {
-            *best = Hit { t, u, v, prim: i as u32, inst };
+            *best = Hit {
+                t,
+                u,
+                v,
+                prim: i as u32,
+                inst,
+            };
             found = true;
         }
     }
@@ -314,8 +378,13 @@ pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: 
 /// Brute-force any hit.
 pub(crate) fn occluded_brute(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
     let shear = tree.watertight().then(|| Shear::of(&r.d));
-    tree.triangles().iter().enumerate().any(|(i, rec)| match &shear {
-        Some(sh) if !rec.is_degenerate() => woop_test(&tree.corners()[i], &r.o, sh, r.tmin, tmax).is_some(),
-        _ => wald_test(rec, &r.o, &r.d, r.tmin, tmax).is_some(),
-    })
+    tree.triangles()
+        .iter()
+        .enumerate()
+        .any(|(i, rec)| match &shear {
+            Some(sh) if !rec.is_degenerate() => {
+                woop_test(&tree.corners()[i], &r.o, sh, r.tmin, tmax).is_some()
+            }
+            _ => wald_test(rec, &r.o, &r.d, r.tmin, tmax).is_some(),
+        })
 }

@@ -11,7 +11,7 @@ use std::mem::MaybeUninit;
 
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
-use crate::mono::{corner_at, leaf_ids, node_at, tri_at, woop_test, Shear};
+use crate::mono::{Shear, corner_at, leaf_ids, node_at, tri_at, woop_test};
 
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
@@ -42,8 +42,14 @@ fn flat_axis<L: Lanes>(r: L::F) -> L::M {
 
 #[inline(always)]
 fn flat_lanes<L: Lanes>(rcp: &[L::F; 3]) -> ([L::M; 3], u32) {
-    let m = [flat_axis::<L>(rcp[0]), flat_axis::<L>(rcp[1]), flat_axis::<L>(rcp[2])];
-    let bits = (L::bits(m[0]) != 0) as u32 | ((L::bits(m[1]) != 0) as u32) << 1 | ((L::bits(m[2]) != 0) as u32) << 2;
+    let m = [
+        flat_axis::<L>(rcp[0]),
+        flat_axis::<L>(rcp[1]),
+        flat_axis::<L>(rcp[2]),
+    ];
+    let bits = (L::bits(m[0]) != 0) as u32
+        | ((L::bits(m[1]) != 0) as u32) << 1
+        | ((L::bits(m[2]) != 0) as u32) << 2;
     (m, bits)
 }
 
@@ -59,7 +65,11 @@ struct PacketHit<L: Lanes> {
 #[inline(always)]
 fn rcp_lanes<L: Lanes>(d: L::F) -> L::F {
     let tiny = L::and(L::lt(d, L::splat(RCP_TINY)), L::gt(d, L::splat(-RCP_TINY)));
-    let big = L::select(L::lt(d, L::splat(0.0)), L::splat(-RCP_BIG), L::splat(RCP_BIG));
+    let big = L::select(
+        L::lt(d, L::splat(0.0)),
+        L::splat(-RCP_BIG),
+        L::splat(RCP_BIG),
+    );
     L::select(tiny, big, L::div(L::splat(1.0), d))
 }
 
@@ -86,7 +96,12 @@ fn coherent_signs<L: Lanes>(rcp: &[L::F; 3], live: u32) -> Option<[usize; 3]> {
 /// Per-lane slab test of a box over `(tmin, tmax)`: the lanes that touch it, with entry and
 /// exit distances (the mono kernel's `clip_root`, lane-wise).
 #[inline(always)]
-fn clip_box<L: Lanes>(b: &quadray_accel::Aabb, p: &Packet<L>, tmax: L::F, active: L::M) -> (L::M, L::F, L::F) {
+fn clip_box<L: Lanes>(
+    b: &quadray_accel::Aabb,
+    p: &Packet<L>,
+    tmax: L::F,
+    active: L::M,
+) -> (L::M, L::F, L::F) {
     let (mut tn, mut tf) = (p.tmin, tmax);
     for a in 0..3 {
         let t0 = L::mul(L::sub(L::splat(b.min[a]), p.o[a]), p.rcp[a]);
@@ -100,15 +115,25 @@ fn clip_box<L: Lanes>(b: &quadray_accel::Aabb, p: &Packet<L>, tmax: L::F, active
 /// SIMD Wald test of every lane against one record; returns the lanes hit in
 /// `(tmin, hit.t)` with their `t`, `u`, `v`.
 #[inline(always)]
-fn wald_lanes<L: Lanes>(rec: &quadray_accel::WaldTriangle, p: &Packet<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+fn wald_lanes<L: Lanes>(
+    rec: &quadray_accel::WaldTriangle,
+    p: &Packet<L>,
+    tbest: L::F,
+) -> Option<(L::M, L::F, L::F, L::F)> {
     let k = rec.k as usize;
     if k > 2 {
         return None;
     }
     let (ku, kv) = (MOD3[k + 1], MOD3[k + 2]);
     let (nu, nv) = (L::splat(rec.nu), L::splat(rec.nv));
-    let den = L::add(L::add(L::mul(L::splat(rec.nu), p.d[ku]), L::mul(nv, p.d[kv])), p.d[k]);
-    let num = L::sub(L::sub(L::sub(L::splat(rec.nd), p.o[k]), L::mul(p.o[ku], nu)), L::mul(p.o[kv], nv));
+    let den = L::add(
+        L::add(L::mul(L::splat(rec.nu), p.d[ku]), L::mul(nv, p.d[kv])),
+        p.d[k],
+    );
+    let num = L::sub(
+        L::sub(L::sub(L::splat(rec.nd), p.o[k]), L::mul(p.o[ku], nu)),
+        L::mul(p.o[kv], nv),
+    );
     let t = L::div(num, den);
     let m = L::and(L::gt(tbest, t), L::gt(t, p.tmin));
     if L::bits(m) == 0 {
@@ -121,7 +146,11 @@ fn wald_lanes<L: Lanes>(rec: &quadray_accel::WaldTriangle, p: &Packet<L>, tbest:
     let zero = L::splat(0.0);
     let m = L::and(m, L::and(L::ge(u, zero), L::ge(v, zero)));
     let m = L::and(m, L::le(L::add(u, v), L::splat(1.0)));
-    if L::bits(m) == 0 { None } else { Some((m, t, u, v)) }
+    if L::bits(m) == 0 {
+        None
+    } else {
+        Some((m, t, u, v))
+    }
 }
 
 /// The watertight test's shear for a whole packet: the axes come from the first live
@@ -153,7 +182,14 @@ fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
         }
     }
     let (kx, ky, kz) = (sh.kx, sh.ky, sh.kz);
-    Some(PacketShear { kx, ky, kz, sx: L::div(p.d[kx], p.d[kz]), sy: L::div(p.d[ky], p.d[kz]), sz: L::div(L::splat(1.0), p.d[kz]) })
+    Some(PacketShear {
+        kx,
+        ky,
+        kz,
+        sx: L::div(p.d[kx], p.d[kz]),
+        sy: L::div(p.d[ky], p.d[kz]),
+        sz: L::div(L::splat(1.0), p.d[kz]),
+    })
 }
 
 #[inline(always)]
@@ -171,7 +207,12 @@ fn is_zero<L: Lanes>(x: L::F) -> L::M {
 
 /// The watertight test for every lane, in the operation order of `mono::woop_test`.
 #[inline(always)]
-fn woop_lanes<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+fn woop_lanes<L: Lanes>(
+    v: &[glam::Vec3; 3],
+    p: &Packet<L>,
+    sh: &PacketShear<L>,
+    tbest: L::F,
+) -> Option<(L::M, L::F, L::F, L::F)> {
     // Plain functions, not closures: closures do not inherit `inline(always)`, and an
     // intrinsic called outside the target-feature entry point is not inlined (measured: 5x).
     let (ax, ay, az) = sheared::<L>(v[0], p, sh);
@@ -181,14 +222,27 @@ fn woop_lanes<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>,
     let w = L::sub(L::mul(bx, ay), L::mul(by, ax));
     let vv = L::sub(L::mul(ax, cy), L::mul(ay, cx));
     let zero = L::splat(0.0);
-    if L::bits(L::or(L::or(is_zero::<L>(u), is_zero::<L>(vv)), is_zero::<L>(w))) != 0 {
+    if L::bits(L::or(
+        L::or(is_zero::<L>(u), is_zero::<L>(vv)),
+        is_zero::<L>(w),
+    )) != 0
+    {
         return woop_lanes_exact::<L>(v, p, sh, tbest);
     }
     let neg = L::or(L::or(L::lt(u, zero), L::lt(vv, zero)), L::lt(w, zero));
     let pos = L::or(L::or(L::gt(u, zero), L::gt(vv, zero)), L::gt(w, zero));
     let det = L::add(L::add(u, vv), w);
-    let ok = L::andnot(L::andnot(L::all_lanes(), L::and(neg, pos)), is_zero::<L>(det));
-    let t = L::div(L::add(L::add(L::mul(u, L::mul(sh.sz, az)), L::mul(vv, L::mul(sh.sz, bz))), L::mul(w, L::mul(sh.sz, cz))), det);
+    let ok = L::andnot(
+        L::andnot(L::all_lanes(), L::and(neg, pos)),
+        is_zero::<L>(det),
+    );
+    let t = L::div(
+        L::add(
+            L::add(L::mul(u, L::mul(sh.sz, az)), L::mul(vv, L::mul(sh.sz, bz))),
+            L::mul(w, L::mul(sh.sz, cz)),
+        ),
+        det,
+    );
     let m = L::and(ok, L::and(L::gt(t, p.tmin), L::lt(t, tbest)));
     if L::bits(m) == 0 {
         return None;
@@ -199,7 +253,12 @@ fn woop_lanes<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>,
 /// Lane by lane with the mono test (its f64 edge fallback), for a triangle some lane
 /// meets exactly on an edge.
 #[inline(never)]
-fn woop_lanes_exact<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShear<L>, tbest: L::F) -> Option<(L::M, L::F, L::F, L::F)> {
+fn woop_lanes_exact<L: Lanes>(
+    v: &[glam::Vec3; 3],
+    p: &Packet<L>,
+    sh: &PacketShear<L>,
+    tbest: L::F,
+) -> Option<(L::M, L::F, L::F, L::F)> {
     let s = spill(p);
     let mut sx = [0.0f32; 16];
     let mut sy = [0.0f32; 16];
@@ -212,18 +271,36 @@ fn woop_lanes_exact<L: Lanes>(v: &[glam::Vec3; 3], p: &Packet<L>, sh: &PacketShe
     let (mut t, mut u, mut w, mut hit) = ([0.0f32; 16], [0.0f32; 16], [0.0f32; 16], [0.0f32; 16]);
     for i in 0..L::N {
         let o = [s.o[0][i], s.o[1][i], s.o[2][i]];
-        let lane = Shear { kx: sh.kx, ky: sh.ky, kz: sh.kz, sx: sx[i], sy: sy[i], sz: sz[i] };
+        let lane = Shear {
+            kx: sh.kx,
+            ky: sh.ky,
+            kz: sh.kz,
+            sx: sx[i],
+            sy: sy[i],
+            sz: sz[i],
+        };
         if let Some((ti, ui, wi)) = woop_test(v, &o, &lane, s.tmin[i], tb[i]) {
             (t[i], u[i], w[i], hit[i]) = (ti, ui, wi, 1.0);
         }
     }
     let m = L::gt(L::load(&hit), L::splat(0.5));
-    if L::bits(m) == 0 { None } else { Some((m, L::load(&t), L::load(&u), L::load(&w))) }
+    if L::bits(m) == 0 {
+        None
+    } else {
+        Some((m, L::load(&t), L::load(&u), L::load(&w)))
+    }
 }
 
 /// Closest hits of a coherent packet in one tree; lanes outside `active` do no work.
 #[inline(always)]
-fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, hit: &mut PacketHit<L>, inst: u32) {
+fn intersect_tree<L: Lanes>(
+    tree: &KdTree,
+    p: &Packet<L>,
+    neg: [usize; 3],
+    active: L::M,
+    hit: &mut PacketHit<L>,
+    inst: u32,
+) {
     let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, hit.t, active);
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
@@ -247,7 +324,8 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
     };
     // Uninitialised: filling 64 entries of four vectors per packet cost more than the
     // traversal of small scenes.
-    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
+    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] =
+        [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
     let mut done = L::andnot(active, L::all_lanes());
     let mut node = 0usize;
@@ -262,7 +340,10 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());
-                let on = L::and(L::and(p.flat_mask[a], active), L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])));
+                let on = L::and(
+                    L::and(p.flat_mask[a], active),
+                    L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])),
+                );
                 if L::bits(on) != 0 {
                     let tn_far = L::select(on, tn, L::max(d, tn));
                     stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
@@ -328,8 +409,16 @@ fn intersect_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], activ
 
 /// Any hit of a coherent packet in one tree over `(tmin, tmax)`; sets lanes of `occ`.
 #[inline(always)]
-fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active: L::M, tmax: L::F, occ: &mut L::M) {
-    let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, tmax, L::andnot(active, *occ));
+fn occluded_tree<L: Lanes>(
+    tree: &KdTree,
+    p: &Packet<L>,
+    neg: [usize; 3],
+    active: L::M,
+    tmax: L::F,
+    occ: &mut L::M,
+) {
+    let (mut active, mut tn, mut tf) =
+        clip_box(&tree.clip_bounds(), p, tmax, L::andnot(active, *occ));
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
         return;
@@ -353,7 +442,8 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
     };
     // Uninitialised: filling 64 entries of four vectors per packet cost more than the
     // traversal of small scenes.
-    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] = [const { MaybeUninit::uninit() }; STACK];
+    let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] =
+        [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
     let mut node = 0usize;
     loop {
@@ -366,7 +456,10 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());
-                let on = L::and(L::and(p.flat_mask[a], active), L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])));
+                let on = L::and(
+                    L::and(p.flat_mask[a], active),
+                    L::and(L::le(split, p.o[a]), L::ge(split, p.o[a])),
+                );
                 if L::bits(on) != 0 {
                     let tn_far = L::select(on, tn, L::max(d, tn));
                     stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
@@ -427,17 +520,40 @@ fn occluded_tree<L: Lanes>(tree: &KdTree, p: &Packet<L>, neg: [usize; 3], active
 /// Loads the packet at `base`; returns it with its traceable lanes and their tmax.
 #[inline(always)]
 fn load_packet<L: Lanes>(rays: &RayBatch, base: usize) -> (Packet<L>, L::M, L::F) {
-    let o = [L::load(&rays.ox[base..]), L::load(&rays.oy[base..]), L::load(&rays.oz[base..])];
-    let d = [L::load(&rays.dx[base..]), L::load(&rays.dy[base..]), L::load(&rays.dz[base..])];
+    let o = [
+        L::load(&rays.ox[base..]),
+        L::load(&rays.oy[base..]),
+        L::load(&rays.oz[base..]),
+    ];
+    let d = [
+        L::load(&rays.dx[base..]),
+        L::load(&rays.dy[base..]),
+        L::load(&rays.dz[base..]),
+    ];
     let tmin = L::load(&rays.tmin[base..]);
     let tmax = L::load(&rays.tmax[base..]);
     let mut ok = L::le(tmin, tmax);
     for a in 0..3 {
         ok = L::and(ok, L::and(finite::<L>(o[a]), finite::<L>(d[a])));
     }
-    let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
+    let rcp = [
+        rcp_lanes::<L>(d[0]),
+        rcp_lanes::<L>(d[1]),
+        rcp_lanes::<L>(d[2]),
+    ];
     let (flat_mask, flat) = flat_lanes::<L>(&rcp);
-    (Packet { o, d, rcp, tmin, flat_mask, flat }, ok, tmax)
+    (
+        Packet {
+            o,
+            d,
+            rcp,
+            tmin,
+            flat_mask,
+            flat,
+        },
+        ok,
+        tmax,
+    )
 }
 
 /// The packet taken into an instance's object space (same operation order as the mono
@@ -447,13 +563,38 @@ fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
     let mut o = p.o;
     let mut d = p.d;
     for r in 0..3 {
-        let (m0, m1, m2, t) = (L::splat(m[r]), L::splat(m[3 + r]), L::splat(m[6 + r]), L::splat(m[9 + r]));
-        o[r] = L::add(L::add(L::add(L::mul(m0, p.o[0]), L::mul(m1, p.o[1])), L::mul(m2, p.o[2])), t);
-        d[r] = L::add(L::add(L::mul(m0, p.d[0]), L::mul(m1, p.d[1])), L::mul(m2, p.d[2]));
+        let (m0, m1, m2, t) = (
+            L::splat(m[r]),
+            L::splat(m[3 + r]),
+            L::splat(m[6 + r]),
+            L::splat(m[9 + r]),
+        );
+        o[r] = L::add(
+            L::add(
+                L::add(L::mul(m0, p.o[0]), L::mul(m1, p.o[1])),
+                L::mul(m2, p.o[2]),
+            ),
+            t,
+        );
+        d[r] = L::add(
+            L::add(L::mul(m0, p.d[0]), L::mul(m1, p.d[1])),
+            L::mul(m2, p.d[2]),
+        );
     }
-    let rcp = [rcp_lanes::<L>(d[0]), rcp_lanes::<L>(d[1]), rcp_lanes::<L>(d[2])];
+    let rcp = [
+        rcp_lanes::<L>(d[0]),
+        rcp_lanes::<L>(d[1]),
+        rcp_lanes::<L>(d[2]),
+    ];
     let (flat_mask, flat) = flat_lanes::<L>(&rcp);
-    Packet { o, d, rcp, tmin: p.tmin, flat_mask, flat }
+    Packet {
+        o,
+        d,
+        rcp,
+        tmin: p.tmin,
+        flat_mask,
+        flat,
+    }
 }
 
 struct Lanes16 {
@@ -464,7 +605,11 @@ struct Lanes16 {
 
 #[inline(always)]
 fn spill<L: Lanes>(p: &Packet<L>) -> Lanes16 {
-    let mut s = Lanes16 { o: [[0.0; 16]; 3], d: [[0.0; 16]; 3], tmin: [0.0; 16] };
+    let mut s = Lanes16 {
+        o: [[0.0; 16]; 3],
+        d: [[0.0; 16]; 3],
+        tmin: [0.0; 16],
+    };
     for a in 0..3 {
         L::store(p.o[a], &mut s.o[a]);
         L::store(p.d[a], &mut s.d[a]);
@@ -475,7 +620,13 @@ fn spill<L: Lanes>(p: &Packet<L>) -> Lanes16 {
 
 /// Mono traversal of the live lanes of a packet that lost coherence in object space.
 #[inline(never)]
-fn instance_fallback<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, hit: &mut PacketHit<L>, inst: u32) {
+fn instance_fallback<L: Lanes>(
+    tree: &KdTree,
+    p: &Packet<L>,
+    live: u32,
+    hit: &mut PacketHit<L>,
+    inst: u32,
+) {
     let s = spill(p);
     let mut t = [0.0f32; 16];
     let mut u = [0.0f32; 16];
@@ -491,8 +642,18 @@ fn instance_fallback<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, hit: &mu
         if live & (1 << i) == 0 {
             continue;
         }
-        let r = MonoRay::new([s.o[0][i], s.o[1][i], s.o[2][i]], [s.d[0][i], s.d[1][i], s.d[2][i]], s.tmin[i]);
-        let mut best = crate::Hit { t: t[i], u: u[i], v: v[i], prim: prim[i].to_bits(), inst: ins[i].to_bits() };
+        let r = MonoRay::new(
+            [s.o[0][i], s.o[1][i], s.o[2][i]],
+            [s.d[0][i], s.d[1][i], s.d[2][i]],
+            s.tmin[i],
+        );
+        let mut best = crate::Hit {
+            t: t[i],
+            u: u[i],
+            v: v[i],
+            prim: prim[i].to_bits(),
+            inst: ins[i].to_bits(),
+        };
         if mono::intersect_tree(tree, &r, &mut best, inst) {
             t[i] = best.t;
             u[i] = best.u;
@@ -501,11 +662,23 @@ fn instance_fallback<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, hit: &mu
             ins[i] = f32::from_bits(best.inst);
         }
     }
-    *hit = PacketHit { t: L::load(&t), u: L::load(&u), v: L::load(&v), prim: L::load(&prim), inst: L::load(&ins) };
+    *hit = PacketHit {
+        t: L::load(&t),
+        u: L::load(&u),
+        v: L::load(&v),
+        prim: L::load(&prim),
+        inst: L::load(&ins),
+    };
 }
 
 #[inline(never)]
-fn instance_fallback_occluded<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32, tmax: L::F, occ: &mut u32) {
+fn instance_fallback_occluded<L: Lanes>(
+    tree: &KdTree,
+    p: &Packet<L>,
+    live: u32,
+    tmax: L::F,
+    occ: &mut u32,
+) {
     let s = spill(p);
     let mut tm = [0.0f32; 16];
     L::store(tmax, &mut tm);
@@ -513,7 +686,11 @@ fn instance_fallback_occluded<L: Lanes>(tree: &KdTree, p: &Packet<L>, live: u32,
         if live & (1 << i) == 0 || *occ & (1 << i) != 0 {
             continue;
         }
-        let r = MonoRay::new([s.o[0][i], s.o[1][i], s.o[2][i]], [s.d[0][i], s.d[1][i], s.d[2][i]], s.tmin[i]);
+        let r = MonoRay::new(
+            [s.o[0][i], s.o[1][i], s.o[2][i]],
+            [s.d[0][i], s.d[1][i], s.d[2][i]],
+            s.tmin[i],
+        );
         if mono::occluded_tree(tree, &r, tm[i]) {
             *occ |= 1 << i;
         }
@@ -527,7 +704,13 @@ fn instance_tree<'a>(scene: &'a Scene, inst: &InstanceData) -> &'a KdTree {
 
 /// Closest hits of the packet at `base` of `rays`, written to `hits` at the same slots.
 #[inline(always)]
-pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: usize, hits: &mut HitBatch, stats: &mut TraceStats) {
+pub(crate) fn intersect_packet<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    base: usize,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
     let (p, ok, tmax) = load_packet::<L>(rays, base);
     let live = L::bits(ok);
     stats.rays += live.count_ones() as u64;
@@ -541,14 +724,24 @@ pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: u
         // The seed's fallback: signs differ, so trace each lane alone.
         stats.fallback_packets += 1;
         for i in 0..L::N {
-            let h = if live & (1 << i) != 0 { scene.intersect(&rays.get(base + i)) } else { crate::Hit::MISS };
+            let h = if live & (1 << i) != 0 {
+                scene.intersect(&rays.get(base + i))
+            } else {
+                crate::Hit::MISS
+            };
             hits.set(base + i, &h);
         }
         return;
     };
     stats.packets += 1;
     let none = L::splat(f32::from_bits(NO_ID));
-    let mut hit = PacketHit::<L> { t: tmax, u: L::splat(0.0), v: L::splat(0.0), prim: none, inst: none };
+    let mut hit = PacketHit::<L> {
+        t: tmax,
+        u: L::splat(0.0),
+        v: L::splat(0.0),
+        prim: none,
+        inst: none,
+    };
     for (idx, inst) in scene.instances.iter().enumerate() {
         let tree = instance_tree(scene, inst);
         if inst.identity {
@@ -572,7 +765,10 @@ pub(crate) fn intersect_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: u
     // Store; misses get the canonical miss record (a lane hit iff its t dropped below tmax).
     let got = L::lt(hit.t, tmax);
     let zero = L::splat(0.0);
-    L::store(L::select(got, hit.t, L::splat(f32::INFINITY)), &mut hits.t[base..]);
+    L::store(
+        L::select(got, hit.t, L::splat(f32::INFINITY)),
+        &mut hits.t[base..],
+    );
     L::store(L::select(got, hit.u, zero), &mut hits.u[base..]);
     L::store(L::select(got, hit.v, zero), &mut hits.v[base..]);
     store_bits::<L>(L::select(got, hit.prim, none), &mut hits.prim[base..]);
@@ -591,7 +787,13 @@ fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
 
 /// Occlusion of the packet at `base`; `out[i]` is true when ray `base + i` is blocked.
 #[inline(always)]
-pub(crate) fn occluded_packet<L: Lanes>(scene: &Scene, rays: &RayBatch, base: usize, out: &mut [bool], stats: &mut TraceStats) {
+pub(crate) fn occluded_packet<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    base: usize,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
     let (p, ok, tmax) = load_packet::<L>(rays, base);
     let live = L::bits(ok);
     stats.rays += live.count_ones() as u64;

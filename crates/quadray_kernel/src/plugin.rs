@@ -4,7 +4,7 @@
 use bevy_app::{App, Plugin};
 use bevy_ecs::prelude::*;
 
-use crate::{cpu_features, CpuFeatures, Kernel};
+use crate::{CpuFeatures, Kernel, cpu_features};
 
 /// The kernel a camera renders with; change it at any frame.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -37,12 +37,20 @@ pub struct Ray {
 impl Ray {
     /// A ray from `origin` along `dir` over `(tmin, tmax)`.
     pub fn new(origin: Vec3, dir: Vec3, tmin: f32, tmax: f32) -> Ray {
-        Ray { origin, dir, tmin, tmax }
+        Ray {
+            origin,
+            dir,
+            tmin,
+            tmax,
+        }
     }
 
     /// True when every component is finite and `tmin <= tmax`: only such rays are traced.
     pub fn is_traceable(&self) -> bool {
-        self.origin.is_finite() && self.dir.is_finite() && self.tmin <= self.tmax && !self.tmin.is_nan()
+        self.origin.is_finite()
+            && self.dir.is_finite()
+            && self.tmin <= self.tmax
+            && !self.tmin.is_nan()
     }
 
     /// The point at parameter `t`.
@@ -68,7 +76,13 @@ pub struct Hit {
 
 impl Hit {
     /// No hit.
-    pub const MISS: Hit = Hit { t: f32::INFINITY, u: 0.0, v: 0.0, prim: u32::MAX, inst: u32::MAX };
+    pub const MISS: Hit = Hit {
+        t: f32::INFINITY,
+        u: 0.0,
+        v: 0.0,
+        prim: u32::MAX,
+        inst: u32::MAX,
+    };
 
     /// True when something was hit.
     pub fn is_hit(&self) -> bool {
@@ -115,7 +129,14 @@ impl RayBatch {
     /// Resizes to hold at least `n` rays; every ray becomes untraceable.
     pub fn resize(&mut self, n: usize) {
         let len = n.div_ceil(Self::ALIGN) * Self::ALIGN;
-        for v in [&mut self.ox, &mut self.oy, &mut self.oz, &mut self.dx, &mut self.dy, &mut self.dz] {
+        for v in [
+            &mut self.ox,
+            &mut self.oy,
+            &mut self.oz,
+            &mut self.dx,
+            &mut self.dy,
+            &mut self.dz,
+        ] {
             v.clear();
             v.resize(len, 0.0);
         }
@@ -209,7 +230,13 @@ impl HitBatch {
     }
     /// Hit `i`.
     pub fn get(&self, i: usize) -> Hit {
-        Hit { t: self.t[i], u: self.u[i], v: self.v[i], prim: self.prim[i], inst: self.inst[i] }
+        Hit {
+            t: self.t[i],
+            u: self.u[i],
+            v: self.v[i],
+            prim: self.prim[i],
+            inst: self.inst[i],
+        }
     }
     /// Stores hit `h` at `i`.
     pub fn set(&mut self, i: usize, h: &Hit) {

@@ -32,11 +32,21 @@ pub enum SceneError {
 impl std::fmt::Display for SceneError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            SceneError::MeshOutOfRange { instance, mesh, meshes } => {
-                write!(f, "instance {instance} uses mesh {mesh}, but there are {meshes} meshes")
+            SceneError::MeshOutOfRange {
+                instance,
+                mesh,
+                meshes,
+            } => {
+                write!(
+                    f,
+                    "instance {instance} uses mesh {mesh}, but there are {meshes} meshes"
+                )
             }
             SceneError::BadTransform { instance } => {
-                write!(f, "instance {instance} has a transform that is not finite or not invertible")
+                write!(
+                    f,
+                    "instance {instance} has a transform that is not finite or not invertible"
+                )
             }
         }
     }
@@ -75,7 +85,10 @@ pub(crate) fn xform_vector(m: &Xform, p: [f32; 3]) -> [f32; 3] {
 fn to_xform(a: &Affine3A) -> Xform {
     let m = a.matrix3;
     let t = a.translation;
-    [m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z, m.z_axis.x, m.z_axis.y, m.z_axis.z, t.x, t.y, t.z]
+    [
+        m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z, m.z_axis.x,
+        m.z_axis.y, m.z_axis.z, t.x, t.y, t.z,
+    ]
 }
 
 #[derive(Clone, Debug)]
@@ -102,8 +115,14 @@ pub struct Scene {
 impl Scene {
     /// A scene of one tree at the world origin (its triangles are already in world space).
     pub fn from_tree(tree: Arc<KdTree>) -> Scene {
-        Scene::new(vec![tree], &[Instance { mesh: 0, world_from_object: Affine3A::IDENTITY }])
-            .unwrap_or_default()
+        Scene::new(
+            vec![tree],
+            &[Instance {
+                mesh: 0,
+                world_from_object: Affine3A::IDENTITY,
+            }],
+        )
+        .unwrap_or_default()
     }
 
     /// Places `trees` by `instances`.
@@ -116,11 +135,18 @@ impl Scene {
         let mut bounds = Aabb::EMPTY;
         for (i, inst) in instances.iter().enumerate() {
             if inst.mesh >= trees.len() {
-                return Err(SceneError::MeshOutOfRange { instance: i, mesh: inst.mesh, meshes: trees.len() });
+                return Err(SceneError::MeshOutOfRange {
+                    instance: i,
+                    mesh: inst.mesh,
+                    meshes: trees.len(),
+                });
             }
             let w = inst.world_from_object;
             let det = w.matrix3.determinant();
-            if !(w.matrix3.is_finite() && w.translation.is_finite()) || det == 0.0 || !det.is_finite() {
+            if !(w.matrix3.is_finite() && w.translation.is_finite())
+                || det == 0.0
+                || !det.is_finite()
+            {
                 return Err(SceneError::BadTransform { instance: i });
             }
             let inv = w.inverse();
@@ -137,7 +163,11 @@ impl Scene {
                 bounds: b,
             });
         }
-        Ok(Scene { trees, instances: out, bounds })
+        Ok(Scene {
+            trees,
+            instances: out,
+            bounds,
+        })
     }
 
     /// World bounds of every instance.
@@ -163,11 +193,18 @@ impl Scene {
 
     /// Closest hit of one ray (the mono kernel).
     pub fn intersect(&self, ray: &Ray) -> Hit {
-        let mut best = Hit { t: ray.tmax, ..Hit::MISS };
+        let mut best = Hit {
+            t: ray.tmax,
+            ..Hit::MISS
+        };
         if ray.is_traceable() {
             self.intersect_into(ray, &mut best, false);
         }
-        if best.prim == u32::MAX { Hit::MISS } else { best }
+        if best.prim == u32::MAX {
+            Hit::MISS
+        } else {
+            best
+        }
     }
 
     /// True when anything lies in `(tmin, tmax)` along the ray (the mono kernel).
@@ -177,11 +214,18 @@ impl Scene {
 
     /// Closest hit by testing every triangle of every instance: the reference for tests.
     pub fn intersect_brute(&self, ray: &Ray) -> Hit {
-        let mut best = Hit { t: ray.tmax, ..Hit::MISS };
+        let mut best = Hit {
+            t: ray.tmax,
+            ..Hit::MISS
+        };
         if ray.is_traceable() {
             self.intersect_into(ray, &mut best, true);
         }
-        if best.prim == u32::MAX { Hit::MISS } else { best }
+        if best.prim == u32::MAX {
+            Hit::MISS
+        } else {
+            best
+        }
     }
 
     /// Any hit by testing every triangle: the reference for tests.
@@ -202,7 +246,11 @@ impl Scene {
             let r = if inst.identity {
                 world
             } else {
-                MonoRay::new(xform_point(&inst.object_from_world, o), xform_vector(&inst.object_from_world, d), ray.tmin)
+                MonoRay::new(
+                    xform_point(&inst.object_from_world, o),
+                    xform_vector(&inst.object_from_world, d),
+                    ray.tmin,
+                )
             };
             if brute {
                 mono::intersect_brute(tree, &r, best, i as u32);
@@ -224,9 +272,17 @@ impl Scene {
             let r = if inst.identity {
                 world
             } else {
-                MonoRay::new(xform_point(&inst.object_from_world, o), xform_vector(&inst.object_from_world, d), ray.tmin)
+                MonoRay::new(
+                    xform_point(&inst.object_from_world, o),
+                    xform_vector(&inst.object_from_world, d),
+                    ray.tmin,
+                )
             };
-            let hit = if brute { mono::occluded_brute(tree, &r, ray.tmax) } else { mono::occluded_tree(tree, &r, ray.tmax) };
+            let hit = if brute {
+                mono::occluded_brute(tree, &r, ray.tmax)
+            } else {
+                mono::occluded_tree(tree, &r, ray.tmax)
+            };
             if hit {
                 return true;
             }

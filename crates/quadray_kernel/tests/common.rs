@@ -38,7 +38,11 @@ pub fn soup(rng: &mut Rng, n: usize, size: f32) -> Vec<[Vec3; 3]> {
     (0..n)
         .map(|_| {
             let c = rng.vec(-1.0, 1.0);
-            [c + rng.vec(-size, size), c + rng.vec(-size, size), c + rng.vec(-size, size)]
+            [
+                c + rng.vec(-size, size),
+                c + rng.vec(-size, size),
+                c + rng.vec(-size, size),
+            ]
         })
         .collect()
 }

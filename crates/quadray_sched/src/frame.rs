@@ -1,14 +1,17 @@
 //! Frames: the throughput passes of CONVENTIONS.md and the shaded render.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use glam::Vec3;
-use quadray_kernel::{intersect_batch, occluded_batch_first, HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats};
-use quadray_shade::{shade_batch, srgb8_table, ShadeScratch, ShadeSettings, ShadingScene};
+use quadray_kernel::{
+    HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats, intersect_batch,
+    occluded_batch_first,
+};
+use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
 
-use crate::tiles::{fill_primary, packet_order, tiles, Tile};
+use crate::tiles::{Tile, fill_primary, packet_order, tiles};
 use crate::{PoolError, WorkerPool};
 
 /// The primary hits of one tile, in packet order.
@@ -64,10 +67,23 @@ impl PrimaryPass {
             .map(|tile| {
                 let order = packet_order(&tile, footprint);
                 let n = order.len();
-                TileHits { tile, order, rays: RayBatch::new(n), hits: HitBatch::new(RayBatch::new(n).len()), stats: TraceStats::default() }
+                TileHits {
+                    tile,
+                    order,
+                    rays: RayBatch::new(n),
+                    hits: HitBatch::new(RayBatch::new(n).len()),
+                    stats: TraceStats::default(),
+                }
             })
             .collect();
-        PrimaryPass { width, height, tiles, seconds: 0.0, tile_side, footprint }
+        PrimaryPass {
+            width,
+            height,
+            tiles,
+            seconds: 0.0,
+            tile_side,
+            footprint,
+        }
     }
 
     /// Summed counters.
@@ -110,7 +126,13 @@ impl PrimaryPass {
 ///
 /// # Errors
 /// [`PoolError`] if a tile job failed.
-pub fn trace_primary(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, camera: &PrimaryRays, tile_side: u32) -> Result<PrimaryPass, PoolError> {
+pub fn trace_primary(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    camera: &PrimaryRays,
+    tile_side: u32,
+) -> Result<PrimaryPass, PoolError> {
     let mut pass = PrimaryPass::new(camera.width(), camera.height(), tile_side, sel.footprint());
     trace_primary_into(pool, sel, scene, camera, &mut pass)?;
     Ok(pass)
@@ -120,9 +142,23 @@ pub fn trace_primary(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, cam
 ///
 /// # Errors
 /// [`PoolError`] if a tile job failed.
-pub fn trace_primary_into(pool: &WorkerPool, sel: KernelSelection, scene: &Scene, camera: &PrimaryRays, pass: &mut PrimaryPass) -> Result<(), PoolError> {
-    if pass.width != camera.width() || pass.height != camera.height() || pass.footprint != sel.footprint() {
-        *pass = PrimaryPass::new(camera.width(), camera.height(), pass.tile_side, sel.footprint());
+pub fn trace_primary_into(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    camera: &PrimaryRays,
+    pass: &mut PrimaryPass,
+) -> Result<(), PoolError> {
+    if pass.width != camera.width()
+        || pass.height != camera.height()
+        || pass.footprint != sel.footprint()
+    {
+        *pass = PrimaryPass::new(
+            camera.width(),
+            camera.height(),
+            pass.tile_side,
+            sel.footprint(),
+        );
     }
     let start = Instant::now();
     {
@@ -192,7 +228,12 @@ pub fn trace_shadows_into(
     buf.rays.resize_with(n, RayBatch::default);
     buf.blocked.resize_with(n, Vec::new);
     let start = Instant::now();
-    let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf.rays.iter_mut().zip(buf.blocked.iter_mut()).map(Mutex::new).collect();
+    let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf
+        .rays
+        .iter_mut()
+        .zip(buf.blocked.iter_mut())
+        .map(Mutex::new)
+        .collect();
     let out = pool.map(n, |i| {
         let th = &primary.tiles[i];
         let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
@@ -208,7 +249,10 @@ pub fn trace_shadows_into(
         }
         for s in 0..total {
             if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
-                rays.set(cast, &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal));
+                rays.set(
+                    cast,
+                    &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal),
+                );
                 slots.push(s as u32);
                 cast += 1;
             }
@@ -230,7 +274,10 @@ pub fn trace_shadows_into(
         }
         (cast as u64, blocked, stats)
     })?;
-    let mut pass = ShadowPass { seconds: start.elapsed().as_secs_f64(), ..Default::default() };
+    let mut pass = ShadowPass {
+        seconds: start.elapsed().as_secs_f64(),
+        ..Default::default()
+    };
     for (cast, blocked, stats) in out {
         pass.rays += cast;
         pass.blocked += blocked;
@@ -281,7 +328,13 @@ pub struct RenderSettings {
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { tile: crate::DEFAULT_TILE, shade: ShadeSettings::default(), samples_axis: 1, jitter: (0.0, 0.0), depth: false }
+        RenderSettings {
+            tile: crate::DEFAULT_TILE,
+            shade: ShadeSettings::default(),
+            samples_axis: 1,
+            jitter: (0.0, 0.0),
+            depth: false,
+        }
     }
 }
 
@@ -297,7 +350,15 @@ pub fn render_frame(
     camera: &PrimaryRays,
     settings: &RenderSettings,
 ) -> Result<Frame, PoolError> {
-    render_frame_with_progress(pool, sel, scene, shading, camera, settings, &AtomicUsize::new(0))
+    render_frame_with_progress(
+        pool,
+        sel,
+        scene,
+        shading,
+        camera,
+        settings,
+        &AtomicUsize::new(0),
+    )
 }
 
 /// Number of tiles [`render_frame`] cuts a `width x height` image into.
@@ -324,7 +385,11 @@ pub fn render_frame_with_progress(
     let spp = settings.samples_axis.clamp(1, 16);
     let out = pool.map(list.len(), |i| {
         // Per-worker buffers, reused from tile to tile and frame to frame.
-        WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| render_tile(list[i], sel, scene, shading, camera, settings, spp, rays, scratch, tiles_done))
+        WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| {
+            render_tile(
+                list[i], sel, scene, shading, camera, settings, spp, rays, scratch, tiles_done,
+            )
+        })
     })?;
     assemble(out, w, h, settings, start)
 }
@@ -333,7 +398,13 @@ thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-type TileOut = (Tile, Vec<Option<(u32, u32)>>, Vec<[u8; 3]>, Vec<f32>, quadray_shade::ShadeStats);
+type TileOut = (
+    Tile,
+    Vec<Option<(u32, u32)>>,
+    Vec<[u8; 3]>,
+    Vec<f32>,
+    quadray_shade::ShadeStats,
+);
 
 #[allow(clippy::too_many_arguments)]
 fn render_tile(
@@ -363,14 +434,29 @@ fn render_tile(
                     rays.resize(order.len());
                     for (s, slot) in order.iter().enumerate() {
                         let (x, y) = slot.unwrap_or((tile.x0, tile.y0));
-                        let (jx, jy) = (settings.jitter.0.clamp(-0.5, 0.49), settings.jitter.1.clamp(-0.5, 0.49));
+                        let (jx, jy) = (
+                            settings.jitter.0.clamp(-0.5, 0.49),
+                            settings.jitter.1.clamp(-0.5, 0.49),
+                        );
                         let px = x as f32 + (sx as f32 + 0.5 + jx) / spp as f32;
                         let py = y as f32 + (sy as f32 + 0.5 + jy) / spp as f32;
-                        rays.set(s, &Ray::new(camera.eye(), camera.dir_at(px, py), 0.0, f32::INFINITY));
+                        rays.set(
+                            s,
+                            &Ray::new(camera.eye(), camera.dir_at(px, py), 0.0, f32::INFINITY),
+                        );
                     }
                 }
                 let first = sx == 0 && sy == 0 && settings.depth;
-                let st = shade_batch(sel, scene, shading, &settings.shade, rays, &mut color, if first { Some(&mut hits) } else { None }, scratch);
+                let st = shade_batch(
+                    sel,
+                    scene,
+                    shading,
+                    &settings.shade,
+                    rays,
+                    &mut color,
+                    if first { Some(&mut hits) } else { None },
+                    scratch,
+                );
                 if first {
                     depth = hits.t.clone();
                 }
@@ -386,15 +472,33 @@ fn render_tile(
         }
         // Encode in the worker: the main thread only copies bytes.
         let lut = srgb8_table();
-        let rgb: Vec<[u8; 3]> = color[..order.len()].iter().map(|c| [lut.encode(c.x), lut.encode(c.y), lut.encode(c.z)]).collect();
+        let rgb: Vec<[u8; 3]> = color[..order.len()]
+            .iter()
+            .map(|c| [lut.encode(c.x), lut.encode(c.y), lut.encode(c.z)])
+            .collect();
         tiles_done.fetch_add(1, Ordering::Relaxed);
         (tile, order, rgb, depth, stats)
     }
 }
 
-fn assemble(out: Vec<TileOut>, w: u32, h: u32, settings: &RenderSettings, start: Instant) -> Result<Frame, PoolError> {
-    let mut frame = Frame { width: w, height: h, rgba8: vec![0; (w * h * 4) as usize], ..Default::default() };
-    let mut depth = if settings.depth { Some(vec![f32::INFINITY; (w * h) as usize]) } else { None };
+fn assemble(
+    out: Vec<TileOut>,
+    w: u32,
+    h: u32,
+    settings: &RenderSettings,
+    start: Instant,
+) -> Result<Frame, PoolError> {
+    let mut frame = Frame {
+        width: w,
+        height: h,
+        rgba8: vec![0; (w * h * 4) as usize],
+        ..Default::default()
+    };
+    let mut depth = if settings.depth {
+        Some(vec![f32::INFINITY; (w * h) as usize])
+    } else {
+        None
+    };
     for (_, order, rgb, d, st) in out {
         for (s, slot) in order.iter().enumerate() {
             let Some((x, y)) = slot else { continue };

@@ -7,19 +7,23 @@
 //!
 //! Leaves to other crates: the kernels (`quadray_kernel`) and shading (`quadray_shade`).
 
-#[cfg(feature = "plugin")]
-pub mod plugin;
 mod frame;
 mod output;
+#[cfg(feature = "plugin")]
+pub mod plugin;
 mod pool;
 mod tiles;
 
-pub use frame::{render_frame, render_frame_with_progress, tile_count, shadow_ray, trace_primary, trace_primary_into, trace_shadows, trace_shadows_into, Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits};
-pub use output::{decode_pfm, encode_pfm, write_pfm, write_png, OutputError};
+pub use frame::{
+    Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits, render_frame,
+    render_frame_with_progress, shadow_ray, tile_count, trace_primary, trace_primary_into,
+    trace_shadows, trace_shadows_into,
+};
+pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};
-pub use tiles::{fill_primary, packet_order, tiles, Tile, DEFAULT_TILE};
+pub use tiles::{DEFAULT_TILE, Tile, fill_primary, packet_order, tiles};
 
 /// The types most users need.
 pub mod prelude {
-    pub use crate::{render_frame, Frame, RenderSettings, WorkerPool};
+    pub use crate::{Frame, RenderSettings, WorkerPool, render_frame};
 }

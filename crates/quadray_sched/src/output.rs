@@ -60,7 +60,8 @@ pub fn write_pfm(path: &Path, width: u32, height: u32, depth: &[f32]) -> Result<
         return Err(OutputError::Size);
     }
     let mut f = std::fs::File::create(path).map_err(OutputError::Io)?;
-    f.write_all(&encode_pfm(width, height, depth)).map_err(OutputError::Io)
+    f.write_all(&encode_pfm(width, height, depth))
+        .map_err(OutputError::Io)
 }
 
 /// Decodes a PFM written by [`encode_pfm`] back to rows from the top.

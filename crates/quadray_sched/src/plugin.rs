@@ -13,7 +13,7 @@ use quadray_kernel::{Camera, Instance, KernelSelection, Scene};
 use quadray_shade::plugin::{ShadeEnvironment, TraceLight, TraceMaterials};
 use quadray_shade::{Light, LightKind, ShadingScene};
 
-use crate::{render_frame, RenderSettings, WorkerPool};
+use crate::{RenderSettings, WorkerPool, render_frame};
 
 /// A camera: looks down its `GlobalTransform`'s -Z with +Y up.
 #[derive(Component, Clone, Copy, Debug)]
@@ -54,7 +54,11 @@ pub struct QuadraySettings {
 
 impl Default for QuadraySettings {
     fn default() -> Self {
-        QuadraySettings { workers: 2, render: RenderSettings::default(), depth: false }
+        QuadraySettings {
+            workers: 2,
+            render: RenderSettings::default(),
+            depth: false,
+        }
     }
 }
 
@@ -76,7 +80,12 @@ pub struct RenderStatus {
 }
 
 /// Restarts the pool when the worker count changed.
-pub fn resize_pool(settings: Res<QuadraySettings>, pool: Option<ResMut<RenderPool>>, mut commands: Commands, mut status: ResMut<RenderStatus>) {
+pub fn resize_pool(
+    settings: Res<QuadraySettings>,
+    pool: Option<ResMut<RenderPool>>,
+    mut commands: Commands,
+    mut status: ResMut<RenderStatus>,
+) {
     let want = settings.workers;
     if pool.as_ref().is_some_and(|p| p.0.workers() == want) {
         return;
@@ -93,7 +102,12 @@ pub fn trace_frames(
     meshes: Query<&TraceMesh>,
     instances: Query<(&MeshInstance, &GlobalTransform)>,
     lights: Query<(&TraceLight, Option<&GlobalTransform>)>,
-    mut cameras: Query<(&TraceCamera, &GlobalTransform, Option<&TraceKernel>, &mut RenderedImage)>,
+    mut cameras: Query<(
+        &TraceCamera,
+        &GlobalTransform,
+        Option<&TraceKernel>,
+        &mut RenderedImage,
+    )>,
     cache: Res<TreeCache>,
     materials: Res<TraceMaterials>,
     settings: Res<QuadraySettings>,
@@ -109,7 +123,9 @@ pub fn trace_frames(
     let mut mesh_data = Vec::new();
     let mut placed = Vec::new();
     for (inst, xf) in &instances {
-        let (Some(tree), Ok(mesh)) = (cache.trees.get(&inst.0), meshes.get(inst.0)) else { continue };
+        let (Some(tree), Ok(mesh)) = (cache.trees.get(&inst.0), meshes.get(inst.0)) else {
+            continue;
+        };
         let m = *index.entry(inst.0).or_insert_with(|| {
             trees.push(tree.clone());
             mesh_data.push(mesh.0.clone());
@@ -117,7 +133,10 @@ pub fn trace_frames(
         });
         let w = xf.affine();
         if w.matrix3.determinant() != 0.0 && w.is_finite() {
-            placed.push(Instance { mesh: m, world_from_object: w });
+            placed.push(Instance {
+                mesh: m,
+                world_from_object: w,
+            });
         }
     }
     let scene = match Scene::new(trees, &placed) {
@@ -134,7 +153,9 @@ pub fn trace_frames(
             if let Some(xf) = xf {
                 let p = xf.translation();
                 match &mut l.kind {
-                    LightKind::Point { position } | LightKind::Spot { position, .. } => *position = p,
+                    LightKind::Point { position } | LightKind::Spot { position, .. } => {
+                        *position = p
+                    }
                     LightKind::Directional { .. } => {}
                 }
             }
@@ -157,7 +178,12 @@ pub fn trace_frames(
     let t1 = Instant::now();
     for (cam, xf, kernel, mut image) in &mut cameras {
         let eye = xf.translation();
-        let camera = Camera { eye, target: eye + xf.forward().as_vec3(), up: xf.up().as_vec3(), vfov_deg: cam.vfov_deg };
+        let camera = Camera {
+            eye,
+            target: eye + xf.forward().as_vec3(),
+            up: xf.up().as_vec3(),
+            vfov_deg: cam.vfov_deg,
+        };
         let rays = match camera.primary_rays(cam.width, cam.height) {
             Ok(r) => r,
             Err(e) => {
@@ -169,7 +195,13 @@ pub fn trace_frames(
         let sel = KernelSelection::new(k).unwrap_or_else(|| KernelSelection::portable(k));
         match render_frame(&pool.0, sel, &scene, &shading, &rays, &render) {
             Ok(f) => {
-                *image = RenderedImage { width: f.width, height: f.height, rgba8: f.rgba8, depth: f.depth, seconds: f.seconds };
+                *image = RenderedImage {
+                    width: f.width,
+                    height: f.height,
+                    rgba8: f.rgba8,
+                    depth: f.depth,
+                    seconds: f.seconds,
+                };
             }
             Err(e) => status.error = Some(e.to_string()),
         }
@@ -184,7 +216,13 @@ pub struct SchedPlugin;
 
 impl Plugin for SchedPlugin {
     fn build(&self, app: &mut App) {
-        app.init_resource::<QuadraySettings>().init_resource::<RenderStatus>();
-        app.add_systems(PostUpdate, (resize_pool, trace_frames).chain().in_set(QuadraySystems::Render));
+        app.init_resource::<QuadraySettings>()
+            .init_resource::<RenderStatus>();
+        app.add_systems(
+            PostUpdate,
+            (resize_pool, trace_frames)
+                .chain()
+                .in_set(QuadraySystems::Render),
+        );
     }
 }

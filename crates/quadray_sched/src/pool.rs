@@ -5,12 +5,12 @@
 //! shared mutable state), so fast workers take more tiles. A panicking job is caught and
 //! reported as an error for that call; the call always returns, never hangs.
 
-use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::thread::JoinHandle;
 
-use crossbeam::channel::{bounded, unbounded, Sender};
+use crossbeam::channel::{Sender, bounded, unbounded};
 
 type Task = Box<dyn FnOnce() + Send + 'static>;
 
@@ -44,7 +44,9 @@ pub struct WorkerPool {
 
 impl std::fmt::Debug for WorkerPool {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("WorkerPool").field("workers", &self.threads.len()).finish()
+        f.debug_struct("WorkerPool")
+            .field("workers", &self.threads.len())
+            .finish()
     }
 }
 
@@ -107,7 +109,10 @@ impl WorkerPool {
                 }
                 Err(p) => {
                     panicked.store(true, Ordering::Relaxed);
-                    let m = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned());
+                    let m = p
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| p.downcast_ref::<String>().cloned());
                     if let Ok(mut msg) = message.lock() {
                         *msg = m.unwrap_or_else(|| "unknown panic".into());
                     }
@@ -146,9 +151,15 @@ impl WorkerPool {
             return Err(PoolError::WorkerLost);
         }
         if panicked.load(Ordering::Relaxed) {
-            return Err(PoolError::JobPanicked(message.into_inner().unwrap_or_default()));
+            return Err(PoolError::JobPanicked(
+                message.into_inner().unwrap_or_default(),
+            ));
         }
-        Ok(results.into_iter().map(|m| m.into_inner().ok().flatten()).collect::<Option<Vec<R>>>().ok_or(PoolError::WorkerLost)?)
+        Ok(results
+            .into_iter()
+            .map(|m| m.into_inner().ok().flatten())
+            .collect::<Option<Vec<R>>>()
+            .ok_or(PoolError::WorkerLost)?)
     }
 }
 

@@ -29,7 +29,12 @@ pub fn tiles(width: u32, height: u32, side: u32) -> Vec<Tile> {
     while y < height {
         let mut x = 0;
         while x < width {
-            out.push(Tile { x0: x, y0: y, w: side.min(width - x), h: side.min(height - y) });
+            out.push(Tile {
+                x0: x,
+                y0: y,
+                w: side.min(width - x),
+                h: side.min(height - y),
+            });
             x += side;
         }
         y += side;
@@ -50,7 +55,11 @@ pub fn packet_order(tile: &Tile, footprint: (u32, u32)) -> Vec<Option<(u32, u32)
             for ly in 0..fh {
                 for lx in 0..fw {
                     let (x, y) = (px * fw + lx, py * fh + ly);
-                    out.push(if x < tile.w && y < tile.h { Some((tile.x0 + x, tile.y0 + y)) } else { None });
+                    out.push(if x < tile.w && y < tile.h {
+                        Some((tile.x0 + x, tile.y0 + y))
+                    } else {
+                        None
+                    });
                 }
             }
         }
@@ -59,7 +68,12 @@ pub fn packet_order(tile: &Tile, footprint: (u32, u32)) -> Vec<Option<(u32, u32)
 }
 
 /// Fills `rays` with the primary rays of `order`; padding lanes repeat a real neighbour.
-pub fn fill_primary(rays: &mut RayBatch, camera: &PrimaryRays, tile: &Tile, order: &[Option<(u32, u32)>]) {
+pub fn fill_primary(
+    rays: &mut RayBatch,
+    camera: &PrimaryRays,
+    tile: &Tile,
+    order: &[Option<(u32, u32)>],
+) {
     if rays.len() != order.len().div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN {
         rays.resize(order.len());
     }
@@ -84,7 +98,11 @@ pub fn fill_primary(rays: &mut RayBatch, camera: &PrimaryRays, tile: &Tile, orde
             // Repeat the nearest pixel inside the tile: same packet, same signs.
             None => pixel_of_padding(i, order, tile),
         };
-        let (a, b) = if small { (sx[(x - tile.x0) as usize], sy[(y - tile.y0) as usize]) } else { (camera.screen_x(x), camera.screen_y(y)) };
+        let (a, b) = if small {
+            (sx[(x - tile.x0) as usize], sy[(y - tile.y0) as usize])
+        } else {
+            (camera.screen_x(x), camera.screen_y(y))
+        };
         rays.dx[i] = a;
         rays.dy[i] = b;
     }

@@ -8,16 +8,21 @@
 //! Leaves to other crates: tracing (`quadray_kernel`), tiles and threads
 //! (`quadray_sched`), loading files (`quadray_gltf`).
 
+mod material;
 #[cfg(feature = "plugin")]
 pub mod plugin;
-mod material;
 mod shade;
 mod simd4;
 mod texture;
 
 pub use material::{AlphaMode, Light, LightKind, Material};
-pub use shade::{refract, shade_batch, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint};
-pub use texture::{linear_to_srgb, linear_to_srgb8, srgb8_table, Srgb8Table, srgb_to_linear, Filter, Image, Sampler, Texture, TextureError, Wrap, MAX_TEXTURE_SIDE};
+pub use shade::{
+    ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint, refract, shade_batch,
+};
+pub use texture::{
+    Filter, Image, MAX_TEXTURE_SIDE, Sampler, Srgb8Table, Texture, TextureError, Wrap,
+    linear_to_srgb, linear_to_srgb8, srgb_to_linear, srgb8_table,
+};
 
 /// The types most users need.
 pub mod prelude {

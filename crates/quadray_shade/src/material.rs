@@ -103,7 +103,12 @@ pub struct Light {
 impl Light {
     /// A white point light.
     pub fn point(position: Vec3, intensity: f32) -> Light {
-        Light { kind: LightKind::Point { position }, color: Vec3::ONE, intensity, range: None }
+        Light {
+            kind: LightKind::Point { position },
+            color: Vec3::ONE,
+            intensity,
+            range: None,
+        }
     }
 
     /// Direction from `p` toward the light (unit), the distance to it (`inf` for
@@ -131,7 +136,13 @@ impl Light {
                     let x = (d / r).powi(4);
                     atten *= (1.0 - x).clamp(0.0, 1.0).powi(2);
                 }
-                if let LightKind::Spot { direction, inner_cone, outer_cone, .. } = self.kind {
+                if let LightKind::Spot {
+                    direction,
+                    inner_cone,
+                    outer_cone,
+                    ..
+                } = self.kind
+                {
                     let cos_o = outer_cone.cos();
                     let cos_i = inner_cone.cos();
                     let cd = (-l).dot(direction.normalize_or_zero());

@@ -32,7 +32,10 @@ pub struct ShadeEnvironment {
 
 impl Default for ShadeEnvironment {
     fn default() -> Self {
-        ShadeEnvironment { ambient: Vec3::splat(0.06), background: Vec3::new(0.55, 0.65, 0.8) }
+        ShadeEnvironment {
+            ambient: Vec3::splat(0.06),
+            background: Vec3::new(0.55, 0.65, 0.8),
+        }
     }
 }
 
@@ -42,6 +45,7 @@ pub struct ShadePlugin;
 
 impl Plugin for ShadePlugin {
     fn build(&self, app: &mut App) {
-        app.init_resource::<TraceMaterials>().init_resource::<ShadeEnvironment>();
+        app.init_resource::<TraceMaterials>()
+            .init_resource::<ShadeEnvironment>();
     }
 }

@@ -7,7 +7,10 @@ use std::sync::Arc;
 
 use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec4};
 use quadray_accel::Mesh;
-use quadray_kernel::{intersect_batch, occluded_batch_first, Hit, HitBatch, KernelSelection, Ray, RayBatch, Scene, TraceStats};
+use quadray_kernel::{
+    Hit, HitBatch, KernelSelection, Ray, RayBatch, Scene, TraceStats, intersect_batch,
+    occluded_batch_first,
+};
 
 use crate::{AlphaMode, Light, Material, Texture};
 
@@ -46,7 +49,12 @@ pub struct ShadeSettings {
 
 impl Default for ShadeSettings {
     fn default() -> Self {
-        ShadeSettings { max_depth: 3, scene_diagonal: 1.0, shadows: true, simd: true }
+        ShadeSettings {
+            max_depth: 3,
+            scene_diagonal: 1.0,
+            shadows: true,
+            simd: true,
+        }
     }
 }
 
@@ -69,7 +77,8 @@ pub struct SurfacePoint {
     pub albedo: Vec4,
 }
 
-static DEFAULT_MATERIAL: std::sync::LazyLock<Material> = std::sync::LazyLock::new(Material::default);
+static DEFAULT_MATERIAL: std::sync::LazyLock<Material> =
+    std::sync::LazyLock::new(Material::default);
 
 impl ShadingScene {
     /// The material of id `m` (the default material when out of range).
@@ -79,7 +88,9 @@ impl ShadingScene {
 
     /// True when some material is alpha-masked, so shadow rays must look through holes.
     pub fn has_cutouts(&self) -> bool {
-        self.materials.iter().any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
+        self.materials
+            .iter()
+            .any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
     }
 
     /// Whether `ray` meets an opaque surface, stepping through alpha-mask holes (closest
@@ -91,7 +102,9 @@ impl ShadingScene {
             if !hit.is_hit() {
                 return false;
             }
-            let Some(s) = self.surface(scene, &r, &hit) else { return true };
+            let Some(s) = self.surface(scene, &r, &hit) else {
+                return true;
+            };
             match self.material(s.material).alpha_mode {
                 AlphaMode::Mask(cut) if s.albedo.w < cut => {
                     r.tmin = hit.t + eps;
@@ -154,7 +167,15 @@ impl ShadingScene {
         if n.dot(ng) < 0.0 {
             n = -n;
         }
-        Some(SurfacePoint { p, n, ng, front, uv, material, albedo })
+        Some(SurfacePoint {
+            p,
+            n,
+            ng,
+            front,
+            uv,
+            material,
+            albedo,
+        })
     }
 }
 
@@ -212,7 +233,12 @@ impl Level<'_> {
     /// A level whose buffers are allocated only when a first ray is written to it (most
     /// tiles spawn no secondary rays at all).
     fn lazy(depth: u32, passes: u32) -> Level<'static> {
-        Level { rays: std::borrow::Cow::Owned(RayBatch::default()), weight: Vec::new(), depth, passes }
+        Level {
+            rays: std::borrow::Cow::Owned(RayBatch::default()),
+            weight: Vec::new(),
+            depth,
+            passes,
+        }
     }
     fn ensure(&mut self, n: usize) {
         if self.weight.is_empty() {
@@ -254,10 +280,20 @@ pub fn shade_batch(
     let n = rays.len();
     if out.len() < n {
         // `out` must cover every slot of the batch (lengths are multiples of 16).
-        debug_assert!(false, "shade_batch: out has {} slots for {} rays", out.len(), n);
+        debug_assert!(
+            false,
+            "shade_batch: out has {} slots for {} rays",
+            out.len(),
+            n
+        );
         return stats;
     }
-    let mut pending = vec![Level { rays: std::borrow::Cow::Borrowed(rays), weight: vec![Vec3::ONE; n], depth: 0, passes: 0 }];
+    let mut pending = vec![Level {
+        rays: std::borrow::Cow::Borrowed(rays),
+        weight: vec![Vec3::ONE; n],
+        depth: 0,
+        passes: 0,
+    }];
     let mut first = true;
     while let Some(level) = pending.pop() {
         stats.trace += intersect_batch(sel, scene, &level.rays, &mut scratch.hits);
@@ -277,7 +313,9 @@ pub fn shade_batch(
         if settings.simd {
             for base in (0..n).step_by(4) {
                 if (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
-                    if let Some(q) = crate::simd4::surfaces4(shading, scene, &level.rays, &scratch.hits, base) {
+                    if let Some(q) =
+                        crate::simd4::surfaces4(shading, scene, &level.rays, &scratch.hits, base)
+                    {
                         for k in 0..4 {
                             pre[base + k] = Some(q[k]);
                         }
@@ -296,7 +334,10 @@ pub fn shade_batch(
                 continue;
             }
             let hit = scratch.hits.get(i);
-            let Some(s) = surf[i].take().or_else(|| shading.surface(scene, &ray, &hit)) else {
+            let Some(s) = surf[i]
+                .take()
+                .or_else(|| shading.surface(scene, &ray, &hit))
+            else {
                 out[i] += w * shading.background;
                 continue;
             };
@@ -306,7 +347,11 @@ pub fn shade_batch(
             let coverage = match mat.alpha_mode {
                 AlphaMode::Opaque => 1.0,
                 AlphaMode::Mask(cut) => {
-                    if s.albedo.w < cut { 0.0 } else { 1.0 }
+                    if s.albedo.w < cut {
+                        0.0
+                    } else {
+                        1.0
+                    }
                 }
                 AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
             };
@@ -329,7 +374,11 @@ pub fn shade_batch(
             out[i] += w * (emissive + albedo * shading.ambient);
             // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
             // rough metal is shaded as diffuse with its base colour.
-            let metallic = if mat.roughness < 0.5 { mat.metallic.clamp(0.0, 1.0) } else { 0.0 };
+            let metallic = if mat.roughness < 0.5 {
+                mat.metallic.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
             diffuse_w[i] = w * albedo * ((1.0 - metallic) * (1.0 - transmission));
             if level.depth < settings.max_depth {
@@ -338,7 +387,11 @@ pub fn shade_batch(
                     reflect.add_weight(n, i, w * albedo * metallic);
                 }
                 if transmission > 0.0 {
-                    let (n1, n2) = if s.front { (1.0, mat.ior.max(1.0)) } else { (mat.ior.max(1.0), 1.0) };
+                    let (n1, n2) = if s.front {
+                        (1.0, mat.ior.max(1.0))
+                    } else {
+                        (mat.ior.max(1.0), 1.0)
+                    };
                     match refract(dir, s.n, n1, n2) {
                         None => {
                             // Total internal reflection.
@@ -374,19 +427,33 @@ pub fn shade_batch(
                     continue;
                 }
                 // Four lanes at once where a whole group is lit diffusely.
-                if settings.simd && i % 4 == 0 && i + 4 <= n && (0..4).all(|k| surf[i + k].is_some() && diffuse_w[i + k] != Vec3::ZERO) {
+                if settings.simd
+                    && i % 4 == 0
+                    && i + 4 <= n
+                    && (0..4).all(|k| surf[i + k].is_some() && diffuse_w[i + k] != Vec3::ZERO)
+                {
                     let ps = std::array::from_fn(|k| surf[i + k].map(|s| s.p).unwrap_or_default());
                     group = crate::simd4::incident4(light, ps);
                     group_of = i;
                 }
-                let inc = if group_of != usize::MAX && i / 4 == group_of / 4 { group[i % 4] } else { light.incident(s.p) };
-                let Some((l, dist, radiance)) = inc else { continue };
+                let inc = if group_of != usize::MAX && i / 4 == group_of / 4 {
+                    group[i % 4]
+                } else {
+                    light.incident(s.p)
+                };
+                let Some((l, dist, radiance)) = inc else {
+                    continue;
+                };
                 let cos = s.n.dot(l);
                 if cos <= 0.0 || s.ng.dot(l) <= 0.0 {
                     continue;
                 }
                 let contrib = diffuse_w[i] * radiance * (cos * std::f32::consts::FRAC_1_PI);
-                let tmax = if dist.is_finite() { dist * (1.0 - 1e-4) } else { 1e3 * settings.scene_diagonal.max(1.0) };
+                let tmax = if dist.is_finite() {
+                    dist * (1.0 - 1e-4)
+                } else {
+                    1e3 * settings.scene_diagonal.max(1.0)
+                };
                 let k = scratch.lit.len();
                 scratch.shadow.set(k, &Ray::new(s.p, l, eps, tmax));
                 scratch.lit.push((i as u32, contrib));
@@ -396,17 +463,26 @@ pub fn shade_batch(
                 continue;
             }
             if settings.shadows {
-                let padded = (cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN).min(scratch.shadow.len());
+                let padded =
+                    (cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN).min(scratch.shadow.len());
                 for k in cast..padded {
                     scratch.shadow.clear_slot(k);
                 }
-                let st = occluded_batch_first(sel, scene, &scratch.shadow, padded, &mut scratch.occluded);
+                let st = occluded_batch_first(
+                    sel,
+                    scene,
+                    &scratch.shadow,
+                    padded,
+                    &mut scratch.occluded,
+                );
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
                 let masks = shading.has_cutouts();
                 for (k, &(i, c)) in scratch.lit.iter().enumerate() {
                     // A blocked ray may only have met alpha-mask holes: walk it (rare path).
-                    let blocked = scratch.occluded[k] && (!masks || shading.blocked_through_cutouts(scene, &scratch.shadow.get(k), eps));
+                    let blocked = scratch.occluded[k]
+                        && (!masks
+                            || shading.blocked_through_cutouts(scene, &scratch.shadow.get(k), eps));
                     if !blocked {
                         out[i as usize] += c;
                     }

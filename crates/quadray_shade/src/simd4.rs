@@ -22,7 +22,11 @@ struct V3x4 {
 impl V3x4 {
     fn gather(f: impl Fn(usize) -> Vec3) -> V3x4 {
         let v = [f(0), f(1), f(2), f(3)];
-        V3x4 { x: Vec4::new(v[0].x, v[1].x, v[2].x, v[3].x), y: Vec4::new(v[0].y, v[1].y, v[2].y, v[3].y), z: Vec4::new(v[0].z, v[1].z, v[2].z, v[3].z) }
+        V3x4 {
+            x: Vec4::new(v[0].x, v[1].x, v[2].x, v[3].x),
+            y: Vec4::new(v[0].y, v[1].y, v[2].y, v[3].y),
+            z: Vec4::new(v[0].z, v[1].z, v[2].z, v[3].z),
+        }
     }
     fn lane(&self, i: usize) -> Vec3 {
         Vec3::new(self.x[i], self.y[i], self.z[i])
@@ -31,19 +35,38 @@ impl V3x4 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     fn lerp3(a: &V3x4, b: &V3x4, c: &V3x4, wa: Vec4, u: Vec4, v: Vec4) -> V3x4 {
-        V3x4 { x: a.x * wa + b.x * u + c.x * v, y: a.y * wa + b.y * u + c.y * v, z: a.z * wa + b.z * u + c.z * v }
+        V3x4 {
+            x: a.x * wa + b.x * u + c.x * v,
+            y: a.y * wa + b.y * u + c.y * v,
+            z: a.z * wa + b.z * u + c.z * v,
+        }
     }
     fn normalized(&self) -> (V3x4, Vec4) {
         let len2 = self.dot(self);
         let ok = len2.cmpgt(Vec4::ZERO);
         let inv = Vec4::select(ok, Vec4::ONE / len2.sqrt(), Vec4::ZERO);
-        (V3x4 { x: self.x * inv, y: self.y * inv, z: self.z * inv }, len2)
+        (
+            V3x4 {
+                x: self.x * inv,
+                y: self.y * inv,
+                z: self.z * inv,
+            },
+            len2,
+        )
     }
     fn select(m: BVec4A, a: &V3x4, b: &V3x4) -> V3x4 {
-        V3x4 { x: Vec4::select(m, a.x, b.x), y: Vec4::select(m, a.y, b.y), z: Vec4::select(m, a.z, b.z) }
+        V3x4 {
+            x: Vec4::select(m, a.x, b.x),
+            y: Vec4::select(m, a.y, b.y),
+            z: Vec4::select(m, a.z, b.z),
+        }
     }
     fn neg(&self) -> V3x4 {
-        V3x4 { x: -self.x, y: -self.y, z: -self.z }
+        V3x4 {
+            x: -self.x,
+            y: -self.y,
+            z: -self.z,
+        }
     }
 }
 
@@ -100,16 +123,30 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4) -> [Vec4; 4] {
 
 /// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
 /// not share one instance and one opaque material (the caller then goes one by one).
-pub(crate) fn surfaces4(shading: &ShadingScene, scene: &Scene, rays: &RayBatch, hits: &HitBatch, base: usize) -> Option<[SurfacePoint; 4]> {
+pub(crate) fn surfaces4(
+    shading: &ShadingScene,
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &HitBatch,
+    base: usize,
+) -> Option<[SurfacePoint; 4]> {
     let inst = hits.inst[base];
-    if inst == u32::MAX || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX) || hits.prim[base] == u32::MAX {
+    if inst == u32::MAX
+        || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX)
+        || hits.prim[base] == u32::MAX
+    {
         return None;
     }
     if inst as usize >= scene.instance_count() {
         return None;
     }
     let mesh = shading.meshes.get(scene.instance_mesh(inst as usize))?;
-    let prims = [hits.prim[base], hits.prim[base + 1], hits.prim[base + 2], hits.prim[base + 3]];
+    let prims = [
+        hits.prim[base],
+        hits.prim[base + 1],
+        hits.prim[base + 2],
+        hits.prim[base + 3],
+    ];
     let mut tris = [[0u32; 3]; 4];
     for k in 0..4 {
         tris[k] = *mesh.indices.get(prims[k] as usize)?;
@@ -133,12 +170,39 @@ pub(crate) fn surfaces4(shading: &ShadingScene, scene: &Scene, rays: &RayBatch, 
     let ld = |s: &[f32]| Vec4::new(s[base], s[base + 1], s[base + 2], s[base + 3]);
     let (u, v, t) = (ld(&hits.u), ld(&hits.v), ld(&hits.t));
     let wa = Vec4::ONE - u - v;
-    let dir = V3x4 { x: ld(&rays.dx), y: ld(&rays.dy), z: ld(&rays.dz) };
-    let p = V3x4 { x: ld(&rays.ox) + t * dir.x, y: ld(&rays.oy) + t * dir.y, z: ld(&rays.oz) + t * dir.z };
+    let dir = V3x4 {
+        x: ld(&rays.dx),
+        y: ld(&rays.dy),
+        z: ld(&rays.dz),
+    };
+    let p = V3x4 {
+        x: ld(&rays.ox) + t * dir.x,
+        y: ld(&rays.oy) + t * dir.y,
+        z: ld(&rays.oz) + t * dir.z,
+    };
     // Geometric normal: (b - a) x (c - a), through the instance's normal matrix.
-    let (e1, e2) = (V3x4 { x: b.x - a.x, y: b.y - a.y, z: b.z - a.z }, V3x4 { x: c.x - a.x, y: c.y - a.y, z: c.z - a.z });
-    let cross = V3x4 { x: e1.y * e2.z - e1.z * e2.y, y: e1.z * e2.x - e1.x * e2.z, z: e1.x * e2.y - e1.y * e2.x };
-    let m = scene.instance_transform(inst as usize).matrix3.inverse().transpose();
+    let (e1, e2) = (
+        V3x4 {
+            x: b.x - a.x,
+            y: b.y - a.y,
+            z: b.z - a.z,
+        },
+        V3x4 {
+            x: c.x - a.x,
+            y: c.y - a.y,
+            z: c.z - a.z,
+        },
+    );
+    let cross = V3x4 {
+        x: e1.y * e2.z - e1.z * e2.y,
+        y: e1.z * e2.x - e1.x * e2.z,
+        z: e1.x * e2.y - e1.y * e2.x,
+    };
+    let m = scene
+        .instance_transform(inst as usize)
+        .matrix3
+        .inverse()
+        .transpose();
     let xf = |q: &V3x4| V3x4 {
         x: q.x * m.x_axis.x + q.y * m.y_axis.x + q.z * m.z_axis.x,
         y: q.x * m.x_axis.y + q.y * m.y_axis.y + q.z * m.z_axis.y,
@@ -159,8 +223,16 @@ pub(crate) fn surfaces4(shading: &ShadingScene, scene: &Scene, rays: &RayBatch, 
     let (mut tu, mut tv) = (Vec4::ZERO, Vec4::ZERO);
     if let Some(uvs) = &mesh.uvs {
         let g = |k: usize| -> (Vec4, Vec4) {
-            let q = [uvs[tris[0][k] as usize], uvs[tris[1][k] as usize], uvs[tris[2][k] as usize], uvs[tris[3][k] as usize]];
-            (Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x), Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y))
+            let q = [
+                uvs[tris[0][k] as usize],
+                uvs[tris[1][k] as usize],
+                uvs[tris[2][k] as usize],
+                uvs[tris[3][k] as usize],
+            ];
+            (
+                Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
+                Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
+            )
         };
         let ((u0, v0), (u1, v1), (u2, v2)) = (g(0), g(1), g(2));
         tu = u0 * wa + u1 * u + u2 * v;
@@ -197,12 +269,20 @@ pub(crate) fn incident4(light: &Light, p: [Vec3; 4]) -> [Option<(Vec3, f32, Vec3
         LightKind::Directional { .. } => std::array::from_fn(|i| light.incident(p[i])),
         LightKind::Point { position } | LightKind::Spot { position, .. } => {
             let q = V3x4::gather(|i| p[i]);
-            let to = V3x4 { x: Vec4::splat(position.x) - q.x, y: Vec4::splat(position.y) - q.y, z: Vec4::splat(position.z) - q.z };
+            let to = V3x4 {
+                x: Vec4::splat(position.x) - q.x,
+                y: Vec4::splat(position.y) - q.y,
+                z: Vec4::splat(position.z) - q.z,
+            };
             let d2 = to.dot(&to);
             let ok = d2.cmpgt(Vec4::ZERO) & d2.is_finite_mask();
             let d = d2.sqrt();
             let inv = Vec4::ONE / d;
-            let l = V3x4 { x: to.x * inv, y: to.y * inv, z: to.z * inv };
+            let l = V3x4 {
+                x: to.x * inv,
+                y: to.y * inv,
+                z: to.z * inv,
+            };
             let mut atten = Vec4::ONE / d2;
             if let Some(r) = light.range {
                 let x = d / r;
@@ -210,16 +290,26 @@ pub(crate) fn incident4(light: &Light, p: [Vec3; 4]) -> [Option<(Vec3, f32, Vec3
                 let win = (Vec4::ONE - x4).clamp(Vec4::ZERO, Vec4::ONE);
                 atten *= win * win;
             }
-            if let LightKind::Spot { direction, inner_cone, outer_cone, .. } = light.kind {
+            if let LightKind::Spot {
+                direction,
+                inner_cone,
+                outer_cone,
+                ..
+            } = light.kind
+            {
                 let axis = direction.normalize_or_zero();
                 let (cos_o, cos_i) = (outer_cone.cos(), inner_cone.cos());
                 let cd = -(l.x * axis.x + l.y * axis.y + l.z * axis.z);
-                let s = ((cd - Vec4::splat(cos_o)) / Vec4::splat((cos_i - cos_o).max(1e-4))).clamp(Vec4::ZERO, Vec4::ONE);
+                let s = ((cd - Vec4::splat(cos_o)) / Vec4::splat((cos_i - cos_o).max(1e-4)))
+                    .clamp(Vec4::ZERO, Vec4::ONE);
                 atten *= s * s;
             }
             let lit = ok & atten.cmpgt(Vec4::ZERO);
             let m = lit.bitmask();
-            std::array::from_fn(|i| (m & (1 << i) != 0).then(|| (l.lane(i), d[i], light.color * (light.intensity * atten[i]))))
+            std::array::from_fn(|i| {
+                (m & (1 << i) != 0)
+                    .then(|| (l.lane(i), d[i], light.color * (light.intensity * atten[i])))
+            })
         }
     }
 }

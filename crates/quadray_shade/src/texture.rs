@@ -33,9 +33,14 @@ impl std::fmt::Display for TextureError {
         match self {
             TextureError::Empty => write!(f, "image has zero width or height"),
             TextureError::TooLarge { width, height } => {
-                write!(f, "image of {width}x{height} pixels is larger than {MAX_TEXTURE_SIDE} on a side")
+                write!(
+                    f,
+                    "image of {width}x{height} pixels is larger than {MAX_TEXTURE_SIDE} on a side"
+                )
             }
-            TextureError::WrongLength { len, expected } => write!(f, "image data is {len} bytes, expected {expected}"),
+            TextureError::WrongLength { len, expected } => {
+                write!(f, "image data is {len} bytes, expected {expected}")
+            }
         }
     }
 }
@@ -60,13 +65,18 @@ enum Texels {
 }
 
 fn srgb_decode_table() -> &'static [f32; 256] {
-    static T: std::sync::LazyLock<[f32; 256]> = std::sync::LazyLock::new(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)));
+    static T: std::sync::LazyLock<[f32; 256]> =
+        std::sync::LazyLock::new(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)));
     &T
 }
 
 /// sRGB transfer function, decode (0..1 to linear).
 pub fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// Linear to 8-bit sRGB through a 4096-entry table (within one step of the exact
@@ -77,8 +87,11 @@ pub fn linear_to_srgb8(c: f32) -> u8 {
 
 /// The table behind [`linear_to_srgb8`]; fetch it once for a loop over many pixels.
 pub fn srgb8_table() -> &'static Srgb8Table {
-    static LUT: std::sync::LazyLock<Srgb8Table> =
-        std::sync::LazyLock::new(|| Srgb8Table(std::array::from_fn(|i| (linear_to_srgb(i as f32 / 4095.0) * 255.0 + 0.5) as u8)));
+    static LUT: std::sync::LazyLock<Srgb8Table> = std::sync::LazyLock::new(|| {
+        Srgb8Table(std::array::from_fn(|i| {
+            (linear_to_srgb(i as f32 / 4095.0) * 255.0 + 0.5) as u8
+        }))
+    });
     &LUT
 }
 
@@ -97,7 +110,11 @@ impl Srgb8Table {
 /// sRGB transfer function, encode (linear to 0..1), clamped.
 pub fn linear_to_srgb(c: f32) -> f32 {
     let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
-    if c <= 0.0031308 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
+    if c <= 0.0031308 {
+        c * 12.92
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    }
 }
 
 impl Image {
@@ -109,10 +126,20 @@ impl Image {
         Self::check(width, height)?;
         let expected = width as usize * height as usize * 4;
         if rgba.len() != expected {
-            return Err(TextureError::WrongLength { len: rgba.len(), expected });
+            return Err(TextureError::WrongLength {
+                len: rgba.len(),
+                expected,
+            });
         }
-        let texels = rgba.chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
-        Ok(Image { width, height, texels: Texels::Srgb8(texels) })
+        let texels = rgba
+            .chunks_exact(4)
+            .map(|p| [p[0], p[1], p[2], p[3]])
+            .collect();
+        Ok(Image {
+            width,
+            height,
+            texels: Texels::Srgb8(texels),
+        })
     }
 
     /// An image from linear texels, top row first.
@@ -123,9 +150,16 @@ impl Image {
         Self::check(width, height)?;
         let expected = width as usize * height as usize;
         if texels.len() != expected {
-            return Err(TextureError::WrongLength { len: texels.len() * 16, expected: expected * 16 });
+            return Err(TextureError::WrongLength {
+                len: texels.len() * 16,
+                expected: expected * 16,
+            });
         }
-        Ok(Image { width, height, texels: Texels::Linear(texels) })
+        Ok(Image {
+            width,
+            height,
+            texels: Texels::Linear(texels),
+        })
     }
 
     fn check(width: u32, height: u32) -> Result<(), TextureError> {
@@ -154,7 +188,12 @@ impl Image {
             Texels::Srgb8(t) => {
                 let p = t[i];
                 let lut = srgb_decode_table();
-                Vec4::new(lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize], p[3] as f32 * (1.0 / 255.0))
+                Vec4::new(
+                    lut[p[0] as usize],
+                    lut[p[1] as usize],
+                    lut[p[2] as usize],
+                    p[3] as f32 * (1.0 / 255.0),
+                )
             }
             Texels::Linear(t) => t[i],
         }

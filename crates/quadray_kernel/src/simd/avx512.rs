@@ -90,7 +90,9 @@ unsafe impl Lanes for Avx512 {
     }
     #[inline(always)]
     fn sign_bits(v: __m512) -> u32 {
-        unsafe { _mm512_test_epi32_mask(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)) as u32 }
+        unsafe {
+            _mm512_test_epi32_mask(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)) as u32
+        }
     }
     #[inline(always)]
     fn select(m: __mmask16, a: __m512, b: __m512) -> __m512 {

@@ -5,15 +5,15 @@
 //! for the same inputs: there is no fused multiply-add, division is exact, and `min`/`max`
 //! are defined as `a < b ? a : b` and `a > b ? a : b` (SSE's rule) everywhere.
 
-pub(crate) mod portable;
-#[cfg(target_arch = "x86_64")]
-pub(crate) mod sse;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
 #[cfg(target_arch = "aarch64")]
 pub(crate) mod neon;
+pub(crate) mod portable;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod sse;
 
 /// A SIMD register of `N` f32 lanes and its comparison mask.
 ///

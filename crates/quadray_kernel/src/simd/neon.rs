@@ -90,7 +90,12 @@ unsafe impl Lanes for Neon {
     }
     #[inline(always)]
     fn sign_bits(v: float32x4_t) -> u32 {
-        unsafe { vaddvq_u32(vmulq_u32(vshrq_n_u32::<31>(vreinterpretq_u32_f32(v)), vld1q_u32(LANE_BITS.as_ptr()))) }
+        unsafe {
+            vaddvq_u32(vmulq_u32(
+                vshrq_n_u32::<31>(vreinterpretq_u32_f32(v)),
+                vld1q_u32(LANE_BITS.as_ptr()),
+            ))
+        }
     }
     #[inline(always)]
     fn select(m: uint32x4_t, a: float32x4_t, b: float32x4_t) -> float32x4_t {

@@ -84,13 +84,7 @@ fn resident_kib() -> u64 {
 fn main() {
     let args = Args::parse();
     let path = common::scene_path(args.scene.as_deref());
-    let data = match quadray::gltf::load(&path) {
-        Ok(d) => d,
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(1);
-        }
-    };
+    let data = common::load_or_exit(&path);
     let bounds = data.bounds();
     let (w, h) = args.size;
     let mut app = App::new();
@@ -137,28 +131,17 @@ fn main() {
         let mut q = world.query_filtered::<(Entity, &Transform), With<MeshInstance>>();
         q.iter(world).map(|(e, t)| (e, *t)).collect()
     };
-    if let Some(dir) = &args.out {
-        if let Err(e) = std::fs::create_dir_all(dir) {
-            eprintln!("error: {}: {e}", dir.display());
-            std::process::exit(1);
-        }
-    }
+    common::create_out_dir(args.out.as_deref());
     let headless = args.out.is_some() || args.no_output;
     let mut window = if headless {
         None
     } else {
-        match minifb::Window::new(
+        Some(common::window_or_exit(
             "quadray: dynamic",
-            w as usize,
-            h as usize,
-            minifb::WindowOptions::default(),
-        ) {
-            Ok(w) => Some(w),
-            Err(e) => {
-                eprintln!("error: cannot open a window ({e}); use --out DIR or --no-output");
-                std::process::exit(1);
-            }
-        }
+            w,
+            h,
+            "use --out DIR or --no-output",
+        ))
     };
     let mut buf = vec![0u32; (w * h) as usize];
     let base_rebuilds = app.world().resource::<TreeCache>().rebuilds;
@@ -197,8 +180,7 @@ fn main() {
         app.update();
         let total_ms = frame_start.elapsed().as_secs_f64() * 1e3;
         if let Some(e) = &app.world().resource::<RenderStatus>().error {
-            eprintln!("error: frame {f}: {e}");
-            std::process::exit(1);
+            common::die(format!("frame {f}: {e}"));
         }
         let world = app.world_mut();
         let (img, kernel) = world
@@ -220,18 +202,12 @@ fn main() {
             );
         }
         if let Some(dir) = &args.out {
-            let p = dir.join(format!("frame{f:04}.png"));
-            if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
-                eprintln!("error: {}: {e}", p.display());
-                std::process::exit(1);
-            }
+            common::write_frame(dir, f, &img);
         } else if let Some(win) = window.as_mut() {
             if !win.is_open() || win.is_key_down(minifb::Key::Escape) {
                 break;
             }
-            for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
-                *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
-            }
+            common::to_window_pixels(&mut buf, &img.rgba8);
             win.set_title(&format!(
                 "quadray: dynamic | {total_ms:.1} ms | rebuild {rebuild_ms:.1} ms | {}",
                 kernel.name()

@@ -29,13 +29,7 @@ struct Args {
 fn main() {
     let args = Args::parse();
     let path = common::scene_path(args.scene.as_deref());
-    let data = match quadray::gltf::load(&path) {
-        Ok(d) => d,
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(1);
-        }
-    };
+    let data = common::load_or_exit(&path);
     let bounds = data.bounds();
     let (w, h) = args.size;
     let mut app = App::new();
@@ -82,25 +76,14 @@ fn main() {
             bevy_transform::components::Transform::default(),
         ));
     }
-    if let Some(dir) = &args.out {
-        if let Err(e) = std::fs::create_dir_all(dir) {
-            eprintln!("error: {}: {e}", dir.display());
-            std::process::exit(1);
-        }
-    }
+    common::create_out_dir(args.out.as_deref());
     let mut window = if args.out.is_none() {
-        match minifb::Window::new(
+        Some(common::window_or_exit(
             "quadray: moving lights",
-            w as usize,
-            h as usize,
-            minifb::WindowOptions::default(),
-        ) {
-            Ok(w) => Some(w),
-            Err(e) => {
-                eprintln!("error: cannot open a window ({e}); use --out DIR for headless frames");
-                std::process::exit(1);
-            }
-        }
+            w,
+            h,
+            "use --out DIR for headless frames",
+        ))
     } else {
         None
     };
@@ -114,8 +97,7 @@ fn main() {
         }
         app.update();
         if let Some(e) = &app.world().resource::<RenderStatus>().error {
-            eprintln!("error: frame {f}: {e}");
-            std::process::exit(1);
+            common::die(format!("frame {f}: {e}"));
         }
         let img = app
             .world_mut()
@@ -124,18 +106,12 @@ fn main() {
             .map(|i| i.clone())
             .unwrap_or_default();
         if let Some(dir) = &args.out {
-            let p = dir.join(format!("frame{f:04}.png"));
-            if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
-                eprintln!("error: {}: {e}", p.display());
-                std::process::exit(1);
-            }
+            common::write_frame(dir, f, &img);
         } else if let Some(win) = window.as_mut() {
             if !win.is_open() || win.is_key_down(minifb::Key::Escape) {
                 break;
             }
-            for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
-                *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
-            }
+            common::to_window_pixels(&mut buf, &img.rgba8);
             win.set_title(&format!(
                 "quadray: moving lights, {:.1} ms/frame",
                 img.seconds * 1e3

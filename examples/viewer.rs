@@ -32,13 +32,7 @@ struct Args {
 fn main() {
     let args = Args::parse();
     let path = common::scene_path(args.scene.as_deref());
-    let data = match quadray::gltf::load(&path) {
-        Ok(d) => d,
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(1);
-        }
-    };
+    let data = common::load_or_exit(&path);
     let bounds = data.bounds();
     let (w, h) = args.size;
     let mut app = App::new();
@@ -68,29 +62,16 @@ fn main() {
     }
     let speed = bounds.diagonal() * 0.01;
     let headless = args.out.is_some();
-    if let Some(dir) = &args.out {
-        if let Err(e) = std::fs::create_dir_all(dir) {
-            eprintln!("error: {}: {e}", dir.display());
-            std::process::exit(1);
-        }
-    }
+    common::create_out_dir(args.out.as_deref());
     let mut window = if headless {
         None
     } else {
-        match minifb::Window::new(
+        Some(common::window_or_exit(
             "quadray viewer",
-            w as usize,
-            h as usize,
-            minifb::WindowOptions::default(),
-        ) {
-            Ok(w) => Some(w),
-            Err(e) => {
-                eprintln!(
-                    "error: cannot open a window ({e}); use --frames N --out DIR for headless frames"
-                );
-                std::process::exit(1);
-            }
-        }
+            w,
+            h,
+            "use --frames N --out DIR for headless frames",
+        ))
     };
     let mut buf = vec![0u32; (w * h) as usize];
     // Progressive accumulation: linear sums of frames since the camera last moved.
@@ -184,8 +165,7 @@ fn main() {
         }
         app.update();
         if let Some(e) = &app.world().resource::<RenderStatus>().error {
-            eprintln!("error: frame {f}: {e}");
-            std::process::exit(1);
+            common::die(format!("frame {f}: {e}"));
         }
         let world = app.world_mut();
         let (mut img, kernel) = world
@@ -212,18 +192,12 @@ fn main() {
         }
         let workers = app.world().resource::<QuadraySettings>().workers;
         if let Some(dir) = &args.out {
-            let p = dir.join(format!("frame{f:04}.png"));
-            if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
-                eprintln!("error: {}: {e}", p.display());
-                std::process::exit(1);
-            }
+            common::write_frame(dir, f, &img);
         } else if let Some(win) = window.as_mut() {
             if !win.is_open() || win.is_key_down(minifb::Key::Escape) {
                 break;
             }
-            for (d, p) in buf.iter_mut().zip(img.rgba8.chunks_exact(4)) {
-                *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
-            }
+            common::to_window_pixels(&mut buf, &img.rgba8);
             if win.is_key_pressed(minifb::Key::F12, minifb::KeyRepeat::No) {
                 let p = PathBuf::from(format!("quadray-shot-{saved}.png"));
                 saved += 1;

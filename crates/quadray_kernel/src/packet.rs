@@ -330,7 +330,10 @@ fn intersect_tree<L: Lanes>(
     let mut done = L::andnot(active, L::all_lanes());
     let mut node = 0usize;
     loop {
-        // Descend: a child is visited when any active lane needs it.
+        // Descend: a child is visited when any active lane needs it. (The same descent is
+        // written out in `occluded_tree`. Tried: one shared `#[inline(always)]` function
+        // with `&mut` state: packet4 primary +31%, occluded +40% in `cargo bench --bench
+        // kernels`; not kept.)
         let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();

@@ -97,24 +97,23 @@ impl PrimaryPass {
 
     /// Depth image, rows from the top: `t` per pixel, `+inf` for a miss.
     pub fn depth(&self) -> Vec<f32> {
-        let mut d = vec![f32::INFINITY; self.width as usize * self.height as usize];
-        for t in &self.tiles {
-            for (i, p) in t.order.iter().enumerate() {
-                if let Some((x, y)) = p {
-                    d[(*y * self.width + *x) as usize] = t.hits.t[i];
-                }
-            }
-        }
-        d
+        self.per_pixel(f32::INFINITY, |t, i| t.hits.t[i])
     }
 
     /// Triangle and instance id per pixel (`u32::MAX` for a miss), rows from the top.
     pub fn ids(&self) -> Vec<(u32, u32)> {
-        let mut d = vec![(u32::MAX, u32::MAX); self.width as usize * self.height as usize];
+        self.per_pixel((u32::MAX, u32::MAX), |t, i| {
+            (t.hits.prim[i], t.hits.inst[i])
+        })
+    }
+
+    /// An image of `value(tile, slot)` at every slot's pixel, `empty` elsewhere.
+    fn per_pixel<T: Copy>(&self, empty: T, value: impl Fn(&TileHits, usize) -> T) -> Vec<T> {
+        let mut d = vec![empty; self.width as usize * self.height as usize];
         for t in &self.tiles {
             for (i, p) in t.order.iter().enumerate() {
                 if let Some((x, y)) = p {
-                    d[(*y * self.width + *x) as usize] = (t.hits.prim[i], t.hits.inst[i]);
+                    d[(*y * self.width + *x) as usize] = value(t, i);
                 }
             }
         }

@@ -69,12 +69,18 @@ struct Args {
     /// Override the preset's leaf size
     #[arg(long)]
     leaf: Option<u32>,
+    /// Override the preset's bins per axis
+    #[arg(long)]
+    bins: Option<u32>,
     /// Override the preset's exact-sweep threshold
     #[arg(long)]
     exact: Option<u32>,
     /// Use the watertight triangle test (Woop, Benthin and Wald 2013)
     #[arg(long)]
     watertight: bool,
+    /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
+    #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
+    build_presets: String,
     /// Only build trees: one JSON line per preset with its build figures
     #[arg(long)]
     build_only: bool,
@@ -212,6 +218,9 @@ fn run(args: Args) -> Result<(), String> {
     if let Some(v) = args.leaf {
         kd.leaf_size = v;
     }
+    if let Some(v) = args.bins {
+        kd.bins = v;
+    }
     if let Some(v) = args.exact {
         kd.exact_below = v;
     }
@@ -228,6 +237,9 @@ fn run(args: Args) -> Result<(), String> {
                 ("rebuild", KdSettings::REBUILD),
                 ("custom", kd),
             ] {
+                if !args.build_presets.split(',').any(|p| p.trim() == name) {
+                    continue;
+                }
                 let mut ms = Vec::new();
                 let mut last = None;
                 for _ in 0..3 {

@@ -94,11 +94,15 @@ impl Default for KdSettings {
 }
 
 /// A triangle reference with its bounds clipped to the current node.
+///
+/// 32 bytes, laid out so that `lo` and `hi` each load as one 4-lane vector for binning.
 #[derive(Clone, Copy)]
+#[repr(C, align(16))]
 struct Ref {
-    tri: u32,
     lo: [f32; 3],
+    tri: u32,
     hi: [f32; 3],
+    _pad: u32,
 }
 
 struct Split {
@@ -118,6 +122,16 @@ struct Builder<'a> {
     depth_limit: u32,
     events: Vec<(f32, u8)>,
     counts: Vec<u32>,
+    /// `fractions[i] = i / bins`: the place of bin boundary `i` in a node, from a table so
+    /// that the sweep has no int-to-float conversion and vectorises.
+    fractions: Vec<f32>,
+    /// Per-bin costs of one axis, reused across nodes.
+    costs: Vec<f32>,
+    /// References of the nodes on the current path, as a stack: a node's references are
+    /// always the top of it. Tried: a vector per node (bathroom BALANCED 1.4 s).
+    stack: Vec<Ref>,
+    /// Where the left child's references are gathered during a partition.
+    scratch: Vec<Ref>,
     /// Scale of the whole mesh, for the thinnest cell allowed.
     scale: f32,
 }
@@ -126,6 +140,10 @@ struct Builder<'a> {
 /// crossing a sliver cell get entry and exit distances that rounding can swap, and the
 /// traversal would skip it (measured: one leaking pixel per legocar frame without this).
 const MIN_CELL: f32 = 1e-6;
+
+/// Nodes of at most this many references take the exact split by direct counting
+/// ([`Builder::small_split`]) whatever the preset.
+const SMALL_NODE: usize = 12;
 
 impl KdTree {
     /// Builds a tree over `mesh` with the default settings.
@@ -177,6 +195,7 @@ impl KdTree {
                         tri: i as u32,
                         lo: lo.to_array(),
                         hi: hi.to_array(),
+                        _pad: 0,
                     });
                 }
                 None => {
@@ -201,13 +220,17 @@ impl KdTree {
             depth_limit: s.depth_limit(n),
             events: Vec::new(),
             counts: Vec::new(),
+            costs: Vec::new(),
+            fractions: (0..s.bins).map(|i| i as f32 / s.bins as f32).collect(),
+            stack: refs,
+            scratch: Vec::new(),
             scale: bounds.diagonal(),
         };
         if kept == 0 {
             bld.leaves = 1;
             bld.empty_leaves = 1;
         } else {
-            bld.subdivide(0, bounds, refs, 0);
+            bld.subdivide(0, bounds, 0, 0);
         }
 
         let Builder {
@@ -262,8 +285,11 @@ impl KdTree {
 }
 
 impl Builder<'_> {
-    fn make_leaf(&mut self, node: usize, refs: &[Ref], depth: u32) {
+    /// Makes `node` a leaf of the references from `start` to the top of the stack, and pops
+    /// them.
+    fn make_leaf(&mut self, node: usize, start: usize, depth: u32) {
         let off = self.leaf_tris.len() as u32;
+        let refs = &self.stack[start..];
         self.leaf_tris.extend(refs.iter().map(|r| r.tri));
         self.nodes[node] = KdNode::leaf(off, refs.len() as u32);
         self.leaves += 1;
@@ -271,132 +297,171 @@ impl Builder<'_> {
             self.empty_leaves += 1;
         }
         self.max_depth_seen = self.max_depth_seen.max(depth);
+        self.stack.truncate(start);
     }
 
-    fn subdivide(&mut self, node: usize, bounds: Aabb, refs: Vec<Ref>, depth: u32) {
-        let n = refs.len();
+    /// Subdivides `node`, whose references are `self.stack[start..]`; pops them.
+    fn subdivide(&mut self, node: usize, bounds: Aabb, start: usize, depth: u32) {
+        let n = self.stack.len() - start;
         if n <= self.s.leaf_size as usize || depth >= self.depth_limit {
-            self.make_leaf(node, &refs, depth);
+            self.make_leaf(node, start, depth);
             return;
         }
-        let split = if n <= self.s.exact_below as usize {
-            self.exact_split(&refs, &bounds)
+        let stack = std::mem::take(&mut self.stack);
+        let refs = &stack[start..];
+        let split = if n <= SMALL_NODE {
+            self.small_split(refs, &bounds)
+        } else if n <= self.s.exact_below as usize {
+            self.exact_split(refs, &bounds)
         } else {
-            self.binned_split(&refs, &bounds)
+            self.binned_split(refs, &bounds)
         };
+        self.stack = stack;
         let leaf_cost = self.s.intersection_cost * n as f32;
         let Some(split) = split.filter(|sp| sp.cost < leaf_cost) else {
-            self.make_leaf(node, &refs, depth);
+            self.make_leaf(node, start, depth);
             return;
         };
 
         // Partition: a reference goes to each side its clipped bounds reach; one lying in the
-        // plane goes to both, so no ray along the plane can miss it.
+        // plane goes to both, so no ray along the plane can miss it. Each reference gives at
+        // most one reference per side, so the right side is written over the node's own
+        // references in place and the left side is gathered aside, then pushed on top.
         let (a, pos) = (split.axis, split.pos);
-        // Room for everything on both sides: growing a vector mid-partition cost more
-        // than the untouched capacity. Tried: compacting the left side into the parent's
-        // vector (one allocation per split): bathroom FAST 0.84 s became 1.06 s; not kept.
-        let mut left = Vec::with_capacity(n + 8);
-        let mut right = Vec::with_capacity(n + 8);
         let (lb, rb) = split_box(&bounds, a, pos);
-        for r in refs {
-            let planar = r.lo[a] == pos && r.hi[a] == pos;
+        let mut stack = std::mem::take(&mut self.stack);
+        let mut left = std::mem::take(&mut self.scratch);
+        left.clear();
+        let mut w = start;
+        for i in start..start + n {
+            let r = stack[i];
             if r.lo[a] < pos && r.hi[a] > pos {
                 // Straddles: clip the triangle itself to each side ("perfect splits",
                 // Havran; Wald and Havran 2006), which keeps far fewer references than
                 // clamping its box.
-                if let Some(l) = self.clip_ref(&r, &lb, a) {
+                let (l, rr) = self.clip_straddler(&r, a, &lb, &rb);
+                if let Some(l) = l {
                     left.push(l);
                 }
-                if let Some(rr) = self.clip_ref(&r, &rb, a) {
-                    right.push(rr);
+                if let Some(rr) = rr {
+                    stack[w] = rr;
+                    w += 1;
                 }
                 continue;
             }
             // Tried: sending references that only touch the plane to both sides too. It
             // closed a rare corner leak but raised legocar from 6.5 to 42 references per
             // triangle, so it is not done; see the packet test for how leaks are counted.
+            // A reference that does not straddle lies within its side already, so it is
+            // copied unchanged (no narrowing to do).
+            let planar = r.lo[a] == pos && r.hi[a] == pos;
             if r.lo[a] < pos || planar {
-                let mut l = r;
-                l.hi[a] = l.hi[a].min(pos);
-                left.push(l);
+                left.push(r);
             }
-            if r.hi[a] > pos || planar {
-                let mut rr = r;
-                rr.lo[a] = rr.lo[a].max(pos);
-                right.push(rr);
-            }
+            // Written unconditionally and kept by moving `w`: no branch to mispredict.
+            stack[w] = r;
+            w += (r.hi[a] > pos || planar) as usize;
         }
+        stack.truncate(w);
+        stack.extend_from_slice(&left);
+        self.stack = stack;
+        self.scratch = left;
+
         let child = self.nodes.len();
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes[node] = KdNode::inner(a, pos, child as u32);
-        self.subdivide(child, lb, left, depth + 1);
-        self.subdivide(child + 1, rb, right, depth + 1);
+        // The left side is on top: it goes first, then the right side is the top.
+        self.subdivide(child, lb, w, depth + 1);
+        self.subdivide(child + 1, rb, start, depth + 1);
     }
 
-    /// The bounds of triangle `r` clipped to `b`, intersected with its current bounds;
-    /// `None` when nothing of it is left inside. Falls back to clamping the box when
-    /// rounding empties the polygon of a triangle that touches `b`.
-    fn clip_ref(&self, r: &Ref, b: &Aabb, split_axis: usize) -> Option<Ref> {
-        let clamp = || {
-            let mut c = *r;
-            for k in 0..3 {
-                c.lo[k] = c.lo[k].max(b.min[k]);
-                c.hi[k] = c.hi[k].min(b.max[k]);
-            }
-            (c.lo[0] <= c.hi[0] && c.lo[1] <= c.hi[1] && c.lo[2] <= c.hi[2]).then_some(c)
-        };
+    /// The bounds of the parts of triangle `r` in the children `lb` and `rb` of a cut on
+    /// `axis`, each intersected with `r`'s current bounds and the child's box; `None` for a
+    /// side nothing of it reaches.
+    ///
+    /// The part of a triangle inside a slab is a convex polygon whose corners are the
+    /// triangle's corners inside the slab and the points where its edges cross the slab's
+    /// planes, so its bounds come from those points without building the polygon; the
+    /// split plane's crossings serve both sides. (Tried first: clipping a polygon per side,
+    /// Sutherland-Hodgman; about 3x the time for the same bounds.) A side whose points
+    /// rounding empties keeps `r`'s bounds clamped to the child's box.
+    fn clip_straddler(
+        &self,
+        r: &Ref,
+        axis: usize,
+        lb: &Aabb,
+        rb: &Aabb,
+    ) -> (Option<Ref>, Option<Ref>) {
         let tri = self.mesh.triangle(r.tri as usize);
-        let mut poly: [Vec3; 9] = [Vec3::ZERO; 9];
-        let mut tmp: [Vec3; 9] = [Vec3::ZERO; 9];
-        poly[..3].copy_from_slice(&tri);
-        let mut n = 3;
-        // Clipping against the split axis's slab only, then intersecting with the
-        // reference's current bounds, keeps most of the tightness of clipping to the whole
-        // box at a third of the cost (the other planes were applied to the bounds before).
-        for k in [split_axis] {
-            for (side, plane) in [(1.0f32, b.min[k]), (-1.0, b.max[k])] {
-                // Keep the part where side * (p[k] - plane) >= 0.
-                let mut m = 0;
-                for i in 0..n {
-                    let p = poly[i];
-                    let q = poly[(i + 1) % n];
-                    let dp = side * (p[k] - plane);
-                    let dq = side * (q[k] - plane);
-                    if dp >= 0.0 {
-                        tmp[m] = p;
-                        m += 1;
+        let (s0, pos, s1) = (lb.min[axis], lb.max[axis], rb.max[axis]);
+        let mut l = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        let mut rt = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        let grow = |b: &mut (Vec3, Vec3), p: Vec3| {
+            b.0 = b.0.min(p);
+            b.1 = b.1.max(p);
+        };
+        for i in 0..3 {
+            let p = tri[i];
+            let q = tri[if i == 2 { 0 } else { i + 1 }];
+            let k = p[axis];
+            if k >= s0 && k <= pos {
+                grow(&mut l, p);
+            }
+            if k >= pos && k <= s1 {
+                grow(&mut rt, p);
+            }
+            for (plane, to_left, to_right) in
+                [(s0, true, false), (pos, true, true), (s1, false, true)]
+            {
+                let dp = p[axis] - plane;
+                let dq = q[axis] - plane;
+                if (dp >= 0.0) != (dq >= 0.0) {
+                    let mut x = p + (q - p) * (dp / (dp - dq));
+                    x[axis] = plane;
+                    if to_left {
+                        grow(&mut l, x);
                     }
-                    if (dp >= 0.0) != (dq >= 0.0) && m < 9 {
-                        let t = dp / (dp - dq);
-                        let mut x = p + (q - p) * t;
-                        x[k] = plane;
-                        tmp[m] = x;
-                        m += 1;
+                    if to_right {
+                        grow(&mut rt, x);
                     }
-                }
-                n = m.min(9);
-                poly[..n].copy_from_slice(&tmp[..n]);
-                if n == 0 {
-                    return clamp();
                 }
             }
+        }
+        (self.fit_ref(r, l, lb), self.fit_ref(r, rt, rb))
+    }
+
+    /// `r` with its bounds narrowed to `part` (the bounds of its triangle's piece in a
+    /// child) and to the child's box `b`; when rounding leaves nothing, `r`'s bounds
+    /// clamped to `b`, or `None` when even those are empty.
+    fn fit_ref(&self, r: &Ref, part: (Vec3, Vec3), b: &Aabb) -> Option<Ref> {
+        let mut c = *r;
+        let mut ok = true;
+        for k in 0..3 {
+            c.lo[k] = part.0[k].max(r.lo[k]).max(b.min[k]);
+            c.hi[k] = part.1[k].min(r.hi[k]).min(b.max[k]);
+            ok &= c.lo[k] <= c.hi[k];
+        }
+        if ok {
+            return Some(c);
         }
         let mut c = *r;
-        let (mut lo, mut hi) = (poly[0], poly[0]);
-        for p in &poly[1..n] {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
         for k in 0..3 {
-            c.lo[k] = lo[k].max(r.lo[k]).max(b.min[k]);
-            c.hi[k] = hi[k].min(r.hi[k]).min(b.max[k]);
-            if c.lo[k] > c.hi[k] {
-                return clamp();
-            }
+            c.lo[k] = c.lo[k].max(b.min[k]);
+            c.hi[k] = c.hi[k].min(b.max[k]);
         }
-        Some(c)
+        (c.lo[0] <= c.hi[0] && c.lo[1] <= c.hi[1] && c.lo[2] <= c.hi[2]).then_some(c)
+    }
+
+    /// A plane position just past `p` (a corner coordinate) in direction `side` (+1 or -1),
+    /// by [`MIN_CELL`] of the scale. Exact candidates taken at corners put vertices in
+    /// split planes, where a triangle that only touches the plane lies on one side and a
+    /// ray through the corner of two such planes can pass between cells whose triangles do
+    /// not report the shared vertex (measured: 477 of 664k rays through a sphere's vertices
+    /// leaked with the watertight test); moved off, every corner is inside its cell.
+    #[inline]
+    fn clear_of(&self, p: f32, side: f32) -> f32 {
+        p + side * MIN_CELL * (p.abs() + self.scale)
     }
 
     /// True when both cells of a cut at `pos` are thicker than [`MIN_CELL`].
@@ -425,6 +490,7 @@ impl Builder<'_> {
         c
     }
 
+    #[inline(never)]
     fn binned_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
         let sa = b.surface_area();
         if !(sa > 0.0) {
@@ -444,47 +510,144 @@ impl Builder<'_> {
             if e.y > 0.0 { bins as f32 / e.y } else { 0.0 },
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
-        let top = bins - 1;
-        let top = top as i32;
-        for r in refs {
-            for a in 0..3 {
-                // Truncation toward zero then a clamp: refs are clipped to the node, so the
-                // float is in [0, bins] up to rounding.
-                let i0 = (((r.lo[a] - b.min[a]) * scale[a]) as i32).clamp(0, top) as usize;
-                let i1 = (((r.hi[a] - b.min[a]) * scale[a]) as i32).clamp(0, top) as usize;
-                debug_assert!(a * bins + i0.max(i1) < start.len());
-                // SAFETY: i0, i1 < bins after the clamp, and each table has 3 * bins entries.
-                unsafe {
-                    *start.get_unchecked_mut(a * bins + i0) += 1;
-                    *end.get_unchecked_mut(a * bins + i1) += 1;
+        bin_refs(refs, b.min, scale, bins, start, end);
+        let n = refs.len();
+        let mut best: Option<Split> = None;
+        let mut costs = std::mem::take(&mut self.costs);
+        costs.clear();
+        costs.resize(bins, f32::INFINITY);
+        let mut left = [0.0f32; 256];
+        let mut right = [0.0f32; 256];
+        let (ct, ci) = (self.s.traversal_cost, self.s.intersection_cost);
+        let bonus = 1.0 - self.s.empty_bonus;
+        for a in 0..3 {
+            if !(e[a] > 0.0) {
+                continue;
+            }
+            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
+            let cross = e[u] * e[v];
+            let perim = e[u] + e[v];
+            // Prefix sums first, then a branch-free cost per boundary that the compiler
+            // vectorises: the sweep over 3 x 31 boundaries was most of the build's time.
+            let (mut nl, mut ne) = (0u32, 0u32);
+            for i in 1..bins {
+                nl += start[a * bins + i - 1];
+                ne += end[a * bins + i - 1];
+                left[i] = nl as f32;
+                right[i] = (n as u32 - ne) as f32;
+            }
+            let (ea, bmin, bmax) = (e[a], b.min[a], b.max[a]);
+            for (((c, &l), &r), &f) in costs[1..bins]
+                .iter_mut()
+                .zip(&left[1..bins])
+                .zip(&right[1..bins])
+                .zip(&self.fractions[1..bins])
+            {
+                let pos = bmin + ea * f;
+                let wl = pos - bmin;
+                let wr = bmax - pos;
+                let sal = 2.0 * (cross + wl * perim);
+                let sar = 2.0 * (cross + wr * perim);
+                let m = if l == 0.0 || r == 0.0 { bonus } else { 1.0 };
+                *c = (ct + ci * (sal * l + sar * r) * inv_sa) * m;
+            }
+            let mut best_i = 0;
+            let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
+            for (i, &c) in costs.iter().enumerate().skip(1) {
+                if c < best_c {
+                    let pos = b.min[a] + e[a] * self.fractions[i];
+                    if self.thick_enough(b, a, pos) {
+                        best_c = c;
+                        best_i = i;
+                    }
                 }
             }
+            if best_i > 0 {
+                best = Some(Split {
+                    axis: a,
+                    pos: b.min[a] + e[a] * self.fractions[best_i],
+                    cost: best_c,
+                });
+            }
         }
-        let n = refs.len();
+        self.costs = costs;
+        self.counts = counts;
+        best
+    }
+
+    /// The exact split of a small node: every reference bound is a candidate, counted
+    /// directly. The same candidates and costs as [`Self::exact_split`], without sorting;
+    /// cheaper than binning below [`SMALL_NODE`] references, and exact.
+    #[inline(never)]
+    fn small_split(&self, refs: &[Ref], b: &Aabb) -> Option<Split> {
+        // Two sizes of candidate arrays: most small nodes are tiny.
+        if refs.len() <= 4 {
+            self.small_split_n::<8>(refs, b)
+        } else {
+            self.small_split_n::<{ 2 * SMALL_NODE }>(refs, b)
+        }
+    }
+
+    fn small_split_n<const C: usize>(&self, refs: &[Ref], b: &Aabb) -> Option<Split> {
+        debug_assert!(2 * refs.len() <= C);
+        let sa = b.surface_area();
+        if !(sa > 0.0) {
+            return None;
+        }
+        let inv_sa = 1.0 / sa;
+        let e = b.max - b.min;
+        let (ct, ci) = (self.s.traversal_cost, self.s.intersection_cost);
+        let bonus = 1.0 - self.s.empty_bonus;
         let mut best: Option<Split> = None;
         for a in 0..3 {
             if !(e[a] > 0.0) {
                 continue;
             }
-            let (mut nl, mut ne) = (0usize, 0usize);
-            for i in 1..bins {
-                nl += start[a * bins + i - 1] as usize;
-                ne += end[a * bins + i - 1] as usize;
-                let pos = b.min[a] + e[a] * (i as f32 / bins as f32);
-                if !self.thick_enough(b, a, pos) {
-                    continue;
-                }
-                let c = self.cost(b, inv_sa, a, pos, nl, n - ne);
-                if best.as_ref().is_none_or(|s| c < s.cost) {
-                    best = Some(Split {
-                        axis: a,
-                        pos,
-                        cost: c,
-                    });
+            // Candidates are the references' bounds on this axis, padded with NaN (which
+            // counts nowhere and costs NaN, so it never wins); every loop below runs over
+            // fixed-size arrays and vectorises.
+            let mut cand = [f32::NAN; C];
+            for (i, r) in refs.iter().enumerate() {
+                cand[2 * i] = self.clear_of(r.lo[a], -1.0);
+                cand[2 * i + 1] = self.clear_of(r.hi[a], 1.0);
+            }
+            let mut nl = [0.0f32; C];
+            let mut nr = [0.0f32; C];
+            for r in refs {
+                let (l, h) = (r.lo[a], r.hi[a]);
+                for ((p, cl), cr) in cand.iter().zip(&mut nl).zip(&mut nr) {
+                    // Planar references go to both sides (see the partition).
+                    let planar = l == *p && h == *p;
+                    *cl += ((l < *p) | planar) as u32 as f32;
+                    *cr += ((h > *p) | planar) as u32 as f32;
                 }
             }
+            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
+            let (cross, perim) = (e[u] * e[v], e[u] + e[v]);
+            let (bmin, bmax) = (b.min[a], b.max[a]);
+            let mut cost = [0.0f32; C];
+            for (((c, &p), &l), &r) in cost.iter_mut().zip(&cand).zip(&nl).zip(&nr) {
+                let sal = 2.0 * (cross + (p - bmin) * perim);
+                let sar = 2.0 * (cross + (bmax - p) * perim);
+                let m = if l == 0.0 || r == 0.0 { bonus } else { 1.0 };
+                *c = (ct + ci * (sal * l + sar * r) * inv_sa) * m;
+            }
+            let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
+            let mut best_p = None;
+            for (&c, &p) in cost.iter().zip(&cand) {
+                if c < best_c && self.thick_enough(b, a, p) {
+                    best_c = c;
+                    best_p = Some(p);
+                }
+            }
+            if let Some(pos) = best_p {
+                best = Some(Split {
+                    axis: a,
+                    pos,
+                    cost: best_c,
+                });
+            }
         }
-        self.counts = counts;
         best
     }
 
@@ -502,38 +665,31 @@ impl Builder<'_> {
             if !(b.max[a] > b.min[a]) {
                 continue;
             }
-            // Event kinds sort as end (0) < planar (1) < start (2) at equal positions.
+            // Each reference's bounds, moved off its corners (see `clear_of`), so no
+            // reference is ever planar; end events sort before start events at equal
+            // positions.
             ev.clear();
             for r in refs {
-                if r.lo[a] == r.hi[a] {
-                    ev.push((r.lo[a], 1));
-                } else {
-                    ev.push((r.lo[a], 2));
-                    ev.push((r.hi[a], 0));
-                }
+                ev.push((self.clear_of(r.lo[a], -1.0), 1));
+                ev.push((self.clear_of(r.hi[a], 1.0), 0));
             }
             ev.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
             let (mut nl, mut nr) = (0usize, n);
             let mut i = 0;
             while i < ev.len() {
                 let p = ev[i].0;
-                let (mut pe, mut pp, mut ps) = (0, 0, 0);
+                let (mut pe, mut ps) = (0, 0);
                 while i < ev.len() && ev[i].0 == p && ev[i].1 == 0 {
                     pe += 1;
                     i += 1;
                 }
                 while i < ev.len() && ev[i].0 == p && ev[i].1 == 1 {
-                    pp += 1;
-                    i += 1;
-                }
-                while i < ev.len() && ev[i].0 == p && ev[i].1 == 2 {
                     ps += 1;
                     i += 1;
                 }
-                nr -= pp + pe;
+                nr -= pe;
                 if self.thick_enough(b, a, p) {
-                    // Planar references go to both sides (see the partition).
-                    let c = self.cost(b, inv_sa, a, p, nl + pp, nr + pp);
+                    let c = self.cost(b, inv_sa, a, p, nl, nr);
                     if best.as_ref().is_none_or(|s| c < s.cost) {
                         best = Some(Split {
                             axis: a,
@@ -542,10 +698,64 @@ impl Builder<'_> {
                         });
                     }
                 }
-                nl += ps + pp;
+                nl += ps;
             }
         }
         self.events = ev;
         best
+    }
+}
+
+/// Counts, per axis, the references whose lower bound falls in each bin (`start`) and
+/// those whose upper bound does (`end`); each table holds `3 * bins` counters.
+fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32], end: &mut [u32]) {
+    assert!(start.len() >= 3 * bins && end.len() >= 3 * bins);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is part of x86_64. The loads read the 16 bytes of `lo` + `tri` and
+        // of `hi` + `_pad` inside one 32-byte `Ref`. Indices are clamped into 0..bins in
+        // float (NaN becomes 0: `max_ps` returns its second operand), then offset by the
+        // axis' table, so every write is inside the 3 * bins counters asserted above.
+        unsafe {
+            let minv = _mm_setr_ps(min.x, min.y, min.z, 0.0);
+            let sc = _mm_setr_ps(scale.x, scale.y, scale.z, 0.0);
+            let zero = _mm_setzero_ps();
+            let top = _mm_set1_ps((bins - 1) as f32);
+            let base = _mm_setr_epi32(0, bins as i32, 2 * bins as i32, 0);
+            let (sp, ep) = (start.as_mut_ptr(), end.as_mut_ptr());
+            for r in refs {
+                let p = r as *const Ref as *const f32;
+                let lo = _mm_loadu_ps(p);
+                let hi = _mm_loadu_ps(p.add(4));
+                let f0 = _mm_min_ps(_mm_max_ps(_mm_mul_ps(_mm_sub_ps(lo, minv), sc), zero), top);
+                let f1 = _mm_min_ps(_mm_max_ps(_mm_mul_ps(_mm_sub_ps(hi, minv), sc), zero), top);
+                let i0 = _mm_add_epi32(_mm_cvttps_epi32(f0), base);
+                let i1 = _mm_add_epi32(_mm_cvttps_epi32(f1), base);
+                let mut a = [0i32; 4];
+                let mut b = [0i32; 4];
+                _mm_storeu_si128(a.as_mut_ptr() as *mut __m128i, i0);
+                _mm_storeu_si128(b.as_mut_ptr() as *mut __m128i, i1);
+                *sp.add(a[0] as usize) += 1;
+                *sp.add(a[1] as usize) += 1;
+                *sp.add(a[2] as usize) += 1;
+                *ep.add(b[0] as usize) += 1;
+                *ep.add(b[1] as usize) += 1;
+                *ep.add(b[2] as usize) += 1;
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let top = (bins - 1) as f32;
+        for r in refs {
+            for a in 0..3 {
+                // The float clamp maps NaN to 0 (`max` ignores a NaN operand).
+                let i0 = ((r.lo[a] - min[a]) * scale[a]).max(0.0).min(top) as usize;
+                let i1 = ((r.hi[a] - min[a]) * scale[a]).max(0.0).min(top) as usize;
+                start[a * bins + i0] += 1;
+                end[a * bins + i1] += 1;
+            }
+        }
     }
 }

@@ -49,6 +49,10 @@ struct Args {
     /// Shade every pixel one by one instead of coherent groups of four in SIMD (A/B timing)
     #[arg(long)]
     no_simd_shading: bool,
+    /// Read every texture at full resolution instead of the mip level of each ray cone's
+    /// footprint (A/B timing and comparison)
+    #[arg(long)]
+    no_texture_lod: bool,
     /// Render this many extra frames and report the median frame time as fps
     #[arg(long, default_value_t = 0)]
     repeat: usize,
@@ -109,6 +113,7 @@ fn run(args: Args) -> Result<(), String> {
     };
     settings.shade.max_depth = args.max_depth;
     settings.shade.simd = !args.no_simd_shading;
+    settings.texture_lod = !args.no_texture_lod;
     settings.shade.scene_diagonal = prepared.bounds.diagonal();
     let total = tile_count(args.size.0, args.size.1, settings.tile);
     let done = AtomicUsize::new(0);

@@ -565,3 +565,101 @@ fn packet_shading_matches_mono_shading_on_every_shared_scene() {
         assert_eq!(off, 0, "{}: {off} pixels differ by more than 1/255", s.name);
     }
 }
+
+/// A 256x256 checker of single texels, black and white.
+fn fine_checker() -> Arc<Image> {
+    let mut p = Vec::with_capacity(256 * 256 * 4);
+    for y in 0..256u32 {
+        for x in 0..256u32 {
+            let c = if (x + y) % 2 == 0 { 0 } else { 255 };
+            p.extend_from_slice(&[c, c, c, 255]);
+        }
+    }
+    Arc::new(Image::from_srgb8(256, 256, &p).unwrap())
+}
+
+#[test]
+fn mip_levels_average_in_linear_light_down_to_one_texel() {
+    let img = fine_checker();
+    assert_eq!(img.levels(), 9);
+    for l in 1..9 {
+        let m = img.level(l);
+        assert_eq!((m.width(), m.height()), (256 >> l, 256 >> l));
+        // Every texel below level 0 covers as many black texels as white ones: 0.5
+        // in linear light (stored as sRGB 188, which decodes to 0.5029).
+        let t = m.texel(0, 0);
+        assert!((t.x - 0.5).abs() < 0.005, "level {l}: {t}");
+    }
+    // Odd sizes fold the last row and column in; no level is ever empty.
+    let odd = Image::from_srgb8(5, 3, &[255; 5 * 3 * 4]).unwrap();
+    assert_eq!(odd.levels(), 3);
+    assert_eq!((odd.level(2).width(), odd.level(2).height()), (1, 1));
+    assert_eq!(odd.level(9).width(), 1);
+}
+
+#[test]
+fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
+    // A 2x2 quad holding the 256-texel checker, seen from above so one pixel covers about
+    // seven texels a side (the step not a whole number of texels, so full-resolution
+    // reads alias): level 3, where every texel is 0.5.
+    let tex = Texture {
+        image: fine_checker(),
+        sampler: Sampler::default(),
+    };
+    let mat = Material {
+        base_color_texture: Some(0),
+        ..Material::default()
+    };
+    let mut s = setup(
+        vec![quad_y(0.0, 1.0, 0)],
+        vec![mat],
+        vec![tex],
+        vec![],
+        Vec3::ZERO,
+    );
+    s.shading.ambient = Vec3::ONE;
+    let cam = Camera {
+        eye: Vec3::new(0.0, 3.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 60.0,
+    };
+    let (w, h) = (64, 64);
+    let render_with = |lod: bool| {
+        let pool = WorkerPool::new(2).unwrap();
+        let mut settings = RenderSettings {
+            texture_lod: lod,
+            ..RenderSettings::default()
+        };
+        settings.shade.scene_diagonal = s.scene.bounds().diagonal();
+        let rays = cam.primary_rays(w, h).unwrap();
+        render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &s.scene,
+            &s.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap()
+        .rgba8
+    };
+    let centre = |img: &[u8]| -> Vec<u8> {
+        (24..40)
+            .flat_map(|y| (24..40).map(move |x| (x, y)))
+            .map(|(x, y)| px(img, w, x, y)[0])
+            .collect()
+    };
+    let mipped = centre(&render_with(true));
+    let mid = enc(0.5);
+    for v in &mipped {
+        assert!(
+            v.abs_diff(mid) <= 2,
+            "mipped pixel {v}, expected about {mid}"
+        );
+    }
+    // At full resolution the same pixels alias between black and white.
+    let full = centre(&render_with(false));
+    let (lo, hi) = (full.iter().min().unwrap(), full.iter().max().unwrap());
+    assert!(hi - lo > 100, "full-resolution pixels span only {lo}..{hi}");
+}

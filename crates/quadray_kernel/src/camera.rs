@@ -116,6 +116,11 @@ impl PrimaryRays {
     pub fn height(&self) -> u32 {
         self.height
     }
+    /// Angle one pixel spans at the image centre, radians: the spread of a ray cone through
+    /// a pixel (texture level of detail, Akenine-Moller et al. 2019).
+    pub fn pixel_spread(&self) -> f32 {
+        (2.0 * self.h / self.height as f32).atan()
+    }
     /// The eye.
     pub fn eye(&self) -> Vec3 {
         self.eye

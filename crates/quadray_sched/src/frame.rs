@@ -323,6 +323,9 @@ pub struct RenderSettings {
     pub jitter: (f32, f32),
     /// Keep the depth image.
     pub depth: bool,
+    /// Read textures at the mip level of each ray cone's footprint, the cone's spread
+    /// taken from the camera (unless `shade.pixel_spread` is set); off: full resolution.
+    pub texture_lod: bool,
 }
 
 impl Default for RenderSettings {
@@ -333,6 +336,7 @@ impl Default for RenderSettings {
             samples_axis: 1,
             jitter: (0.0, 0.0),
             depth: false,
+            texture_lod: true,
         }
     }
 }
@@ -382,6 +386,12 @@ pub fn render_frame_with_progress(
     let (w, h) = (camera.width(), camera.height());
     let list = tiles(w, h, settings.tile);
     let spp = settings.samples_axis.clamp(1, 16);
+    let mut settings = *settings;
+    if settings.texture_lod && settings.shade.pixel_spread == 0.0 {
+        // Each of the n x n samples of a pixel covers 1/n of its side.
+        settings.shade.pixel_spread = camera.pixel_spread() / spp as f32;
+    }
+    let settings = &settings;
     let out = pool.map(list.len(), |i| {
         // Per-worker buffers, reused from tile to tile and frame to frame.
         WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| {

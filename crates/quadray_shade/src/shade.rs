@@ -45,6 +45,10 @@ pub struct ShadeSettings {
     /// Shade groups of four slots that hit one instance and material in 4-lane SIMD (the
     /// seed's coherent-packet shading); off: every slot one by one.
     pub simd: bool,
+    /// Angle a pixel spans, radians ([`quadray_kernel::PrimaryRays::pixel_spread`]): rays
+    /// are cones of this spread and textures are read at the mip level of their
+    /// footprint. 0 reads every texture at full resolution.
+    pub pixel_spread: f32,
 }
 
 impl Default for ShadeSettings {
@@ -54,6 +58,7 @@ impl Default for ShadeSettings {
             scene_diagonal: 1.0,
             shadows: true,
             simd: true,
+            pixel_spread: 0.0,
         }
     }
 }
@@ -71,6 +76,9 @@ pub struct SurfacePoint {
     pub front: bool,
     /// Texture coordinates.
     pub uv: Vec2,
+    /// Area of the ray cone's footprint in UV units squared (0: read textures at full
+    /// resolution); see [`Texture::sample_footprint`].
+    pub uv_footprint: f32,
     /// Material id.
     pub material: u32,
     /// Base colour times texture (linear RGBA).
@@ -119,8 +127,21 @@ impl ShadingScene {
     }
 
     /// Rebuilds the surface at a hit of `ray`; `None` for a miss or a hit the scene
-    /// does not describe (a mesh index past `meshes`).
+    /// does not describe (a mesh index past `meshes`). Textures are read at full
+    /// resolution.
     pub fn surface(&self, scene: &Scene, ray: &Ray, hit: &Hit) -> Option<SurfacePoint> {
+        self.surface_cone(scene, ray, hit, 0.0)
+    }
+
+    /// [`ShadingScene::surface`] for a ray cone of width `cone` at the hit (world units):
+    /// textures are read at the mip level of the cone's footprint.
+    pub fn surface_cone(
+        &self,
+        scene: &Scene,
+        ray: &Ray,
+        hit: &Hit,
+        cone: f32,
+    ) -> Option<SurfacePoint> {
         if !hit.is_hit() || hit.inst as usize >= scene.instance_count() {
             return None;
         }
@@ -155,9 +176,10 @@ impl ShadingScene {
         };
         let material = mesh.material_of(hit.prim as usize);
         let mat = self.material(material);
+        let footprint = uv_footprint(mesh, tri, &w.matrix3, ray.dir, cone);
         let mut albedo = mat.base_color;
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
-            albedo *= t.sample(uv);
+            albedo *= t.sample_footprint(uv, footprint);
         }
         // Face both normals toward the viewer; remember which side was hit.
         let front = ng.dot(ray.dir) < 0.0;
@@ -173,10 +195,33 @@ impl ShadingScene {
             ng,
             front,
             uv,
+            uv_footprint: footprint,
             material,
             albedo,
         })
     }
+}
+
+/// The area of a ray cone's footprint in texture space (UV units squared) on triangle
+/// `tri` of `mesh` placed by `m`, for a cone of width `cone` along `dir` (ray cones,
+/// Akenine-Moller et al. 2019: the cone's width over the cosine of incidence, scaled by
+/// the triangle's texture-to-world area ratio); 0 without UVs or a cone. Computed lane by
+/// lane by the SIMD path too, so both read the same level.
+pub(crate) fn uv_footprint(mesh: &Mesh, tri: [u32; 3], m: &Mat3A, dir: Vec3, cone: f32) -> f32 {
+    let Some(uvs) = &mesh.uvs else {
+        return 0.0;
+    };
+    if !(cone > 0.0) {
+        return 0.0;
+    }
+    let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
+    let cross = (*m * (b - a)).cross(*m * (c - a));
+    let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
+    let uv2 = (tb - ta).perp_dot(tc - ta).abs();
+    // (uv area / world area) * (cone / cos)^2 with cos = |cross . dir| / (|cross| |dir|).
+    let cd = cross.dot(dir);
+    let x = uv2 * cross.length() * cone * cone * dir.length_squared() / (cd * cd);
+    if x.is_finite() { x } else { 0.0 }
 }
 
 /// Refraction of unit direction `dir` at a surface with unit normal `n` facing against
@@ -224,6 +269,9 @@ struct Level<'a> {
     rays: std::borrow::Cow<'a, RayBatch>,
     /// Throughput of each slot (zero: inactive).
     weight: Vec<Vec3>,
+    /// Length of each slot's path before this level's ray (the ray cone's width grows
+    /// with it); empty for the primary level.
+    dist: Vec<f32>,
     depth: u32,
     /// Surfaces passed through (alpha holes, blending), bounded by `MAX_PASSES`.
     passes: u32,
@@ -236,6 +284,7 @@ impl Level<'_> {
         Level {
             rays: std::borrow::Cow::Owned(RayBatch::default()),
             weight: Vec::new(),
+            dist: Vec::new(),
             depth,
             passes,
         }
@@ -244,6 +293,7 @@ impl Level<'_> {
         if self.weight.is_empty() {
             self.rays.to_mut().resize(n);
             self.weight = vec![Vec3::ZERO; n];
+            self.dist = vec![0.0; n];
         }
     }
     fn add_weight(&mut self, n: usize, i: usize, w: Vec3) {
@@ -253,9 +303,14 @@ impl Level<'_> {
     fn weight_at(&self, i: usize) -> Vec3 {
         self.weight.get(i).copied().unwrap_or(Vec3::ZERO)
     }
-    fn set_ray(&mut self, n: usize, i: usize, r: &Ray) {
+    /// Sets slot `i`'s ray, which starts `dist` along the slot's path.
+    fn set_ray(&mut self, n: usize, i: usize, r: &Ray, dist: f32) {
         self.ensure(n);
         self.rays.to_mut().set(i, r);
+        self.dist[i] = dist;
+    }
+    fn dist_at(&self, i: usize) -> f32 {
+        self.dist.get(i).copied().unwrap_or(0.0)
     }
 }
 
@@ -291,6 +346,7 @@ pub fn shade_batch(
     let mut pending = vec![Level {
         rays: std::borrow::Cow::Borrowed(rays),
         weight: vec![Vec3::ONE; n],
+        dist: Vec::new(),
         depth: 0,
         passes: 0,
     }];
@@ -313,9 +369,17 @@ pub fn shade_batch(
         if settings.simd {
             for base in (0..n).step_by(4) {
                 if (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
-                    if let Some(q) =
-                        crate::simd4::surfaces4(shading, scene, &level.rays, &scratch.hits, base)
-                    {
+                    let cones = std::array::from_fn(|k| {
+                        settings.pixel_spread * (level.dist_at(base + k) + scratch.hits.t[base + k])
+                    });
+                    if let Some(q) = crate::simd4::surfaces4(
+                        shading,
+                        scene,
+                        &level.rays,
+                        &scratch.hits,
+                        base,
+                        cones,
+                    ) {
                         for k in 0..4 {
                             pre[base + k] = Some(q[k]);
                         }
@@ -334,9 +398,10 @@ pub fn shade_batch(
                 continue;
             }
             let hit = scratch.hits.get(i);
+            let path = level.dist_at(i) + hit.t;
             let Some(s) = surf[i]
                 .take()
-                .or_else(|| shading.surface(scene, &ray, &hit))
+                .or_else(|| shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path))
             else {
                 out[i] += w * shading.background;
                 continue;
@@ -356,7 +421,7 @@ pub fn shade_batch(
                 AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
             };
             if coverage < 1.0 && level.passes < MAX_PASSES {
-                pass.set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY));
+                pass.set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY), path);
                 pass.add_weight(n, i, w * (1.0 - coverage));
                 stats.secondary_rays += 1;
             }
@@ -368,7 +433,7 @@ pub fn shade_batch(
             let mut emissive = mat.emissive;
             if emissive != Vec3::ZERO {
                 if let Some(t) = mat.emissive_texture.and_then(|t| shading.textures.get(t)) {
-                    emissive *= t.sample(s.uv).truncate();
+                    emissive *= t.sample_footprint(s.uv, s.uv_footprint).truncate();
                 }
             }
             out[i] += w * (emissive + albedo * shading.ambient);
@@ -399,14 +464,19 @@ pub fn shade_batch(
                         }
                         Some((t_dir, f)) => {
                             reflect.add_weight(n, i, w * transmission * f);
-                            refracted.set_ray(n, i, &Ray::new(s.p, t_dir, eps, f32::INFINITY));
+                            refracted.set_ray(
+                                n,
+                                i,
+                                &Ray::new(s.p, t_dir, eps, f32::INFINITY),
+                                path,
+                            );
                             refracted.add_weight(n, i, w * albedo * transmission * (1.0 - f));
                             stats.secondary_rays += 1;
                         }
                     }
                 }
                 if reflect.weight_at(i) != Vec3::ZERO {
-                    reflect.set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY));
+                    reflect.set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY), path);
                     stats.secondary_rays += 1;
                 }
             }

@@ -70,22 +70,24 @@ impl V3x4 {
     }
 }
 
-/// Bilinear (or nearest) fetch of four UVs at once: weights and texel coordinates in
-/// vectors, the sixteen texels gathered.
-fn sample4(t: &Texture, u: Vec4, v: Vec4) -> [Vec4; 4] {
-    let img = &t.image;
-    let (w, h) = (img.width(), img.height());
+/// Bilinear (or nearest) fetch of four UVs at once, each lane at its mip level: weights
+/// and texel coordinates in vectors, the sixteen texels gathered.
+fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
+    let imgs = level.map(|l| t.image.level(l));
+    let w = Vec4::from_array(imgs.map(|i| i.width() as f32));
+    let h = Vec4::from_array(imgs.map(|i| i.height() as f32));
     let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
     let (u, v) = (fin(u), fin(v));
-    let x = u * w as f32;
-    let y = v * h as f32;
+    let x = u * w;
+    let y = v * h;
     let mut out = [Vec4::ZERO; 4];
     match t.sampler.filter {
         Filter::Nearest => {
             let (xf, yf) = (x.floor(), y.floor());
             for i in 0..4 {
-                let ix = wrap_index(xf[i] as i64, w, t.sampler.wrap_u);
-                let iy = wrap_index(yf[i] as i64, h, t.sampler.wrap_v);
+                let img = imgs[i];
+                let ix = wrap_index(xf[i] as i64, img.width(), t.sampler.wrap_u);
+                let iy = wrap_index(yf[i] as i64, img.height(), t.sampler.wrap_v);
                 out[i] = img.texel(ix, iy);
             }
         }
@@ -96,11 +98,13 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4) -> [Vec4; 4] {
             // Gather the four corners of each lane, then blend all lanes together.
             let mut c = [[Vec4::ZERO; 4]; 4];
             for i in 0..4 {
+                let img = imgs[i];
+                let (iw, ih) = (img.width(), img.height());
                 let (xi, yi) = (x0[i] as i64, y0[i] as i64);
-                let xa = wrap_index(xi, w, t.sampler.wrap_u);
-                let xb = wrap_index(xi + 1, w, t.sampler.wrap_u);
-                let ya = wrap_index(yi, h, t.sampler.wrap_v);
-                let yb = wrap_index(yi + 1, h, t.sampler.wrap_v);
+                let xa = wrap_index(xi, iw, t.sampler.wrap_u);
+                let xb = wrap_index(xi + 1, iw, t.sampler.wrap_u);
+                let ya = wrap_index(yi, ih, t.sampler.wrap_v);
+                let yb = wrap_index(yi + 1, ih, t.sampler.wrap_v);
                 c[0][i] = img.texel(xa, ya);
                 c[1][i] = img.texel(xb, ya);
                 c[2][i] = img.texel(xa, yb);
@@ -129,6 +133,7 @@ pub(crate) fn surfaces4(
     rays: &RayBatch,
     hits: &HitBatch,
     base: usize,
+    cones: [f32; 4],
 ) -> Option<[SurfacePoint; 4]> {
     let inst = hits.inst[base];
     if inst == u32::MAX
@@ -238,9 +243,15 @@ pub(crate) fn surfaces4(
         tu = u0 * wa + u1 * u + u2 * v;
         tv = v0 * wa + v1 * u + v2 * v;
     }
+    let m3 = scene.instance_transform(inst as usize).matrix3;
+    let footprint: [f32; 4] = std::array::from_fn(|i| {
+        let d = Vec3::new(rays.dx[base + i], rays.dy[base + i], rays.dz[base + i]);
+        crate::shade::uv_footprint(mesh, tris[i], &m3, d, cones[i])
+    });
     let mut albedo = [mat.base_color; 4];
     if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
-        let s = sample4(tex, tu, tv);
+        let level = footprint.map(|f| tex.level_for(f));
+        let s = sample4(tex, tu, tv, level);
         for i in 0..4 {
             albedo[i] *= s[i];
         }
@@ -257,6 +268,7 @@ pub(crate) fn surfaces4(
         ng: ng.lane(i),
         front: fr & (1 << i) != 0,
         uv: Vec2::new(tu[i], tv[i]),
+        uv_footprint: footprint[i],
         material,
         albedo: albedo[i],
     }))

@@ -51,11 +51,18 @@ impl std::error::Error for TextureError {}
 /// 8-bit images stay 8-bit in memory and are decoded per fetch through a 256-entry table:
 /// four bytes a texel instead of sixteen (measured: texture fetches were a third of a
 /// shaded zuk frame with f32 texels).
+///
+/// Each image carries its mip chain (box-filtered halvings, in linear light, down to 1x1),
+/// built once: sampling a minified texture reads the level whose texels match the pixel's
+/// footprint, which is both the correct filter and cache-friendly (measured: texel fetches
+/// were most of the shading time of the large interiors when every read hit level 0).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
     width: u32,
     height: u32,
     texels: Texels,
+    /// The next smaller level, `None` at 1x1.
+    smaller: Option<Box<Image>>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -135,11 +142,7 @@ impl Image {
             .chunks_exact(4)
             .map(|p| [p[0], p[1], p[2], p[3]])
             .collect();
-        Ok(Image {
-            width,
-            height,
-            texels: Texels::Srgb8(texels),
-        })
+        Ok(Image::with_mips(width, height, Texels::Srgb8(texels)))
     }
 
     /// An image from linear texels, top row first.
@@ -155,11 +158,91 @@ impl Image {
                 expected: expected * 16,
             });
         }
-        Ok(Image {
+        Ok(Image::with_mips(width, height, Texels::Linear(texels)))
+    }
+
+    /// Level 0 `texels` and the chain below it.
+    fn with_mips(width: u32, height: u32, texels: Texels) -> Image {
+        let mut top = Image {
             width,
             height,
-            texels: Texels::Linear(texels),
+            texels,
+            smaller: None,
+        };
+        // Built from the smallest up would need every level at once; instead each level is
+        // made from the one above, then linked below it.
+        let mut chain = Vec::new();
+        let mut cur = top.half();
+        while let Some(level) = cur {
+            cur = level.half();
+            chain.push(level);
+        }
+        let mut below: Option<Box<Image>> = None;
+        while let Some(mut level) = chain.pop() {
+            level.smaller = below.take();
+            below = Some(Box::new(level));
+        }
+        top.smaller = below;
+        top
+    }
+
+    /// This level halved (2x2 box filter in linear light; an odd last row or column is
+    /// folded into its neighbour), or `None` at 1x1.
+    fn half(&self) -> Option<Image> {
+        if self.width == 1 && self.height == 1 {
+            return None;
+        }
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let mut sum = vec![Vec4::ZERO; (w * h) as usize];
+        let mut cnt = vec![0.0f32; (w * h) as usize];
+        for y in 0..self.height {
+            let oy = (y / 2).min(h - 1);
+            for x in 0..self.width {
+                let ox = (x / 2).min(w - 1);
+                let i = (oy * w + ox) as usize;
+                sum[i] += self.texel(x, y);
+                cnt[i] += 1.0;
+            }
+        }
+        let avg = sum.iter().zip(&cnt).map(|(s, c)| *s / *c);
+        let texels = match &self.texels {
+            Texels::Srgb8(_) => Texels::Srgb8(
+                avg.map(|c| {
+                    let e = |v: f32| (linear_to_srgb(v) * 255.0 + 0.5) as u8;
+                    [
+                        e(c.x),
+                        e(c.y),
+                        e(c.z),
+                        (c.w.clamp(0.0, 1.0) * 255.0 + 0.5) as u8,
+                    ]
+                })
+                .collect(),
+            ),
+            Texels::Linear(_) => Texels::Linear(avg.collect()),
+        };
+        Some(Image {
+            width: w,
+            height: h,
+            texels,
+            smaller: None,
         })
+    }
+
+    /// Mip level `level` (0 is this image), clamped to the smallest.
+    pub fn level(&self, level: u32) -> &Image {
+        let mut img = self;
+        for _ in 0..level {
+            match &img.smaller {
+                Some(s) => img = s,
+                None => break,
+            }
+        }
+        img
+    }
+
+    /// Number of mip levels, this one included.
+    pub fn levels(&self) -> u32 {
+        1 + self.smaller.as_ref().map_or(0, |s| s.levels())
     }
 
     fn check(width: u32, height: u32) -> Result<(), TextureError> {
@@ -257,9 +340,32 @@ pub(crate) fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
 
 impl Texture {
     /// The filtered texel at `uv` (glTF convention: (0, 0) is the top-left of the image,
-    /// texel centres at half-integers). A non-finite `uv` reads texel (0, 0).
+    /// texel centres at half-integers) of level 0. A non-finite `uv` reads texel (0, 0).
     pub fn sample(&self, uv: Vec2) -> Vec4 {
-        let img = &self.image;
+        self.sample_level(uv, 0)
+    }
+
+    /// The mip level for a footprint of `footprint` UV units squared (see
+    /// [`crate::SurfacePoint::uv_footprint`]): the level whose texel side is nearest the
+    /// footprint's in log2, `round(0.5 log2(texels covered))`, read off the float's
+    /// exponent: `floor(log2(2 y) / 2)`.
+    pub fn level_for(&self, footprint: f32) -> u32 {
+        let y = 2.0 * footprint * (self.image.width() as f32 * self.image.height() as f32);
+        if !(y >= 4.0) {
+            return 0;
+        }
+        let e = ((y.to_bits() >> 23) & 0xff) as i32 - 127;
+        (e / 2) as u32
+    }
+
+    /// [`Texture::sample`] at the mip level of a footprint (see [`Texture::level_for`]).
+    pub fn sample_footprint(&self, uv: Vec2, footprint: f32) -> Vec4 {
+        self.sample_level(uv, self.level_for(footprint))
+    }
+
+    /// [`Texture::sample`] at mip level `level` (clamped to the smallest).
+    pub fn sample_level(&self, uv: Vec2, level: u32) -> Vec4 {
+        let img = self.image.level(level);
         let uv = if uv.is_finite() { uv } else { Vec2::ZERO };
         let x = uv.x as f64 * img.width as f64;
         let y = uv.y as f64 * img.height as f64;

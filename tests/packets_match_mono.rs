@@ -236,3 +236,62 @@ fn instanced_packets_match_mono_through_transforms() {
         &pool,
     );
 }
+
+#[test]
+fn packets_whose_direction_signs_differ_match_mono_lane_by_lane() {
+    // A 170-degree view in scan-line order: most packets of 4, 8 or 16 consecutive pixels
+    // near the centre lines mix direction signs, so the 4-lane kernel falls back to mono
+    // and the wider ones trace octant by octant.
+    let glb = quadray::default_scene::default_scene_glb();
+    let data = quadray::gltf::load_from_slice(
+        &glb,
+        None,
+        std::path::Path::new("default.glb"),
+        &Default::default(),
+    )
+    .unwrap();
+    // Flattened: the packet's own signs steer the traversal (instances recompute theirs).
+    let prepared = prepare(data, Layout::Flatten, &Default::default()).unwrap();
+    let b = prepared.bounds;
+    let cam = Camera {
+        eye: b.center() + glam::Vec3::new(0.1, 0.05, 0.02) * b.diagonal(),
+        target: b.center() + glam::Vec3::new(0.0, -0.2, -1.0) * b.diagonal(),
+        up: glam::Vec3::Y,
+        vfov_deg: 170.0,
+    };
+    let (w, h) = (160, 96);
+    let rays = cam.primary_rays(w, h).unwrap();
+    let mut batch = quadray::kernel::RayBatch::default();
+    batch.resize((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            batch.set((y * w + x) as usize, &rays.ray(x, y));
+        }
+    }
+    let mono = KernelSelection::new(Kernel::Mono).unwrap();
+    let mut want = quadray::kernel::HitBatch::default();
+    quadray::kernel::intersect_batch(mono, &prepared.scene, &batch, &mut want);
+    for (label, sel) in widths() {
+        let mut got = quadray::kernel::HitBatch::default();
+        let st = quadray::kernel::intersect_batch(sel, &prepared.scene, &batch, &mut got);
+        assert!(
+            st.fallback_packets > 0,
+            "{label}: no packet mixed signs; the test does not test"
+        );
+        for i in 0..(w * h) as usize {
+            assert_eq!(got.prim[i], want.prim[i], "{label}: ray {i} triangle");
+            assert_eq!(got.inst[i], want.inst[i], "{label}: ray {i} instance");
+            assert!(
+                got.t[i] == want.t[i] || (got.t[i] - want.t[i]).abs() <= 1e-6 * want.t[i].abs(),
+                "{label}: ray {i} t {} vs mono {}",
+                got.t[i],
+                want.t[i]
+            );
+        }
+        let mut occ_want = Vec::new();
+        let mut occ_got = Vec::new();
+        quadray::kernel::occluded_batch(mono, &prepared.scene, &batch, &mut occ_want);
+        quadray::kernel::occluded_batch(sel, &prepared.scene, &batch, &mut occ_got);
+        assert_eq!(occ_got, occ_want, "{label}: occlusion differs from mono");
+    }
+}

@@ -228,6 +228,10 @@ impl KdTree {
         }
         let mut seen = vec![false; self.tris.len()];
         let mut visits = vec![0u8; self.nodes.len()];
+        if let Some(pad) = visits.get_mut(1) {
+            // Node 1 pads child pairs to even indices; nothing points at it.
+            *pad = 1;
+        }
         let max_depth = self
             .settings
             .depth_limit(mesh.triangle_count())
@@ -286,6 +290,11 @@ impl KdTree {
                     return err(format!(
                         "node {i} splits axis {axis} at {s} outside [{}, {}]",
                         b.min[axis], b.max[axis]
+                    ));
+                }
+                if c % 2 != 0 || c == 0 {
+                    return err(format!(
+                        "node {i} children at {c}, not an even index past the root"
                     ));
                 }
                 if c + 1 >= self.nodes.len() {

@@ -16,6 +16,22 @@ pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_acce
     // SAFETY: see above; i is a child index written by the builder.
     unsafe { *nodes.get_unchecked(i) }
 }
+/// Asks for the cache line of node `i`'s children ahead of use (for a far child pushed on
+/// the stack: its subtree is visited after the near one, by when the line has arrived).
+#[inline(always)]
+pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], i: usize) {
+    let n = node_at(nodes, i);
+    if !n.is_leaf() {
+        let p = nodes.as_ptr().wrapping_add(n.first_child());
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
+        unsafe {
+            core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(p as *const i8);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = p;
+    }
+}
 #[inline(always)]
 pub(crate) fn leaf_ids(ids: &[u32], off: usize, cnt: usize) -> &[u32] {
     debug_assert!(off + cnt <= ids.len());

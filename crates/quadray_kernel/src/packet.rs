@@ -11,7 +11,7 @@ use std::mem::MaybeUninit;
 
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
-use crate::mono::{Shear, corner_at, leaf_ids, node_at, tri_at, woop_test};
+use crate::mono::{Shear, corner_at, leaf_ids, node_at, prefetch_children, tri_at, woop_test};
 
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
@@ -366,6 +366,7 @@ fn intersect_tree<L: Lanes>(
                 let tn_far = L::max(d, tn);
                 stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
                 sp += 1;
+                prefetch_children(nodes, far);
                 tf = L::min(d, tf);
                 active = L::and(active, L::le(tn, tf));
                 node = near;
@@ -482,6 +483,7 @@ fn occluded_tree<L: Lanes>(
                 let tn_far = L::max(d, tn);
                 stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
                 sp += 1;
+                prefetch_children(nodes, far);
                 tf = L::min(d, tf);
                 active = L::and(active, L::le(tn, tf));
                 node = near;
@@ -705,6 +707,79 @@ fn instance_tree<'a>(scene: &'a Scene, inst: &InstanceData) -> &'a KdTree {
     &scene.trees[inst.mesh as usize]
 }
 
+/// Closest hits of the lanes in `ok`, whose direction signs are `neg`, over every
+/// instance, into `hit`.
+#[inline(always)]
+fn intersect_lanes<L: Lanes>(
+    scene: &Scene,
+    p: &Packet<L>,
+    neg: [usize; 3],
+    ok: L::M,
+    hit: &mut PacketHit<L>,
+) {
+    for (idx, inst) in scene.instances.iter().enumerate() {
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            // The tree clips against its own bounds, which are this instance's.
+            intersect_tree::<L>(tree, p, neg, ok, hit, idx as u32);
+            continue;
+        }
+        let (act, _, _) = clip_box(&inst.bounds, p, hit.t, ok);
+        let act_bits = L::bits(act);
+        if act_bits == 0 {
+            continue;
+        }
+        let q = to_object::<L>(p, &inst.object_from_world);
+        match coherent_signs::<L>(&q.rcp, act_bits) {
+            Some(qneg) => intersect_tree::<L>(tree, &q, qneg, act, hit, idx as u32),
+            None => instance_fallback::<L>(tree, &q, act_bits, hit, idx as u32),
+        }
+    }
+}
+
+/// How the `live` lanes are traced: one group when their direction signs agree (the
+/// seed's coherent packet); for wide packets whose signs differ, one masked group per
+/// direction octant present (usually two), instead of every lane alone; `None` for the
+/// seed's 4-lane packets whose signs differ, which take the mono fallback. Groups end at
+/// the first with no lanes. Counts the packet as coherent or fallen back.
+#[inline(always)]
+fn sign_groups<L: Lanes>(
+    rcp: &[L::F; 3],
+    live: u32,
+    stats: &mut TraceStats,
+) -> Option<[([usize; 3], u32); 8]> {
+    let mut groups = [([0usize; 3], 0u32); 8];
+    if let Some(neg) = coherent_signs::<L>(rcp, live) {
+        stats.packets += 1;
+        groups[0] = (neg, live);
+        return Some(groups);
+    }
+    stats.fallback_packets += 1;
+    if L::N <= 4 {
+        return None;
+    }
+    for (g, o) in groups.iter_mut().zip(octants::<L>(rcp, live)) {
+        *g = o;
+    }
+    Some(groups)
+}
+
+/// The direction octants of the `live` lanes: each octant's signs and its lanes.
+fn octants<L: Lanes>(rcp: &[L::F; 3], live: u32) -> impl Iterator<Item = ([usize; 3], u32)> {
+    let s = [
+        L::sign_bits(rcp[0]),
+        L::sign_bits(rcp[1]),
+        L::sign_bits(rcp[2]),
+    ];
+    (0..8usize).filter_map(move |o| {
+        let mut lanes = live;
+        for (a, bits) in s.iter().enumerate() {
+            lanes &= if o & (1 << a) != 0 { *bits } else { !*bits };
+        }
+        (lanes != 0).then_some(([o & 1, (o >> 1) & 1, (o >> 2) & 1], lanes))
+    })
+}
+
 /// Closest hits of the packet at `base` of `rays`, written to `hits` at the same slots.
 #[inline(always)]
 pub(crate) fn intersect_packet<L: Lanes>(
@@ -723,9 +798,16 @@ pub(crate) fn intersect_packet<L: Lanes>(
         }
         return;
     }
-    let Some(neg) = coherent_signs::<L>(&p.rcp, live) else {
+    let none = L::splat(f32::from_bits(NO_ID));
+    let mut hit = PacketHit::<L> {
+        t: tmax,
+        u: L::splat(0.0),
+        v: L::splat(0.0),
+        prim: none,
+        inst: none,
+    };
+    let Some(groups) = sign_groups::<L>(&p.rcp, live, stats) else {
         // The seed's fallback: signs differ, so trace each lane alone.
-        stats.fallback_packets += 1;
         for i in 0..L::N {
             let h = if live & (1 << i) != 0 {
                 scene.intersect(&rays.get(base + i))
@@ -736,34 +818,14 @@ pub(crate) fn intersect_packet<L: Lanes>(
         }
         return;
     };
-    stats.packets += 1;
-    let none = L::splat(f32::from_bits(NO_ID));
-    let mut hit = PacketHit::<L> {
-        t: tmax,
-        u: L::splat(0.0),
-        v: L::splat(0.0),
-        prim: none,
-        inst: none,
-    };
-    for (idx, inst) in scene.instances.iter().enumerate() {
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            // The tree clips against its own bounds, which are this instance's.
-            intersect_tree::<L>(tree, &p, neg, ok, &mut hit, idx as u32);
-            continue;
-        }
-        let (act, _, _) = clip_box(&inst.bounds, &p, hit.t, ok);
-        let act_bits = L::bits(act);
-        if act_bits == 0 {
-            continue;
-        }
-        {
-            let q = to_object::<L>(&p, &inst.object_from_world);
-            match coherent_signs::<L>(&q.rcp, act_bits) {
-                Some(qneg) => intersect_tree::<L>(tree, &q, qneg, act, &mut hit, idx as u32),
-                None => instance_fallback::<L>(tree, &q, act_bits, &mut hit, idx as u32),
-            }
-        }
+    // One call site: the traversal is inlined into each backend's entry point once.
+    for &(neg, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+        let m = if lanes == live {
+            ok
+        } else {
+            mask_from_bits::<L>(lanes)
+        };
+        intersect_lanes::<L>(scene, &p, neg, m, &mut hit);
     }
     // Store; misses get the canonical miss record (a lane hit iff its t dropped below tmax).
     let got = L::lt(hit.t, tmax);
@@ -788,6 +850,45 @@ fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
     }
 }
 
+/// Any hits of the lanes in `ok`, whose direction signs are `neg`, over every instance;
+/// sets lanes of `occ`.
+#[inline(always)]
+fn occluded_lanes<L: Lanes>(
+    scene: &Scene,
+    p: &Packet<L>,
+    neg: [usize; 3],
+    ok: L::M,
+    tmax: L::F,
+    occ: &mut L::M,
+) {
+    let live = L::bits(ok);
+    for inst in &scene.instances {
+        let tree = instance_tree(scene, inst);
+        if inst.identity {
+            occluded_tree::<L>(tree, p, neg, L::andnot(ok, *occ), tmax, occ);
+        } else {
+            let (act, _, _) = clip_box(&inst.bounds, p, tmax, L::andnot(ok, *occ));
+            let act_bits = L::bits(act);
+            if act_bits == 0 {
+                continue;
+            }
+            let q = to_object::<L>(p, &inst.object_from_world);
+            match coherent_signs::<L>(&q.rcp, act_bits) {
+                Some(qneg) => occluded_tree::<L>(tree, &q, qneg, act, tmax, occ),
+                None => {
+                    let mut bits = L::bits(*occ);
+                    instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
+                    // Lanes newly blocked are folded back in through a compare on a lane index.
+                    *occ = L::or(*occ, mask_from_bits::<L>(bits));
+                }
+            }
+        }
+        if L::bits(*occ) & live == live {
+            break;
+        }
+    }
+}
+
 /// Occlusion of the packet at `base`; `out[i]` is true when ray `base + i` is blocked.
 #[inline(always)]
 pub(crate) fn occluded_packet<L: Lanes>(
@@ -804,44 +905,20 @@ pub(crate) fn occluded_packet<L: Lanes>(
         out[base..base + L::N].fill(false);
         return;
     }
-    let Some(neg) = coherent_signs::<L>(&p.rcp, live) else {
-        stats.fallback_packets += 1;
+    let Some(groups) = sign_groups::<L>(&p.rcp, live, stats) else {
         for i in 0..L::N {
             out[base + i] = live & (1 << i) != 0 && scene.occluded(&rays.get(base + i));
         }
         return;
     };
-    stats.packets += 1;
     let mut occ = L::andnot(ok, ok);
-    for inst in &scene.instances {
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            occluded_tree::<L>(tree, &p, neg, L::andnot(ok, occ), tmax, &mut occ);
-            if L::bits(occ) & live == live {
-                break;
-            }
-            continue;
-        }
-        let (act, _, _) = clip_box(&inst.bounds, &p, tmax, L::andnot(ok, occ));
-        let act_bits = L::bits(act);
-        if act_bits == 0 {
-            continue;
-        }
-        {
-            let q = to_object::<L>(&p, &inst.object_from_world);
-            match coherent_signs::<L>(&q.rcp, act_bits) {
-                Some(qneg) => occluded_tree::<L>(tree, &q, qneg, act, tmax, &mut occ),
-                None => {
-                    let mut bits = L::bits(occ);
-                    instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
-                    // Lanes newly blocked are folded back in through a compare on a lane index.
-                    occ = L::or(occ, mask_from_bits::<L>(bits));
-                }
-            }
-        }
-        if L::bits(occ) & live == live {
-            break;
-        }
+    for &(neg, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+        let m = if lanes == live {
+            ok
+        } else {
+            mask_from_bits::<L>(lanes)
+        };
+        occluded_lanes::<L>(scene, &p, neg, m, tmax, &mut occ);
     }
     let bits = L::bits(occ) & live;
     for i in 0..L::N {

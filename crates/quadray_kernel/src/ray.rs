@@ -255,7 +255,8 @@ pub struct TraceStats {
     pub rays: u64,
     /// Packets traced as packets.
     pub packets: u64,
-    /// Packets whose direction signs differed, traced ray by ray (the seed's fallback).
+    /// Packets whose direction signs differed: traced ray by ray by the 4-lane kernel (the
+    /// seed's fallback), octant by octant (masked sub-packets) by the 8- and 16-lane ones.
     pub fallback_packets: u64,
 }
 

@@ -176,7 +176,11 @@ impl ShadingScene {
         };
         let material = mesh.material_of(hit.prim as usize);
         let mat = self.material(material);
-        let footprint = uv_footprint(mesh, tri, &w.matrix3, ray.dir, cone);
+        let footprint = if mat.base_color_texture.is_some() || mat.emissive_texture.is_some() {
+            uv_footprint(mesh, tri, &w.matrix3, ray.dir, cone)
+        } else {
+            0.0
+        };
         let mut albedo = mat.base_color;
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);

@@ -244,7 +244,11 @@ pub(crate) fn surfaces4(
         tv = v0 * wa + v1 * u + v2 * v;
     }
     let m3 = scene.instance_transform(inst as usize).matrix3;
+    let textured = mat.base_color_texture.is_some() || mat.emissive_texture.is_some();
     let footprint: [f32; 4] = std::array::from_fn(|i| {
+        if !textured {
+            return 0.0;
+        }
         let d = Vec3::new(rays.dx[base + i], rays.dy[base + i], rays.dz[base + i]);
         crate::shade::uv_footprint(mesh, tris[i], &m3, d, cones[i])
     });

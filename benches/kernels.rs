@@ -104,5 +104,62 @@ fn bench_build(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_kernels, bench_build);
+/// 1,000 placed copies of one mesh of the default scene (a 10x10x10 grid of rotated,
+/// scaled instances), seen from a corner: the top-level structure over instances at work.
+fn bench_instances(c: &mut Criterion) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let data = quadray::gltf::load(path).expect("default scene");
+    let tree = Arc::new(KdTree::build(&data.meshes[1]));
+    let size = tree.bounds().diagonal();
+    let mut instances = Vec::new();
+    for i in 0..1000 {
+        let at = glam::Vec3::new((i % 10) as f32, (i / 10 % 10) as f32, (i / 100) as f32);
+        instances.push(quadray::kernel::Instance {
+            mesh: 0,
+            world_from_object: glam::Affine3A::from_scale_rotation_translation(
+                glam::Vec3::splat(0.6 + 0.04 * (i % 7) as f32),
+                glam::Quat::from_rotation_y(i as f32 * 0.7),
+                at * size * 1.2,
+            ),
+        });
+    }
+    let scene = Scene::new(vec![tree], &instances).expect("scene");
+    let b = scene.bounds();
+    let rays = quadray::kernel::Camera {
+        eye: b.max + (b.max - b.min) * 0.2,
+        target: b.center(),
+        up: glam::Vec3::Y,
+        vfov_deg: 50.0,
+    }
+    .primary_rays(256, 256)
+    .expect("rays");
+    let mono = KernelSelection::new(Kernel::Mono).expect("mono");
+    let mut g = c.benchmark_group("primary 256x256, 1000 instances");
+    for k in [Kernel::Mono, Kernel::Packet16] {
+        let Some(sel) = KernelSelection::new(k) else {
+            eprintln!("not run: {} (this CPU lacks the width)", k.name());
+            continue;
+        };
+        let bs = batches(sel, &rays);
+        let (mut hits, mut ref_hits) = (HitBatch::default(), HitBatch::default());
+        for b in &bs {
+            intersect_batch(sel, &scene, b, &mut hits);
+            intersect_batch(mono, &scene, b, &mut ref_hits);
+            assert_eq!(hits.t, ref_hits.t, "{} disagrees with mono", k.name());
+        }
+        g.bench_function(k.name(), |bench| {
+            bench.iter(|| {
+                for b in &bs {
+                    intersect_batch(sel, black_box(&scene), black_box(b), &mut hits);
+                }
+            })
+        });
+    }
+    g.finish();
+    c.bench_function("scene of 1000 instances (top-level build)", |bench| {
+        bench.iter(|| Scene::new(vec![scene.trees()[0].clone()], black_box(&instances)))
+    });
+}
+
+criterion_group!(benches, bench_kernels, bench_build, bench_instances);
 criterion_main!(benches);

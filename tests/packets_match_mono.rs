@@ -295,3 +295,80 @@ fn packets_whose_direction_signs_differ_match_mono_lane_by_lane() {
         assert_eq!(occ_got, occ_want, "{label}: occlusion differs from mono");
     }
 }
+
+#[test]
+fn hundreds_of_instances_through_the_top_level_bvh_match_brute_force() {
+    // 343 rotated, scaled copies of one mesh on a jittered grid: the top level is a BVH of
+    // many levels, and every kernel must find what testing every instance finds.
+    let pool = WorkerPool::new(2).unwrap();
+    let data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    let mesh = &data.meshes[1];
+    let tree = Arc::new(KdTree::build(mesh));
+    let size = tree.bounds().diagonal();
+    let mut rng = common::Rng(99);
+    let mut instances = Vec::new();
+    for i in 0..7 {
+        for j in 0..7 {
+            for k in 0..7 {
+                let at = glam::Vec3::new(i as f32, j as f32, k as f32) * size * 1.1
+                    + glam::Vec3::new(
+                        rng.range(0.0, 0.3),
+                        rng.range(0.0, 0.3),
+                        rng.range(0.0, 0.3),
+                    ) * size;
+                instances.push(quadray::kernel::Instance {
+                    mesh: 0,
+                    world_from_object: glam::Affine3A::from_scale_rotation_translation(
+                        glam::Vec3::splat(rng.range(0.5, 1.0)),
+                        glam::Quat::from_rotation_y(rng.range(0.0, 6.0)),
+                        at,
+                    ),
+                });
+            }
+        }
+    }
+    let scene = Scene::new(vec![tree], &instances).unwrap();
+    assert!(
+        scene.top_level_nodes() > 100,
+        "{} nodes",
+        scene.top_level_nodes()
+    );
+    let b = scene.bounds();
+    let cam = Camera {
+        eye: b.max + (b.max - b.min) * 0.3,
+        target: b.center(),
+        up: glam::Vec3::Y,
+        vfov_deg: 50.0,
+    };
+    let (w, h) = (160, 120);
+    let rays = cam.primary_rays(w, h).unwrap();
+    let mono = KernelSelection::new(Kernel::Mono).unwrap();
+    let m = trace_primary(&pool, mono, &scene, &rays, 16).unwrap();
+    let mut hits = 0;
+    // Brute force tests every triangle of every instance: every 9th pixel keeps it quick.
+    for (i, t) in m.depth().iter().enumerate().step_by(9) {
+        let (x, y) = (i as u32 % w, i as u32 / w);
+        let bf = scene.intersect_brute(&rays.ray(x, y));
+        assert!(
+            *t == bf.t || (t.is_finite() && (t - bf.t).abs() <= 1e-6 * bf.t),
+            "mono pixel ({x},{y}): t {t} vs brute force {}",
+            bf.t
+        );
+        hits += t.is_finite() as usize;
+    }
+    assert!(
+        hits > (w * h) as usize / 20,
+        "only {hits} of the pixels tested hit an instance"
+    );
+    check_camera(
+        "343 instances",
+        &scene,
+        &cam,
+        b.max * 2.0,
+        b.diagonal(),
+        w,
+        h,
+        &pool,
+    );
+}

@@ -708,7 +708,7 @@ fn instance_tree<'a>(scene: &'a Scene, inst: &InstanceData) -> &'a KdTree {
 }
 
 /// Closest hits of the lanes in `ok`, whose direction signs are `neg`, over every
-/// instance, into `hit`.
+/// instance (through the top-level BVH), into `hit`.
 #[inline(always)]
 fn intersect_lanes<L: Lanes>(
     scene: &Scene,
@@ -717,22 +717,47 @@ fn intersect_lanes<L: Lanes>(
     ok: L::M,
     hit: &mut PacketHit<L>,
 ) {
-    for (idx, inst) in scene.instances.iter().enumerate() {
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            // The tree clips against its own bounds, which are this instance's.
-            intersect_tree::<L>(tree, p, neg, ok, hit, idx as u32);
+    let mut stack = [0u32; 64];
+    let mut sp = scene.top.len().min(1);
+    while sp > 0 {
+        sp -= 1;
+        let node = &scene.top[stack[sp] as usize];
+        let (act, _, _) = clip_box(&node.bounds, p, hit.t, ok);
+        if L::bits(act) == 0 {
             continue;
         }
-        let (act, _, _) = clip_box(&inst.bounds, p, hit.t, ok);
-        let act_bits = L::bits(act);
-        if act_bits == 0 {
+        if node.count == 0 {
+            // Near child last on the stack, so it is visited first.
+            let (l, r) = (node.first, node.first + 1);
+            let (first, second) = if neg[node.axis as usize] == 0 {
+                (l, r)
+            } else {
+                (r, l)
+            };
+            stack[sp] = second;
+            stack[sp + 1] = first;
+            sp += 2;
             continue;
         }
-        let q = to_object::<L>(p, &inst.object_from_world);
-        match coherent_signs::<L>(&q.rcp, act_bits) {
-            Some(qneg) => intersect_tree::<L>(tree, &q, qneg, act, hit, idx as u32),
-            None => instance_fallback::<L>(tree, &q, act_bits, hit, idx as u32),
+        for k in node.first..node.first + node.count {
+            let idx = scene.top_order[k as usize] as usize;
+            let inst = &scene.instances[idx];
+            let tree = instance_tree(scene, inst);
+            if inst.identity {
+                // The tree clips against its own bounds, which are this instance's.
+                intersect_tree::<L>(tree, p, neg, act, hit, idx as u32);
+                continue;
+            }
+            let (iact, _, _) = clip_box(&inst.bounds, p, hit.t, act);
+            let act_bits = L::bits(iact);
+            if act_bits == 0 {
+                continue;
+            }
+            let q = to_object::<L>(p, &inst.object_from_world);
+            match coherent_signs::<L>(&q.rcp, act_bits) {
+                Some(qneg) => intersect_tree::<L>(tree, &q, qneg, iact, hit, idx as u32),
+                None => instance_fallback::<L>(tree, &q, act_bits, hit, idx as u32),
+            }
         }
     }
 }
@@ -850,8 +875,8 @@ fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
     }
 }
 
-/// Any hits of the lanes in `ok`, whose direction signs are `neg`, over every instance;
-/// sets lanes of `occ`.
+/// Any hits of the lanes in `ok`, whose direction signs are `neg`, over every instance
+/// (through the top-level BVH); sets lanes of `occ`.
 #[inline(always)]
 fn occluded_lanes<L: Lanes>(
     scene: &Scene,
@@ -862,29 +887,46 @@ fn occluded_lanes<L: Lanes>(
     occ: &mut L::M,
 ) {
     let live = L::bits(ok);
-    for inst in &scene.instances {
-        let tree = instance_tree(scene, inst);
-        if inst.identity {
-            occluded_tree::<L>(tree, p, neg, L::andnot(ok, *occ), tmax, occ);
-        } else {
-            let (act, _, _) = clip_box(&inst.bounds, p, tmax, L::andnot(ok, *occ));
-            let act_bits = L::bits(act);
-            if act_bits == 0 {
-                continue;
-            }
-            let q = to_object::<L>(p, &inst.object_from_world);
-            match coherent_signs::<L>(&q.rcp, act_bits) {
-                Some(qneg) => occluded_tree::<L>(tree, &q, qneg, act, tmax, occ),
-                None => {
-                    let mut bits = L::bits(*occ);
-                    instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
-                    // Lanes newly blocked are folded back in through a compare on a lane index.
-                    *occ = L::or(*occ, mask_from_bits::<L>(bits));
+    let mut stack = [0u32; 64];
+    let mut sp = scene.top.len().min(1);
+    while sp > 0 {
+        sp -= 1;
+        let node = &scene.top[stack[sp] as usize];
+        let (act, _, _) = clip_box(&node.bounds, p, tmax, L::andnot(ok, *occ));
+        if L::bits(act) == 0 {
+            continue;
+        }
+        if node.count == 0 {
+            stack[sp] = node.first;
+            stack[sp + 1] = node.first + 1;
+            sp += 2;
+            continue;
+        }
+        for k in node.first..node.first + node.count {
+            let inst = &scene.instances[scene.top_order[k as usize] as usize];
+            let tree = instance_tree(scene, inst);
+            if inst.identity {
+                occluded_tree::<L>(tree, p, neg, L::andnot(act, *occ), tmax, occ);
+            } else {
+                let (iact, _, _) = clip_box(&inst.bounds, p, tmax, L::andnot(act, *occ));
+                let act_bits = L::bits(iact);
+                if act_bits != 0 {
+                    let q = to_object::<L>(p, &inst.object_from_world);
+                    match coherent_signs::<L>(&q.rcp, act_bits) {
+                        Some(qneg) => occluded_tree::<L>(tree, &q, qneg, iact, tmax, occ),
+                        None => {
+                            let mut bits = L::bits(*occ);
+                            instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
+                            // Lanes newly blocked are folded back in through a compare on a
+                            // lane index.
+                            *occ = L::or(*occ, mask_from_bits::<L>(bits));
+                        }
+                    }
                 }
             }
-        }
-        if L::bits(*occ) & live == live {
-            break;
+            if L::bits(*occ) & live == live {
+                return;
+            }
         }
     }
 }

@@ -100,15 +100,39 @@ pub(crate) struct InstanceData {
     pub bounds: Aabb,
 }
 
+/// A node of the top-level BVH over instance boxes.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct TopNode {
+    pub bounds: Aabb,
+    /// Leaf: the first of its `count` instances in [`Scene::top_order`]. Inner: the left
+    /// child's index; the right child follows it.
+    pub first: u32,
+    /// Instances in a leaf; 0 for an inner node.
+    pub count: u32,
+    /// Inner node: the axis its children were split on (the near child comes first for
+    /// rays going up that axis).
+    pub axis: u32,
+}
+
+/// Scenes of at most this many instances get a top level of one leaf: testing a few boxes
+/// in a row costs less than walking nodes.
+const FLAT_TOP_LEVEL: usize = 4;
+
+/// Instances in one top-level leaf at most.
+const TOP_LEAF: usize = 2;
+
 /// Trees and their instances: what the kernels trace.
 ///
-/// The top level is a flat list of instance boxes: each ray or packet tests every box. That
-/// is the right structure for the tens of instances of a game level's dynamic objects; a
-/// scene of thousands of instances wants a BVH over them (not built yet).
+/// The top level is a BVH over the instances' world boxes (median splits of their centres
+/// on the widest axis, O(n log n)), rebuilt with the scene, so moving instances costs a
+/// rebuild of this small structure and never of a mesh's tree. Scenes of a few instances
+/// get one leaf: their boxes are tested in a row.
 #[derive(Clone, Debug, Default)]
 pub struct Scene {
     pub(crate) trees: Vec<Arc<KdTree>>,
     pub(crate) instances: Vec<InstanceData>,
+    pub(crate) top: Vec<TopNode>,
+    pub(crate) top_order: Vec<u32>,
     bounds: Aabb,
 }
 
@@ -163,11 +187,19 @@ impl Scene {
                 bounds: b,
             });
         }
+        let (top, top_order) = build_top(&out);
         Ok(Scene {
             trees,
             instances: out,
+            top,
+            top_order,
             bounds,
         })
+    }
+
+    /// Nodes of the top-level BVH (one leaf when the scene has a few instances).
+    pub fn top_level_nodes(&self) -> usize {
+        self.top.len()
     }
 
     /// World bounds of every instance.
@@ -238,25 +270,66 @@ impl Scene {
         let o = ray.origin.to_array();
         let d = ray.dir.to_array();
         let world = MonoRay::new(o, d, ray.tmin);
-        for (i, inst) in self.instances.iter().enumerate() {
-            if !brute && !box_hit(&inst.bounds, &world, best.t) {
+        if brute {
+            for i in 0..self.instances.len() {
+                self.intersect_instance(i, ray, &world, best, brute);
+            }
+            return;
+        }
+        let mut stack = [0u32; 64];
+        let mut sp = self.top.len().min(1);
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.top[stack[sp] as usize];
+            if !box_hit(&node.bounds, &world, best.t) {
                 continue;
             }
-            let tree = &self.trees[inst.mesh as usize];
-            let r = if inst.identity {
-                world
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    let i = self.top_order[k as usize] as usize;
+                    self.intersect_instance(i, ray, &world, best, false);
+                }
             } else {
-                MonoRay::new(
-                    xform_point(&inst.object_from_world, o),
-                    xform_vector(&inst.object_from_world, d),
-                    ray.tmin,
-                )
-            };
-            if brute {
-                mono::intersect_brute(tree, &r, best, i as u32);
-            } else {
-                mono::intersect_tree(tree, &r, best, i as u32);
+                // Near child last on the stack, so it is visited first.
+                let near_left = d[node.axis as usize] >= 0.0;
+                let (l, r) = (node.first, node.first + 1);
+                let (first, second) = if near_left { (l, r) } else { (r, l) };
+                stack[sp] = second;
+                stack[sp + 1] = first;
+                sp += 2;
             }
+        }
+    }
+
+    /// Instance `i`'s closest hit into `best`.
+    #[inline]
+    fn intersect_instance(
+        &self,
+        i: usize,
+        ray: &Ray,
+        world: &MonoRay,
+        best: &mut Hit,
+        brute: bool,
+    ) {
+        let inst = &self.instances[i];
+        if !brute && !box_hit(&inst.bounds, world, best.t) {
+            return;
+        }
+        let tree = &self.trees[inst.mesh as usize];
+        let r = if inst.identity {
+            *world
+        } else {
+            let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
+            MonoRay::new(
+                xform_point(&inst.object_from_world, o),
+                xform_vector(&inst.object_from_world, d),
+                ray.tmin,
+            )
+        };
+        if brute {
+            mono::intersect_brute(tree, &r, best, i as u32);
+        } else {
+            mono::intersect_tree(tree, &r, best, i as u32);
         }
     }
 
@@ -264,31 +337,120 @@ impl Scene {
         let o = ray.origin.to_array();
         let d = ray.dir.to_array();
         let world = MonoRay::new(o, d, ray.tmin);
-        for inst in &self.instances {
-            if !brute && !box_hit(&inst.bounds, &world, ray.tmax) {
+        if brute {
+            return (0..self.instances.len())
+                .any(|i| self.occluded_instance(i, ray, &world, brute));
+        }
+        let mut stack = [0u32; 64];
+        let mut sp = self.top.len().min(1);
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.top[stack[sp] as usize];
+            if !box_hit(&node.bounds, &world, ray.tmax) {
                 continue;
             }
-            let tree = &self.trees[inst.mesh as usize];
-            let r = if inst.identity {
-                world
+            if node.count > 0 {
+                for k in node.first..node.first + node.count {
+                    let i = self.top_order[k as usize] as usize;
+                    if self.occluded_instance(i, ray, &world, false) {
+                        return true;
+                    }
+                }
             } else {
-                MonoRay::new(
-                    xform_point(&inst.object_from_world, o),
-                    xform_vector(&inst.object_from_world, d),
-                    ray.tmin,
-                )
-            };
-            let hit = if brute {
-                mono::occluded_brute(tree, &r, ray.tmax)
-            } else {
-                mono::occluded_tree(tree, &r, ray.tmax)
-            };
-            if hit {
-                return true;
+                stack[sp] = node.first;
+                stack[sp + 1] = node.first + 1;
+                sp += 2;
             }
         }
         false
     }
+
+    /// Whether instance `i` blocks the ray.
+    #[inline]
+    fn occluded_instance(&self, i: usize, ray: &Ray, world: &MonoRay, brute: bool) -> bool {
+        let inst = &self.instances[i];
+        if !brute && !box_hit(&inst.bounds, world, ray.tmax) {
+            return false;
+        }
+        let tree = &self.trees[inst.mesh as usize];
+        let r = if inst.identity {
+            *world
+        } else {
+            let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
+            MonoRay::new(
+                xform_point(&inst.object_from_world, o),
+                xform_vector(&inst.object_from_world, d),
+                ray.tmin,
+            )
+        };
+        if brute {
+            mono::occluded_brute(tree, &r, ray.tmax)
+        } else {
+            mono::occluded_tree(tree, &r, ray.tmax)
+        }
+    }
+}
+
+/// The top-level BVH over `instances`: median splits of the box centres on the widest axis
+/// of the centres' bounds, leaves of up to [`TOP_LEAF`] instances. Its depth is at most
+/// `log2(n) + 1`, far inside the traversal stacks' 64 entries. No instances: no nodes.
+fn build_top(instances: &[InstanceData]) -> (Vec<TopNode>, Vec<u32>) {
+    let mut order: Vec<u32> = (0..instances.len() as u32).collect();
+    if instances.is_empty() {
+        return (Vec::new(), order);
+    }
+    let mut nodes = vec![TopNode {
+        bounds: Aabb::EMPTY,
+        first: 0,
+        count: 0,
+        axis: 0,
+    }];
+    // (node, start, end) ranges of `order` still to place.
+    let mut todo = vec![(0usize, 0usize, order.len())];
+    while let Some((node, start, end)) = todo.pop() {
+        let ids = &mut order[start..end];
+        let mut bounds = Aabb::EMPTY;
+        let mut centres = Aabb::EMPTY;
+        for &i in ids.iter() {
+            let b = &instances[i as usize].bounds;
+            bounds = bounds.union(b);
+            centres.grow(b.center());
+        }
+        nodes[node].bounds = bounds;
+        if ids.len() <= TOP_LEAF || (node == 0 && ids.len() <= FLAT_TOP_LEVEL) {
+            nodes[node].first = start as u32;
+            nodes[node].count = ids.len() as u32;
+            continue;
+        }
+        let e = centres.max - centres.min;
+        let axis = if e.x >= e.y && e.x >= e.z {
+            0
+        } else if e.y >= e.z {
+            1
+        } else {
+            2
+        };
+        let mid = ids.len() / 2;
+        ids.select_nth_unstable_by(mid, |a, b| {
+            let ca = instances[*a as usize].bounds.center()[axis];
+            let cb = instances[*b as usize].bounds.center()[axis];
+            ca.total_cmp(&cb)
+        });
+        let left = nodes.len();
+        let empty = TopNode {
+            bounds: Aabb::EMPTY,
+            first: 0,
+            count: 0,
+            axis: 0,
+        };
+        nodes.push(empty);
+        nodes.push(empty);
+        nodes[node].first = left as u32;
+        nodes[node].axis = axis as u32;
+        todo.push((left, start, start + mid));
+        todo.push((left + 1, start + mid, end));
+    }
+    (nodes, order)
 }
 
 /// Slab test of a world box against a ray over `(tmin, tmax)`, touching counts.

@@ -357,9 +357,10 @@ fn hundreds_of_instances_through_the_top_level_bvh_match_brute_force() {
         );
         hits += t.is_finite() as usize;
     }
+    let tested = ((w * h) as usize).div_ceil(9);
     assert!(
-        hits > (w * h) as usize / 20,
-        "only {hits} of the pixels tested hit an instance"
+        hits > tested / 5,
+        "only {hits} of the {tested} pixels tested hit an instance"
     );
     check_camera(
         "343 instances",

@@ -203,5 +203,13 @@ fn run(args: Args) -> Result<(), String> {
         frame.seconds * 1e3,
         out.display()
     );
+    let primary =
+        u64::from(frame.width) * u64::from(frame.height) * u64::from(settings.samples_axis.pow(2));
+    eprintln!(
+        "rays: {primary} primary, {} shadow, {} secondary; {:.1}% of slots shaded four at a time",
+        frame.shadow_rays,
+        frame.secondary_rays,
+        100.0 * frame.simd_slots as f64 / (primary + frame.secondary_rays).max(1) as f64
+    );
     Ok(())
 }

@@ -403,10 +403,12 @@ pub fn shade_batch(
             }
             let hit = scratch.hits.get(i);
             let path = level.dist_at(i) + hit.t;
-            let Some(s) = surf[i]
-                .take()
-                .or_else(|| shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path))
-            else {
+            // Surfaces stay in `surf` (rebuilt here unless the SIMD pass did) and are read in
+            // place: copying them out and back was a tenth of this loop.
+            if surf[i].is_none() {
+                surf[i] = shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path);
+            }
+            let Some(s) = &surf[i] else {
                 out[i] += w * shading.background;
                 continue;
             };
@@ -484,7 +486,6 @@ pub fn shade_batch(
                     stats.secondary_rays += 1;
                 }
             }
-            surf[i] = Some(s);
         }
         // Direct light: one shadow ray per light and lit slot. Lanes are compacted (only
         // lit slots, in slot order) so shadow packets are full and stay coherent.
@@ -506,7 +507,8 @@ pub fn shade_batch(
                     && i + 4 <= n
                     && (0..4).all(|k| surf[i + k].is_some() && diffuse_w[i + k] != Vec3::ZERO)
                 {
-                    let ps = std::array::from_fn(|k| surf[i + k].map(|s| s.p).unwrap_or_default());
+                    let ps =
+                        std::array::from_fn(|k| surf[i + k].as_ref().map_or(Vec3::ZERO, |s| s.p));
                     group = crate::simd4::incident4(light, ps);
                     group_of = i;
                 }

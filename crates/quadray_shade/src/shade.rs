@@ -376,17 +376,17 @@ pub fn shade_batch(
                     let cones = std::array::from_fn(|k| {
                         settings.pixel_spread * (level.dist_at(base + k) + scratch.hits.t[base + k])
                     });
-                    if let Some(q) = crate::simd4::surfaces4(
+                    if crate::simd4::surfaces4(
                         shading,
                         scene,
                         &level.rays,
                         &scratch.hits,
                         base,
                         cones,
-                    ) {
-                        for k in 0..4 {
-                            pre[base + k] = Some(q[k]);
-                        }
+                        pre,
+                    )
+                    .is_some()
+                    {
                         stats.simd_slots += 4;
                     }
                 }

@@ -125,8 +125,9 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
     out
 }
 
-/// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
-/// not share one instance and one opaque material (the caller then goes one by one).
+/// The surfaces of slots `base..base + 4` rebuilt together into `out[base..base + 4]`, or
+/// `None` (nothing written) when the four do not share one instance and one opaque
+/// material (the caller then goes one by one).
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
     scene: &Scene,
@@ -134,7 +135,8 @@ pub(crate) fn surfaces4(
     hits: &HitBatch,
     base: usize,
     cones: [f32; 4],
-) -> Option<[SurfacePoint; 4]> {
+    out: &mut [Option<SurfacePoint>],
+) -> Option<()> {
     let inst = hits.inst[base];
     if inst == u32::MAX
         || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX)
@@ -266,16 +268,20 @@ pub(crate) fn surfaces4(
     let flip = n.dot(&ng).cmplt(Vec4::ZERO);
     n = V3x4::select(flip, &n.neg(), &n);
     let fr = front.bitmask();
-    Some(std::array::from_fn(|i| SurfacePoint {
-        p: p.lane(i),
-        n: n.lane(i),
-        ng: ng.lane(i),
-        front: fr & (1 << i) != 0,
-        uv: Vec2::new(tu[i], tv[i]),
-        uv_footprint: footprint[i],
-        material,
-        albedo: albedo[i],
-    }))
+    // Written in place: returning the four and copying them in cost a tenth of shading.
+    for (i, o) in out[base..base + 4].iter_mut().enumerate() {
+        *o = Some(SurfacePoint {
+            p: p.lane(i),
+            n: n.lane(i),
+            ng: ng.lane(i),
+            front: fr & (1 << i) != 0,
+            uv: Vec2::new(tu[i], tv[i]),
+            uv_footprint: footprint[i],
+            material,
+            albedo: albedo[i],
+        });
+    }
+    Some(())
 }
 
 /// [`Light::incident`] for four points at once: unit direction to the light, distance and

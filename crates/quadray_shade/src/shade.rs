@@ -83,6 +83,8 @@ pub struct SurfacePoint {
     pub material: u32,
     /// Base colour times texture (linear RGBA).
     pub albedo: Vec4,
+    /// Emitted radiance: the material's emissive factor times its emissive texture.
+    pub emissive: Vec3,
 }
 
 static DEFAULT_MATERIAL: std::sync::LazyLock<Material> =
@@ -185,6 +187,12 @@ impl ShadingScene {
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);
         }
+        let mut emissive = mat.emissive;
+        if emissive != Vec3::ZERO {
+            if let Some(t) = mat.emissive_texture.and_then(|i| self.textures.get(i)) {
+                emissive *= t.sample_footprint(uv, footprint).truncate();
+            }
+        }
         // Face both normals toward the viewer; remember which side was hit.
         let front = ng.dot(ray.dir) < 0.0;
         if !front {
@@ -202,6 +210,7 @@ impl ShadingScene {
             uv_footprint: footprint,
             material,
             albedo,
+            emissive,
         })
     }
 }
@@ -436,13 +445,7 @@ pub fn shade_batch(
             }
             let w = w * coverage;
             let albedo = s.albedo.truncate();
-            let mut emissive = mat.emissive;
-            if emissive != Vec3::ZERO {
-                if let Some(t) = mat.emissive_texture.and_then(|t| shading.textures.get(t)) {
-                    emissive *= t.sample_footprint(s.uv, s.uv_footprint).truncate();
-                }
-            }
-            out[i] += w * (emissive + albedo * shading.ambient);
+            out[i] += w * (s.emissive + albedo * shading.ambient);
             // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
             // rough metal is shaded as diffuse with its base colour.
             let metallic = if mat.roughness < 0.5 {

@@ -262,6 +262,16 @@ pub(crate) fn surfaces4(
             albedo[i] *= s[i];
         }
     }
+    let mut emissive = [mat.emissive; 4];
+    if mat.emissive != Vec3::ZERO {
+        if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
+            let level = footprint.map(|f| tex.level_for(f));
+            let s = sample4(tex, tu, tv, level);
+            for i in 0..4 {
+                emissive[i] *= s[i].truncate();
+            }
+        }
+    }
     // Face both normals toward the viewer.
     let front = ng.dot(&dir).cmplt(Vec4::ZERO);
     ng = V3x4::select(front, &ng, &ng.neg());
@@ -279,6 +289,7 @@ pub(crate) fn surfaces4(
             uv_footprint: footprint[i],
             material,
             albedo: albedo[i],
+            emissive: emissive[i],
         });
     }
     Some(())

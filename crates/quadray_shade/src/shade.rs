@@ -410,6 +410,12 @@ pub fn shade_batch(
             if !ray.is_traceable() {
                 continue;
             }
+            if scratch.hits.prim[i] == u32::MAX {
+                // A miss: the background, without building a surface (most of a frame
+                // around a single object).
+                out[i] += w * shading.background;
+                continue;
+            }
             let hit = scratch.hits.get(i);
             let path = level.dist_at(i) + hit.t;
             // Surfaces stay in `surf` (rebuilt here unless the SIMD pass did) and are read in

@@ -109,7 +109,8 @@ impl Srgb8Table {
     /// Encodes `c` (clamped to 0..1; NaN is 0).
     #[inline]
     pub fn encode(&self, c: f32) -> u8 {
-        let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+        // The float-to-int cast saturates (NaN and negatives to 0, +inf to the maximum),
+        // so the `min` is the only clamp needed.
         self.0[((c * 4095.0 + 0.5) as usize).min(4095)]
     }
 }

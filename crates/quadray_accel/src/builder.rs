@@ -4,8 +4,12 @@
 //! all three axes, then a sweep over the bin boundaries); nodes of at most
 //! `exact_below` references sort their split events and sweep every candidate plane, as
 //! Wald and Havran (2006, "On building fast kd-trees for ray tracing") do for the whole
-//! tree. Each level touches every reference a constant number of times, so the build is
-//! O(N log N). References that straddle a split have their bounds clipped to each side's box.
+//! tree; nodes of at most [`SMALL_NODE`] references count every candidate directly. Each
+//! level touches every reference a constant number of times, so the build is O(N log N).
+//! References that straddle a split have their bounds clipped to each side's box.
+//!
+//! References of the nodes on the current path live on one stack, each node's on top, so
+//! a build allocates no vector per node.
 
 use std::time::Instant;
 
@@ -39,9 +43,8 @@ pub struct KdSettings {
 
 impl KdSettings {
     /// The default: binned SAH with 32 bins at every level, traversal cost twice the
-    /// intersection cost (packets pay less per triangle than per node). Measured against
-    /// `exact_below: 256, traversal 1, intersection 1.5` (bench, packet16, one thread): build
-    /// 2.0 s instead of 3.2 s on bathroom, tracing within the machine's noise.
+    /// intersection cost (packets pay less per triangle than per node); the lowest SAH
+    /// cost of the binned presets. One core: bathroom 0.65 s, kitchen 2.3 s.
     pub const BALANCED: KdSettings = KdSettings {
         traversal_cost: 2.0,
         intersection_cost: 1.0,
@@ -64,8 +67,9 @@ impl KdSettings {
         ..Self::BALANCED
     };
     /// Builds for meshes rebuilt every frame (deforming characters, cloth): high traversal
-    /// cost and leaves of up to 8 triangles give shallow trees. Measured on sibenik (one
-    /// core): 70 ms (0.96 µs per triangle) against FAST's 136 ms, at twice the SAH cost.
+    /// cost and leaves of up to 8 triangles give shallow trees. Measured (one core):
+    /// sibenik 31 ms and bathroom 0.22 s (0.42 and 0.59 µs per triangle) against FAST's
+    /// 55 ms and 0.34 s; a 100k-triangle deforming mesh in 46-50 ms.
     pub const REBUILD: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 8,

@@ -328,6 +328,10 @@ pub struct Texture {
 
 #[inline]
 pub(crate) fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
+    if (i as u64) < n as u64 {
+        // Inside the image every mode reads the texel itself; skips the 64-bit remainder.
+        return i as u32;
+    }
     let n = n as i64;
     match mode {
         Wrap::Repeat => i.rem_euclid(n) as u32,

@@ -61,8 +61,9 @@ pub struct Image {
     width: u32,
     height: u32,
     texels: Texels,
-    /// The next smaller level, `None` at 1x1.
-    smaller: Option<Box<Image>>,
+    /// Levels 1, 2, ... down to 1x1 (empty on the levels themselves), side by side so
+    /// that reading level `l` is one index.
+    smaller: Vec<Image>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -168,22 +169,13 @@ impl Image {
             width,
             height,
             texels,
-            smaller: None,
+            smaller: Vec::new(),
         };
-        // Built from the smallest up would need every level at once; instead each level is
-        // made from the one above, then linked below it.
-        let mut chain = Vec::new();
         let mut cur = top.half();
         while let Some(level) = cur {
             cur = level.half();
-            chain.push(level);
+            top.smaller.push(level);
         }
-        let mut below: Option<Box<Image>> = None;
-        while let Some(mut level) = chain.pop() {
-            level.smaller = below.take();
-            below = Some(Box::new(level));
-        }
-        top.smaller = below;
         top
     }
 
@@ -225,25 +217,21 @@ impl Image {
             width: w,
             height: h,
             texels,
-            smaller: None,
+            smaller: Vec::new(),
         })
     }
 
     /// Mip level `level` (0 is this image), clamped to the smallest.
     pub fn level(&self, level: u32) -> &Image {
-        let mut img = self;
-        for _ in 0..level {
-            match &img.smaller {
-                Some(s) => img = s,
-                None => break,
-            }
+        match (level as usize).checked_sub(1) {
+            None => self,
+            Some(i) => self.smaller.get(i).or(self.smaller.last()).unwrap_or(self),
         }
-        img
     }
 
     /// Number of mip levels, this one included.
     pub fn levels(&self) -> u32 {
-        1 + self.smaller.as_ref().map_or(0, |s| s.levels())
+        1 + self.smaller.len() as u32
     }
 
     fn check(width: u32, height: u32) -> Result<(), TextureError> {

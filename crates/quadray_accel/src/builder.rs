@@ -55,11 +55,11 @@ impl KdSettings {
         exact_below: 0,
         watertight: false,
     };
-    /// Builds at under 1 µs per triangle on one core for trees that trace nearly as well:
-    /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core, 800x600, best of
-    /// three): bathroom 0.35 s against BALANCED's 0.66 s, kitchen 1.23 s against 2.3 s;
-    /// packet16 rays within 3% of BALANCED's trees on every shared scene, mono within 4%.
-    /// The ECS rebuilds meshes with it.
+    /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
+    /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s
+    /// against BALANCED's 0.65 s, kitchen 1.21 s against 2.3 s; packet16 rays through its
+    /// trees within the machine's noise of BALANCED's (interleaved best-of-5 runs went
+    /// either way, by up to 8%). The ECS rebuilds meshes with it.
     pub const FAST: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 2,

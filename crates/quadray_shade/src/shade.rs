@@ -372,6 +372,15 @@ pub fn shade_batch(
             }
             first = false;
         }
+        if scratch.hits.prim[..n].iter().all(|&p| p == u32::MAX) {
+            // Nothing hit (sky around a single object): background only, no surfaces.
+            for i in 0..n {
+                if level.weight[i] != Vec3::ZERO && level.rays.get(i).is_traceable() {
+                    out[i] += level.weight[i] * shading.background;
+                }
+            }
+            continue;
+        }
         let mut reflect = Level::lazy(level.depth + 1, level.passes);
         let mut refracted = Level::lazy(level.depth + 1, level.passes);
         let mut pass = Level::lazy(level.depth, level.passes + 1);

@@ -407,13 +407,8 @@ thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-type TileOut = (
-    Tile,
-    Vec<Option<(u32, u32)>>,
-    Vec<[u8; 3]>,
-    Vec<f32>,
-    quadray_shade::ShadeStats,
-);
+/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, and its counts.
+type TileOut = (Tile, Vec<u8>, Vec<f32>, quadray_shade::ShadeStats);
 
 #[allow(clippy::too_many_arguments)]
 fn render_tile(
@@ -479,14 +474,30 @@ fn render_tile(
         for c in &mut color {
             *c *= inv;
         }
-        // Encode in the worker: the main thread only copies bytes.
+        // Encode and put in rows in the worker: the main thread only copies rows (scattering
+        // the frame's pixels from packet order on the main thread was serial time).
         let lut = srgb8_table();
-        let rgb: Vec<[u8; 3]> = color[..order.len()]
-            .iter()
-            .map(|c| [lut.encode(c.x), lut.encode(c.y), lut.encode(c.z)])
-            .collect();
+        let mut rgba = vec![255u8; (tile.w * tile.h * 4) as usize];
+        let mut depth_rows = if depth.is_empty() {
+            Vec::new()
+        } else {
+            vec![f32::INFINITY; (tile.w * tile.h) as usize]
+        };
+        for (s, slot) in order.iter().enumerate() {
+            let Some((x, y)) = slot else { continue };
+            let i = ((y - tile.y0) * tile.w + (x - tile.x0)) as usize;
+            let c = color[s];
+            rgba[i * 4..i * 4 + 3].copy_from_slice(&[
+                lut.encode(c.x),
+                lut.encode(c.y),
+                lut.encode(c.z),
+            ]);
+            if let Some(d) = depth_rows.get_mut(i) {
+                *d = depth[s];
+            }
+        }
         tiles_done.fetch_add(1, Ordering::Relaxed);
-        (tile, order, rgb, depth, stats)
+        (tile, rgba, depth_rows, stats)
     }
 }
 
@@ -508,14 +519,13 @@ fn assemble(
     } else {
         None
     };
-    for (_, order, rgb, d, st) in out {
-        for (s, slot) in order.iter().enumerate() {
-            let Some((x, y)) = slot else { continue };
-            let idx = (y * w + x) as usize;
-            let c = rgb[s];
-            frame.rgba8[idx * 4..idx * 4 + 4].copy_from_slice(&[c[0], c[1], c[2], 255]);
-            if let Some(dd) = depth.as_mut() {
-                dd[idx] = d[s];
+    for (tile, rgba, d, st) in out {
+        let tw = tile.w as usize;
+        for r in 0..tile.h as usize {
+            let at = (tile.y0 as usize + r) * w as usize + tile.x0 as usize;
+            frame.rgba8[at * 4..(at + tw) * 4].copy_from_slice(&rgba[r * tw * 4..(r + 1) * tw * 4]);
+            if let (Some(dd), false) = (depth.as_mut(), d.is_empty()) {
+                dd[at..at + tw].copy_from_slice(&d[r * tw..(r + 1) * tw]);
             }
         }
         frame.stats += st.trace;

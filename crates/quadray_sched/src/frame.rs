@@ -227,13 +227,25 @@ pub fn trace_shadows_into(
     buf.rays.resize_with(n, RayBatch::default);
     buf.blocked.resize_with(n, Vec::new);
     let start = Instant::now();
+    // Only tiles with a primary hit become jobs: around a single object most tiles are
+    // sky, and a job costs a hand-over to a worker.
+    let mut busy = Vec::with_capacity(n);
+    for (i, (t, occ)) in primary.tiles.iter().zip(buf.blocked.iter_mut()).enumerate() {
+        if t.hits.prim.iter().any(|&p| p != u32::MAX) {
+            busy.push(i);
+        } else {
+            occ.clear();
+            occ.resize(t.rays.len(), false);
+        }
+    }
     let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf
         .rays
         .iter_mut()
         .zip(buf.blocked.iter_mut())
         .map(Mutex::new)
         .collect();
-    let out = pool.map(n, |i| {
+    let out = pool.map(busy.len(), |j| {
+        let i = busy[j];
         let th = &primary.tiles[i];
         let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
         let (rays, occ) = &mut *guard;
@@ -241,20 +253,24 @@ pub fn trace_shadows_into(
         // are full and stay spatially coherent (measured on legocar, where 80% of the
         // pixels miss: see the README's figures). Answers are scattered back to slots.
         let total = th.order.len();
-        let mut slots: Vec<u32> = Vec::with_capacity(total);
-        let mut cast = 0usize;
         if rays.len() < th.rays.len() {
             rays.resize(th.rays.len());
         }
-        for s in 0..total {
-            if th.order[s].is_some() && th.hits.prim[s] != u32::MAX {
-                rays.set(
-                    cast,
-                    &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal),
-                );
-                slots.push(s as u32);
-                cast += 1;
-            }
+        // The lit slots first, without a branch per slot (hits and misses alternate
+        // unpredictably at silhouettes), then their rays.
+        let mut slots: Vec<u32> = vec![0; total];
+        let mut cast = 0usize;
+        for (s, (slot, prim)) in th.order.iter().zip(&th.hits.prim).enumerate() {
+            slots[cast] = s as u32;
+            cast += (slot.is_some() & (*prim != u32::MAX)) as usize;
+        }
+        slots.truncate(cast);
+        for (k, &s) in slots.iter().enumerate() {
+            let s = s as usize;
+            rays.set(
+                k,
+                &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal),
+            );
         }
         let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
         for k in cast..padded {

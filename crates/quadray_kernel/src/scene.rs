@@ -316,16 +316,7 @@ impl Scene {
             return;
         }
         let tree = &self.trees[inst.mesh as usize];
-        let r = if inst.identity {
-            *world
-        } else {
-            let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
-            MonoRay::new(
-                xform_point(&inst.object_from_world, o),
-                xform_vector(&inst.object_from_world, d),
-                ray.tmin,
-            )
-        };
+        let r = object_ray(inst, ray, world);
         if brute {
             mono::intersect_brute(tree, &r, best, i as u32);
         } else {
@@ -373,22 +364,27 @@ impl Scene {
             return false;
         }
         let tree = &self.trees[inst.mesh as usize];
-        let r = if inst.identity {
-            *world
-        } else {
-            let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
-            MonoRay::new(
-                xform_point(&inst.object_from_world, o),
-                xform_vector(&inst.object_from_world, d),
-                ray.tmin,
-            )
-        };
+        let r = object_ray(inst, ray, world);
         if brute {
             mono::occluded_brute(tree, &r, ray.tmax)
         } else {
             mono::occluded_tree(tree, &r, ray.tmax)
         }
     }
+}
+
+/// `ray` in `inst`'s object space (`world` is the ray prepared in world space).
+#[inline]
+fn object_ray(inst: &InstanceData, ray: &Ray, world: &MonoRay) -> MonoRay {
+    if inst.identity {
+        return *world;
+    }
+    let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
+    MonoRay::new(
+        xform_point(&inst.object_from_world, o),
+        xform_vector(&inst.object_from_world, d),
+        ray.tmin,
+    )
 }
 
 /// The top-level BVH over `instances`: median splits of the box centres on the widest axis

@@ -128,6 +128,55 @@ struct Split {
     cost: f32,
 }
 
+/// The SAH cost of cuts across one axis of one node, with what does not depend on the
+/// cut's place worked out once; every split search (binned, small, exact) prices cuts
+/// with it.
+#[derive(Clone, Copy)]
+struct AxisCost {
+    min: f32,
+    max: f32,
+    /// Area of the node's face across the axis.
+    cross: f32,
+    /// Half the perimeter of that face.
+    perim: f32,
+    traversal: f32,
+    intersection: f32,
+    inv_sa: f32,
+    /// Factor for a cut with one empty side.
+    bonus: f32,
+}
+
+impl AxisCost {
+    fn new(s: &KdSettings, b: &Aabb, axis: usize, inv_sa: f32) -> AxisCost {
+        let e = b.max - b.min;
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        AxisCost {
+            min: b.min[axis],
+            max: b.max[axis],
+            cross: e[u] * e[v],
+            perim: e[u] + e[v],
+            traversal: s.traversal_cost,
+            intersection: s.intersection_cost,
+            inv_sa,
+            bonus: 1.0 - s.empty_bonus,
+        }
+    }
+
+    /// Cost of a cut at `pos` with `nl` and `nr` references on each side; branch-free, so
+    /// the sweeps over many cuts vectorise.
+    #[inline(always)]
+    fn at(&self, pos: f32, nl: f32, nr: f32) -> f32 {
+        let sal = 2.0 * (self.cross + (pos - self.min) * self.perim);
+        let sar = 2.0 * (self.cross + (self.max - pos) * self.perim);
+        let m = if nl == 0.0 || nr == 0.0 {
+            self.bonus
+        } else {
+            1.0
+        };
+        (self.traversal + self.intersection * (sal * nl + sar * nr) * self.inv_sa) * m
+    }
+}
+
 struct Builder<'a> {
     s: &'a KdSettings,
     mesh: &'a Mesh,
@@ -142,7 +191,8 @@ struct Builder<'a> {
     /// `fractions[i] = i / bins`: the place of bin boundary `i` in a node, from a table so
     /// that the sweep has no int-to-float conversion and vectorises.
     fractions: Vec<f32>,
-    /// Per-bin costs of one axis, reused across nodes.
+    /// Per-bin costs of one axis and the counts left and right of each bin boundary,
+    /// reused across nodes.
     costs: Vec<f32>,
     /// References of the nodes on the current path, as a stack: a node's references are
     /// always the top of it. Tried: a vector per node (bathroom BALANCED 1.4 s).
@@ -503,25 +553,6 @@ impl Builder<'_> {
         pos - b.min[axis] > delta && b.max[axis] - pos > delta
     }
 
-    /// SAH cost of cutting `b` at `pos` on `axis` with `nl` and `nr` triangles on each side.
-    #[inline]
-    fn cost(&self, b: &Aabb, inv_sa: f32, axis: usize, pos: f32, nl: usize, nr: usize) -> f32 {
-        let e = b.max - b.min;
-        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-        let cross = e[u] * e[v];
-        let perim = e[u] + e[v];
-        let wl = pos - b.min[axis];
-        let wr = b.max[axis] - pos;
-        let sal = 2.0 * (cross + wl * perim);
-        let sar = 2.0 * (cross + wr * perim);
-        let mut c = self.s.traversal_cost
-            + self.s.intersection_cost * (sal * nl as f32 + sar * nr as f32) * inv_sa;
-        if nl == 0 || nr == 0 {
-            c *= 1.0 - self.s.empty_bonus;
-        }
-        c
-    }
-
     #[inline(never)]
     fn binned_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
         let sa = b.surface_area();
@@ -553,15 +584,11 @@ impl Builder<'_> {
         costs.resize(3 * bins, f32::INFINITY);
         let (costs, rest) = costs.split_at_mut(bins);
         let (left, right) = rest.split_at_mut(bins);
-        let (ct, ci) = (self.s.traversal_cost, self.s.intersection_cost);
-        let bonus = 1.0 - self.s.empty_bonus;
         for a in 0..3 {
             if !(e[a] > 0.0) {
                 continue;
             }
-            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
-            let cross = e[u] * e[v];
-            let perim = e[u] + e[v];
+            let sah = AxisCost::new(self.s, b, a, inv_sa);
             // Prefix sums first, then a branch-free cost per boundary that the compiler
             // vectorises: the sweep over 3 x 31 boundaries was most of the build's time.
             let (mut nl, mut ne) = (0u32, 0u32);
@@ -571,20 +598,14 @@ impl Builder<'_> {
                 left[i] = nl as f32;
                 right[i] = (n as u32 - ne) as f32;
             }
-            let (ea, bmin, bmax) = (e[a], b.min[a], b.max[a]);
+            let (ea, bmin) = (e[a], b.min[a]);
             for (((c, &l), &r), &f) in costs[1..bins]
                 .iter_mut()
                 .zip(&left[1..bins])
                 .zip(&right[1..bins])
                 .zip(&self.fractions[1..bins])
             {
-                let pos = bmin + ea * f;
-                let wl = pos - bmin;
-                let wr = bmax - pos;
-                let sal = 2.0 * (cross + wl * perim);
-                let sar = 2.0 * (cross + wr * perim);
-                let m = if l == 0.0 || r == 0.0 { bonus } else { 1.0 };
-                *c = (ct + ci * (sal * l + sar * r) * inv_sa) * m;
+                *c = sah.at(bmin + ea * f, l, r);
             }
             let mut best_i = 0;
             let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
@@ -631,8 +652,6 @@ impl Builder<'_> {
         }
         let inv_sa = 1.0 / sa;
         let e = b.max - b.min;
-        let (ct, ci) = (self.s.traversal_cost, self.s.intersection_cost);
-        let bonus = 1.0 - self.s.empty_bonus;
         let mut best: Option<Split> = None;
         for a in 0..3 {
             if !(e[a] > 0.0) {
@@ -657,15 +676,10 @@ impl Builder<'_> {
                     *cr += ((h > *p) | planar) as u32 as f32;
                 }
             }
-            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
-            let (cross, perim) = (e[u] * e[v], e[u] + e[v]);
-            let (bmin, bmax) = (b.min[a], b.max[a]);
+            let sah = AxisCost::new(self.s, b, a, inv_sa);
             let mut cost = [0.0f32; C];
             for (((c, &p), &l), &r) in cost.iter_mut().zip(&cand).zip(&nl).zip(&nr) {
-                let sal = 2.0 * (cross + (p - bmin) * perim);
-                let sar = 2.0 * (cross + (bmax - p) * perim);
-                let m = if l == 0.0 || r == 0.0 { bonus } else { 1.0 };
-                *c = (ct + ci * (sal * l + sar * r) * inv_sa) * m;
+                *c = sah.at(p, l, r);
             }
             let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
             let mut best_p = None;
@@ -700,6 +714,7 @@ impl Builder<'_> {
             if !(b.max[a] > b.min[a]) {
                 continue;
             }
+            let sah = AxisCost::new(self.s, b, a, inv_sa);
             // Each reference's bounds, moved off its corners (see `clear_of`), so no
             // reference is ever planar; end events sort before start events at equal
             // positions.
@@ -724,7 +739,7 @@ impl Builder<'_> {
                 }
                 nr -= pe;
                 if self.thick_enough(b, a, p) {
-                    let c = self.cost(b, inv_sa, a, p, nl, nr);
+                    let c = sah.at(p, nl as f32, nr as f32);
                     if best.as_ref().is_none_or(|s| c < s.cost) {
                         best = Some(Split {
                             axis: a,

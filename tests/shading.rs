@@ -86,8 +86,12 @@ fn setup(
 }
 
 fn render(s: &Setup, cam: &Camera, w: u32, h: u32) -> Vec<u8> {
+    render_with(s, cam, w, h, RenderSettings::default())
+}
+
+/// [`render`] with `settings` (the scene diagonal is set from the scene).
+fn render_with(s: &Setup, cam: &Camera, w: u32, h: u32, mut settings: RenderSettings) -> Vec<u8> {
     let pool = WorkerPool::new(2).unwrap();
-    let mut settings = RenderSettings::default();
     settings.shade.scene_diagonal = s.scene.bounds().diagonal();
     let rays = cam.primary_rays(w, h).unwrap();
     render_frame(
@@ -625,24 +629,12 @@ fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
         vfov_deg: 60.0,
     };
     let (w, h) = (64, 64);
-    let render_with = |lod: bool| {
-        let pool = WorkerPool::new(2).unwrap();
-        let mut settings = RenderSettings {
+    let render_lod = |lod: bool| {
+        let settings = RenderSettings {
             texture_lod: lod,
             ..RenderSettings::default()
         };
-        settings.shade.scene_diagonal = s.scene.bounds().diagonal();
-        let rays = cam.primary_rays(w, h).unwrap();
-        render_frame(
-            &pool,
-            KernelSelection::auto(),
-            &s.scene,
-            &s.shading,
-            &rays,
-            &settings,
-        )
-        .unwrap()
-        .rgba8
+        render_with(&s, &cam, w, h, settings)
     };
     let centre = |img: &[u8]| -> Vec<u8> {
         (24..40)
@@ -650,7 +642,7 @@ fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
             .map(|(x, y)| px(img, w, x, y)[0])
             .collect()
     };
-    let mipped = centre(&render_with(true));
+    let mipped = centre(&render_lod(true));
     let mid = enc(0.5);
     for v in &mipped {
         assert!(
@@ -659,7 +651,7 @@ fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
         );
     }
     // At full resolution the same pixels alias between black and white.
-    let full = centre(&render_with(false));
+    let full = centre(&render_lod(false));
     let (lo, hi) = (full.iter().min().unwrap(), full.iter().max().unwrap());
     assert!(hi - lo > 100, "full-resolution pixels span only {lo}..{hi}");
 }

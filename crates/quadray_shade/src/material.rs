@@ -42,6 +42,14 @@ pub struct Material {
     pub double_sided: bool,
 }
 
+impl Material {
+    /// True when the material reads a texture (base colour or emission), so shading needs
+    /// the ray cone's footprint.
+    pub fn textured(&self) -> bool {
+        self.base_color_texture.is_some() || self.emissive_texture.is_some()
+    }
+}
+
 impl Default for Material {
     fn default() -> Self {
         Material {

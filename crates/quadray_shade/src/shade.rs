@@ -76,9 +76,6 @@ pub struct SurfacePoint {
     pub front: bool,
     /// Texture coordinates.
     pub uv: Vec2,
-    /// Area of the ray cone's footprint in UV units squared (0: read textures at full
-    /// resolution); see [`Texture::sample_footprint`].
-    pub uv_footprint: f32,
     /// Material id.
     pub material: u32,
     /// Base colour times texture (linear RGBA).
@@ -178,7 +175,7 @@ impl ShadingScene {
         };
         let material = mesh.material_of(hit.prim as usize);
         let mat = self.material(material);
-        let footprint = if mat.base_color_texture.is_some() || mat.emissive_texture.is_some() {
+        let footprint = if mat.textured() {
             uv_footprint(mesh, tri, &w.matrix3, ray.dir, cone)
         } else {
             0.0
@@ -207,7 +204,6 @@ impl ShadingScene {
             ng,
             front,
             uv,
-            uv_footprint: footprint,
             material,
             albedo,
             emissive,

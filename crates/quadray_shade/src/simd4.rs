@@ -246,7 +246,7 @@ pub(crate) fn surfaces4(
         tv = v0 * wa + v1 * u + v2 * v;
     }
     let m3 = scene.instance_transform(inst as usize).matrix3;
-    let textured = mat.base_color_texture.is_some() || mat.emissive_texture.is_some();
+    let textured = mat.textured();
     let footprint: [f32; 4] = std::array::from_fn(|i| {
         if !textured {
             return 0.0;
@@ -286,7 +286,6 @@ pub(crate) fn surfaces4(
             ng: ng.lane(i),
             front: fr & (1 << i) != 0,
             uv: Vec2::new(tu[i], tv[i]),
-            uv_footprint: footprint[i],
             material,
             albedo: albedo[i],
             emissive: emissive[i],

@@ -338,8 +338,8 @@ impl Texture {
         self.sample_level(uv, 0)
     }
 
-    /// The mip level for a footprint of `footprint` UV units squared (see
-    /// [`crate::SurfacePoint::uv_footprint`]): the level whose texel side is nearest the
+    /// The mip level for a ray cone's footprint of `footprint` UV units squared on a
+    /// surface: the level whose texel side is nearest the
     /// footprint's in log2, `round(0.5 log2(texels covered))`, read off the float's
     /// exponent: `floor(log2(2 y) / 2)`.
     pub fn level_for(&self, footprint: f32) -> u32 {

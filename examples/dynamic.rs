@@ -12,14 +12,13 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use bevy_app::App;
 use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use clap::Parser;
 use glam::Vec3;
 use quadray::accel::Mesh;
 use quadray::kernel::Kernel;
-use quadray::plugin::{MeshInstance, RenderStatus, TreeCache, spawn_gltf};
+use quadray::plugin::{MeshInstance, RenderStatus, TreeCache};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -83,27 +82,10 @@ fn resident_kib() -> u64 {
 
 fn main() {
     let args = Args::parse();
-    let path = common::scene_path(args.scene.as_deref());
-    let data = common::load_or_exit(&path);
-    let bounds = data.bounds();
     let (w, h) = args.size;
-    let mut app = App::new();
-    app.add_plugins(QuadrayPlugins);
-    let had_camera = !data.cameras.is_empty();
-    spawn_gltf(app.world_mut(), data, w, h);
-    if !had_camera {
-        let c = quadray::framing_camera(&bounds, 45.0);
-        app.world_mut().spawn((
-            TraceCamera {
-                vfov_deg: 45.0,
-                width: w,
-                height: h,
-            },
-            TraceKernel::default(),
-            RenderedImage::default(),
-            Transform::from_translation(c.eye).looking_at(c.target, c.up),
-        ));
-    }
+    let common::SceneApp {
+        mut app, bounds, ..
+    } = common::scene_app(args.scene.as_deref(), w, h, None);
     let c = bounds.center();
     let r = bounds.diagonal() * 0.12;
     let blob_center = c + Vec3::new(0.0, r * 1.5, 0.0);

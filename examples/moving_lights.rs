@@ -7,9 +7,8 @@ mod common;
 
 use std::path::PathBuf;
 
-use bevy_app::App;
 use clap::Parser;
-use quadray::plugin::{RenderStatus, spawn_gltf};
+use quadray::plugin::RenderStatus;
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -28,29 +27,10 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let path = common::scene_path(args.scene.as_deref());
-    let data = common::load_or_exit(&path);
-    let bounds = data.bounds();
     let (w, h) = args.size;
-    let mut app = App::new();
-    app.add_plugins(QuadrayPlugins);
-    let had_camera = !data.cameras.is_empty();
-    spawn_gltf(app.world_mut(), data, w, h);
-    if !had_camera {
-        let c = quadray::framing_camera(&bounds, 45.0);
-        let t = bevy_transform::components::Transform::from_translation(c.eye)
-            .looking_at(c.target, c.up);
-        app.world_mut().spawn((
-            TraceCamera {
-                vfov_deg: 45.0,
-                width: w,
-                height: h,
-            },
-            TraceKernel::default(),
-            RenderedImage::default(),
-            t,
-        ));
-    }
+    let common::SceneApp {
+        mut app, bounds, ..
+    } = common::scene_app(args.scene.as_deref(), w, h, None);
     // Two orbiting lights replace the file's.
     let lights: Vec<_> = app
         .world_mut()

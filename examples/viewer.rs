@@ -8,10 +8,9 @@ mod common;
 
 use std::path::PathBuf;
 
-use bevy_app::App;
 use bevy_transform::components::Transform;
 use clap::Parser;
-use quadray::plugin::{QuadraySettings, RenderStatus, spawn_gltf};
+use quadray::plugin::{QuadraySettings, RenderStatus};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -31,29 +30,13 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let path = common::scene_path(args.scene.as_deref());
-    let data = common::load_or_exit(&path);
-    let bounds = data.bounds();
     let (w, h) = args.size;
-    let mut app = App::new();
-    app.add_plugins(QuadrayPlugins);
-    app.world_mut().resource_mut::<QuadraySettings>().workers = args.workers.max(1);
-    let had_camera = !data.cameras.is_empty();
-    let had_lights = !data.lights.is_empty();
-    spawn_gltf(app.world_mut(), data, w, h);
-    let c = quadray::framing_camera(&bounds, 45.0);
-    if !had_camera {
-        app.world_mut().spawn((
-            TraceCamera {
-                vfov_deg: 45.0,
-                width: w,
-                height: h,
-            },
-            TraceKernel::default(),
-            RenderedImage::default(),
-            Transform::from_translation(c.eye).looking_at(c.target, c.up),
-        ));
-    }
+    let common::SceneApp {
+        mut app,
+        bounds,
+        framing: c,
+        had_lights,
+    } = common::scene_app(args.scene.as_deref(), w, h, Some(args.workers));
     if !had_lights {
         app.world_mut().spawn(TraceLight(quadray::scene_light(
             c.eye + glam::Vec3::Y * bounds.diagonal() * 0.3,

@@ -6,6 +6,56 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use quadray::kernel::Camera;
 
+/// An app with the quadray plugins and a scene spawned, for the ECS examples.
+pub struct SceneApp {
+    pub app: bevy_app::App,
+    /// World bounds of the scene.
+    pub bounds: quadray::accel::Aabb,
+    /// A view framing the bounds (the camera spawned when the file has none).
+    pub framing: Camera,
+    /// Whether the file brought lights of its own.
+    pub had_lights: bool,
+}
+
+/// Loads the scene at `scene` (default: the built-in one; exits on an error), adds
+/// `QuadrayPlugins` (with `workers` workers when given), spawns the scene's entities and, when the file
+/// has no camera, a `w` x `h` camera framing it.
+pub fn scene_app(scene: Option<&Path>, w: u32, h: u32, workers: Option<usize>) -> SceneApp {
+    use quadray::prelude::*;
+    let data = load_or_exit(&scene_path(scene));
+    let bounds = data.bounds();
+    let mut app = bevy_app::App::new();
+    app.add_plugins(QuadrayPlugins);
+    if let Some(n) = workers {
+        app.world_mut()
+            .resource_mut::<quadray::plugin::QuadraySettings>()
+            .workers = n.max(1);
+    }
+    let had_camera = !data.cameras.is_empty();
+    let had_lights = !data.lights.is_empty();
+    quadray::plugin::spawn_gltf(app.world_mut(), data, w, h);
+    let framing = quadray::framing_camera(&bounds, 45.0);
+    if !had_camera {
+        app.world_mut().spawn((
+            TraceCamera {
+                vfov_deg: framing.vfov_deg,
+                width: w,
+                height: h,
+            },
+            TraceKernel::default(),
+            RenderedImage::default(),
+            bevy_transform::components::Transform::from_translation(framing.eye)
+                .looking_at(framing.target, framing.up),
+        ));
+    }
+    SceneApp {
+        app,
+        bounds,
+        framing,
+        had_lights,
+    }
+}
+
 /// Parses `x,y,z`.
 pub fn parse_vec3(s: &str) -> Result<Vec3, String> {
     let v: Vec<f32> = s

@@ -543,13 +543,19 @@ impl Builder<'_> {
     /// leaked with the watertight test); moved off, every corner is inside its cell.
     #[inline]
     fn clear_of(&self, p: f32, side: f32) -> f32 {
-        p + side * MIN_CELL * (p.abs() + self.scale)
+        p + side * self.min_cell(p)
+    }
+
+    /// The thinnest cell allowed at coordinate `p` ([`MIN_CELL`] of its size and the mesh's).
+    #[inline]
+    fn min_cell(&self, p: f32) -> f32 {
+        MIN_CELL * (p.abs() + self.scale)
     }
 
     /// True when both cells of a cut at `pos` are thicker than [`MIN_CELL`].
     #[inline]
     fn thick_enough(&self, b: &Aabb, axis: usize, pos: f32) -> bool {
-        let delta = MIN_CELL * (pos.abs() + self.scale);
+        let delta = self.min_cell(pos);
         pos - b.min[axis] > delta && b.max[axis] - pos > delta
     }
 

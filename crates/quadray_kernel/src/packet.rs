@@ -291,6 +291,27 @@ fn woop_lanes_exact<L: Lanes>(
     }
 }
 
+/// The triangles a packet has recently tested in one tree, direct-mapped by id. A
+/// triangle straddling several leaves is referenced by each; its test covers every lane
+/// whatever the leaf (a hit anywhere along a lane is a real hit), so testing it again
+/// can change nothing and is skipped.
+struct Mailbox([u32; 32]);
+
+impl Mailbox {
+    #[inline(always)]
+    fn new() -> Mailbox {
+        Mailbox([u32::MAX; 32])
+    }
+    /// True the first time `id` is seen (as far as the box remembers), recording it.
+    #[inline(always)]
+    fn first_time(&mut self, id: u32) -> bool {
+        let slot = &mut self.0[id as usize % 32];
+        let new = *slot != id;
+        *slot = id;
+        new
+    }
+}
+
 /// Closest hits of a coherent packet in one tree; lanes outside `active` do no work.
 #[inline(always)]
 fn intersect_tree<L: Lanes>(
@@ -327,6 +348,7 @@ fn intersect_tree<L: Lanes>(
     let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] =
         [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
+    let mut tested = Mailbox::new();
     let mut done = L::andnot(active, L::all_lanes());
     let mut node = 0usize;
     loop {
@@ -376,6 +398,9 @@ fn intersect_tree<L: Lanes>(
         // Leaf: masked updates of t, u, v and ids.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if !tested.first_time(ti) {
+                continue;
+            }
             let h = match &shear {
                 None => wald_lanes::<L>(tri_at(tris, ti), p, hit.t),
                 Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, hit.t),
@@ -423,6 +448,9 @@ fn occluded_tree<L: Lanes>(
 ) {
     let (mut active, mut tn, mut tf) =
         clip_box(&tree.clip_bounds(), p, tmax, L::andnot(active, *occ));
+    // A hit of any lane that started is a real blocker, whichever leaf it is found in:
+    // this is what lets the mailbox skip a triangle's second test.
+    let started = active;
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
         return;
@@ -449,6 +477,7 @@ fn occluded_tree<L: Lanes>(
     let mut stack: [MaybeUninit<(u32, L::F, L::F, L::M)>; STACK] =
         [const { MaybeUninit::uninit() }; STACK];
     let mut sp = 0usize;
+    let mut tested = Mailbox::new();
     let mut node = 0usize;
     loop {
         let mut n = node_at(nodes, node);
@@ -492,12 +521,15 @@ fn occluded_tree<L: Lanes>(
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
+            if !tested.first_time(ti) {
+                continue;
+            }
             let h = match &shear {
                 None => wald_lanes::<L>(tri_at(tris, ti), p, tmax),
                 Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, tmax),
             };
             if let Some((m, _, _, _)) = h {
-                *occ = L::or(*occ, L::and(m, active));
+                *occ = L::or(*occ, L::and(m, started));
                 // Stop as soon as every lane that started is blocked.
                 if L::bits(*occ) & live == live {
                     return;

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use glam::Affine3A;
+use glam::{Affine3A, Mat3A};
 use quadray_accel::{Aabb, KdTree};
 
 use crate::mono::{self, MonoRay};
@@ -97,6 +97,8 @@ pub(crate) struct InstanceData {
     pub identity: bool,
     pub object_from_world: Xform,
     pub world_from_object: Affine3A,
+    /// Inverse transpose of the linear part: takes object normals to world normals.
+    pub normal_from_object: Mat3A,
     pub bounds: Aabb,
 }
 
@@ -184,6 +186,7 @@ impl Scene {
                 identity: w == Affine3A::IDENTITY,
                 object_from_world: to_xform(&inv),
                 world_from_object: w,
+                normal_from_object: inv.matrix3.transpose(),
                 bounds: b,
             });
         }
@@ -221,6 +224,11 @@ impl Scene {
     /// Object-to-world transform of instance `i`.
     pub fn instance_transform(&self, i: usize) -> Affine3A {
         self.instances[i].world_from_object
+    }
+    /// Takes object-space normals of instance `i` to world space (the inverse transpose of
+    /// its linear part, kept so shading does not invert a matrix per hit).
+    pub fn instance_normal_matrix(&self, i: usize) -> Mat3A {
+        self.instances[i].normal_from_object
     }
 
     /// Closest hit of one ray (the mono kernel).

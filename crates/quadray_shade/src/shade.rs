@@ -147,7 +147,7 @@ impl ShadingScene {
         let mesh = self.meshes.get(scene.instance_mesh(hit.inst as usize))?;
         let tri = *mesh.indices.get(hit.prim as usize)?;
         let w: Affine3A = scene.instance_transform(hit.inst as usize);
-        let normal_from_object: Mat3A = w.matrix3.inverse().transpose();
+        let normal_from_object: Mat3A = scene.instance_normal_matrix(hit.inst as usize);
         let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
         let (u, v) = (hit.u, hit.v);
         let wa = 1.0 - u - v;
@@ -255,9 +255,195 @@ pub fn refract(dir: Vec3, n: Vec3, n1: f32, n2: f32) -> Option<(Vec3, f32)> {
 #[derive(Default)]
 pub struct ShadeScratch {
     hits: HitBatch,
+    slots: LitSlots,
     shadow: RayBatch,
     occluded: Vec<bool>,
-    lit: Vec<(u32, Vec3)>,
+    cast: Vec<(u32, Vec3)>,
+}
+
+/// What the light pass reads of each slot of a level, structure-of-arrays so that it runs
+/// four slots a step: the point, both normals (facing the viewer) and the weight of
+/// diffuse light. A slot of zero weight is not lit, and its other entries are stale.
+#[derive(Default)]
+pub(crate) struct LitSlots {
+    pub(crate) p: [Vec<f32>; 3],
+    pub(crate) n: [Vec<f32>; 3],
+    pub(crate) ng: [Vec<f32>; 3],
+    pub(crate) diffuse: [Vec<f32>; 3],
+}
+
+impl LitSlots {
+    fn reset(&mut self, n: usize) {
+        for v in self.p.iter_mut().chain(&mut self.n).chain(&mut self.ng) {
+            v.resize(n, 0.0);
+        }
+        for v in &mut self.diffuse {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+    }
+    fn set(&mut self, i: usize, s: &SurfacePoint, diffuse: Vec3) {
+        for k in 0..3 {
+            self.p[k][i] = s.p[k];
+            self.n[k][i] = s.n[k];
+            self.ng[k][i] = s.ng[k];
+            self.diffuse[k][i] = diffuse[k];
+        }
+    }
+    fn set_diffuse(&mut self, i: usize, diffuse: Vec3) {
+        for k in 0..3 {
+            self.diffuse[k][i] = diffuse[k];
+        }
+    }
+    fn diffuse(&self, i: usize) -> Vec3 {
+        Vec3::new(self.diffuse[0][i], self.diffuse[1][i], self.diffuse[2][i])
+    }
+    fn get(v: &[Vec<f32>; 3], i: usize) -> Vec3 {
+        Vec3::new(v[0][i], v[1][i], v[2][i])
+    }
+}
+
+/// What shading one level writes besides radiance: the light pass's inputs and the rays
+/// of the next levels.
+struct LevelSink<'a> {
+    slots: &'a mut LitSlots,
+    reflect: Level<'static>,
+    refracted: Level<'static>,
+    pass: Level<'static>,
+    secondary_rays: u64,
+}
+
+/// True when a material needs nothing but its surface, emission and diffuse light: opaque,
+/// no mirror (Whitted mirrors only smooth metal), no transmission.
+fn plain(mat: &Material) -> bool {
+    mat.alpha_mode == AlphaMode::Opaque
+        && (mat.roughness >= 0.5 || mat.metallic <= 0.0)
+        && mat.transmission <= 0.0
+}
+
+/// Shades slot `i` of `level` at surface `s` one by one: emission and ambient into `out`,
+/// the diffuse weight into the light pass's slots, and the reflected, refracted and
+/// passed-through rays into the next levels. `path` is the slot's path length to `s`.
+#[allow(clippy::too_many_arguments)]
+fn shade_point(
+    shading: &ShadingScene,
+    settings: &ShadeSettings,
+    eps: f32,
+    level: &Level,
+    i: usize,
+    ray: &Ray,
+    s: &SurfacePoint,
+    path: f32,
+    out: &mut Vec3,
+    sink: &mut LevelSink,
+) {
+    let n = level.weight.len();
+    let w = level.weight[i];
+    let mat = shading.material(s.material);
+    let dir = ray.dir.normalize_or_zero();
+    // Coverage: masked holes and blended transparency continue the ray.
+    let coverage = match mat.alpha_mode {
+        AlphaMode::Opaque => 1.0,
+        AlphaMode::Mask(cut) => {
+            if s.albedo.w < cut {
+                0.0
+            } else {
+                1.0
+            }
+        }
+        AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
+    };
+    if coverage < 1.0 && level.passes < MAX_PASSES {
+        sink.pass
+            .set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY), path);
+        sink.pass.add_weight(n, i, w * (1.0 - coverage));
+        sink.secondary_rays += 1;
+    }
+    if coverage <= 0.0 {
+        return;
+    }
+    let w = w * coverage;
+    let albedo = s.albedo.truncate();
+    *out += w * (s.emissive + albedo * shading.ambient);
+    // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors; rough
+    // metal is shaded as diffuse with its base colour.
+    let metallic = if mat.roughness < 0.5 {
+        mat.metallic.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
+    sink.slots
+        .set(i, s, w * albedo * ((1.0 - metallic) * (1.0 - transmission)));
+    if level.depth >= settings.max_depth {
+        return;
+    }
+    let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
+    if metallic > 0.0 {
+        sink.reflect.add_weight(n, i, w * albedo * metallic);
+    }
+    if transmission > 0.0 {
+        let (n1, n2) = if s.front {
+            (1.0, mat.ior.max(1.0))
+        } else {
+            (mat.ior.max(1.0), 1.0)
+        };
+        match refract(dir, s.n, n1, n2) {
+            None => {
+                // Total internal reflection.
+                sink.reflect.add_weight(n, i, w * transmission);
+            }
+            Some((t_dir, f)) => {
+                sink.reflect.add_weight(n, i, w * transmission * f);
+                sink.refracted
+                    .set_ray(n, i, &Ray::new(s.p, t_dir, eps, f32::INFINITY), path);
+                sink.refracted
+                    .add_weight(n, i, w * albedo * transmission * (1.0 - f));
+                sink.secondary_rays += 1;
+            }
+        }
+    }
+    if sink.reflect.weight_at(i) != Vec3::ZERO {
+        sink.reflect
+            .set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY), path);
+        sink.secondary_rays += 1;
+    }
+}
+
+/// The light pass one slot at a time (the reference for [`crate::simd4::light_pass4`]).
+fn light_pass(
+    light: &Light,
+    slots: &LitSlots,
+    n: usize,
+    eps: f32,
+    far: f32,
+    shadow: &mut RayBatch,
+    cast: &mut Vec<(u32, Vec3)>,
+) {
+    for i in 0..n {
+        let dw = slots.diffuse(i);
+        if dw == Vec3::ZERO {
+            continue;
+        }
+        let p = LitSlots::get(&slots.p, i);
+        let Some((l, dist, radiance)) = light.incident(p) else {
+            continue;
+        };
+        let cos = LitSlots::get(&slots.n, i).dot(l);
+        if cos <= 0.0 || LitSlots::get(&slots.ng, i).dot(l) <= 0.0 {
+            continue;
+        }
+        let tmax = if dist.is_finite() {
+            dist * (1.0 - 1e-4)
+        } else {
+            far
+        };
+        shadow.set(cast.len(), &Ray::new(p, l, eps, tmax));
+        cast.push((
+            i as u32,
+            dw * radiance * (cos * std::f32::consts::FRAC_1_PI),
+        ));
+    }
 }
 
 /// Statistics of one shading call.
@@ -377,178 +563,129 @@ pub fn shade_batch(
             }
             continue;
         }
-        let mut reflect = Level::lazy(level.depth + 1, level.passes);
-        let mut refracted = Level::lazy(level.depth + 1, level.passes);
-        let mut pass = Level::lazy(level.depth, level.passes + 1);
-        let mut surf: Vec<Option<SurfacePoint>> = vec![None; n];
-        let mut diffuse_w = vec![Vec3::ZERO; n];
-        // Coherent groups of four: surfaces rebuilt in SIMD.
-        let pre = &mut surf;
-        if settings.simd {
-            for base in (0..n).step_by(4) {
-                if (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
-                    let cones = std::array::from_fn(|k| {
-                        settings.pixel_spread * (level.dist_at(base + k) + scratch.hits.t[base + k])
-                    });
-                    if crate::simd4::surfaces4(
-                        shading,
-                        scene,
-                        &level.rays,
-                        &scratch.hits,
-                        base,
-                        cones,
-                        pre,
-                    )
-                    .is_some()
-                    {
-                        stats.simd_slots += 4;
-                    }
-                }
-            }
-        }
-        for i in 0..n {
-            let w = level.weight[i];
-            if w == Vec3::ZERO {
-                continue;
-            }
-            let ray = level.rays.get(i);
-            if !ray.is_traceable() {
-                continue;
-            }
-            if scratch.hits.prim[i] == u32::MAX {
-                // A miss: the background, without building a surface (most of a frame
-                // around a single object).
-                out[i] += w * shading.background;
-                continue;
-            }
-            let hit = scratch.hits.get(i);
-            let path = level.dist_at(i) + hit.t;
-            // Surfaces stay in `surf` (rebuilt here unless the SIMD pass did) and are read in
-            // place: copying them out and back was a tenth of this loop.
-            if surf[i].is_none() {
-                surf[i] = shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path);
-            }
-            let Some(s) = &surf[i] else {
-                out[i] += w * shading.background;
-                continue;
-            };
-            let mat = shading.material(s.material);
-            let dir = ray.dir.normalize_or_zero();
-            // Coverage: masked holes and blended transparency continue the ray.
-            let coverage = match mat.alpha_mode {
-                AlphaMode::Opaque => 1.0,
-                AlphaMode::Mask(cut) => {
-                    if s.albedo.w < cut {
-                        0.0
-                    } else {
-                        1.0
-                    }
-                }
-                AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
-            };
-            if coverage < 1.0 && level.passes < MAX_PASSES {
-                pass.set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY), path);
-                pass.add_weight(n, i, w * (1.0 - coverage));
-                stats.secondary_rays += 1;
-            }
-            if coverage <= 0.0 {
-                continue;
-            }
-            let w = w * coverage;
-            let albedo = s.albedo.truncate();
-            out[i] += w * (s.emissive + albedo * shading.ambient);
-            // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
-            // rough metal is shaded as diffuse with its base colour.
-            let metallic = if mat.roughness < 0.5 {
-                mat.metallic.clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
-            diffuse_w[i] = w * albedo * ((1.0 - metallic) * (1.0 - transmission));
-            if level.depth < settings.max_depth {
-                let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
-                if metallic > 0.0 {
-                    reflect.add_weight(n, i, w * albedo * metallic);
-                }
-                if transmission > 0.0 {
-                    let (n1, n2) = if s.front {
-                        (1.0, mat.ior.max(1.0))
-                    } else {
-                        (mat.ior.max(1.0), 1.0)
-                    };
-                    match refract(dir, s.n, n1, n2) {
-                        None => {
-                            // Total internal reflection.
-                            reflect.add_weight(n, i, w * transmission);
+        let mut sink = LevelSink {
+            slots: &mut scratch.slots,
+            reflect: Level::lazy(level.depth + 1, level.passes),
+            refracted: Level::lazy(level.depth + 1, level.passes),
+            pass: Level::lazy(level.depth, level.passes + 1),
+            secondary_rays: 0,
+        };
+        sink.slots.reset(n);
+        let hits = &scratch.hits;
+        for base in (0..n).step_by(4) {
+            // Coherent groups of four: surfaces rebuilt in SIMD, plain materials shaded in
+            // place without a per-slot surface.
+            if settings.simd && (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
+                let cones = std::array::from_fn(|k| {
+                    settings.pixel_spread * (level.dist_at(base + k) + hits.t[base + k])
+                });
+                if let Some(s4) =
+                    crate::simd4::surfaces4(shading, scene, &level.rays, hits, base, cones)
+                {
+                    stats.simd_slots += 4;
+                    let mat = shading.material(s4.material);
+                    if plain(mat) {
+                        s4.store_geometry(sink.slots, base);
+                        for k in 0..4 {
+                            let w = level.weight[base + k];
+                            let albedo = s4.albedo[k].truncate();
+                            out[base + k] += w * (s4.emissive[k] + albedo * shading.ambient);
+                            sink.slots.set_diffuse(base + k, w * albedo);
                         }
-                        Some((t_dir, f)) => {
-                            reflect.add_weight(n, i, w * transmission * f);
-                            refracted.set_ray(
-                                n,
+                    } else {
+                        for k in 0..4 {
+                            let i = base + k;
+                            let path = level.dist_at(i) + hits.t[i];
+                            let ray = level.rays.get(i);
+                            let s = s4.point(k);
+                            shade_point(
+                                shading,
+                                settings,
+                                eps,
+                                &level,
                                 i,
-                                &Ray::new(s.p, t_dir, eps, f32::INFINITY),
+                                &ray,
+                                &s,
                                 path,
+                                &mut out[i],
+                                &mut sink,
                             );
-                            refracted.add_weight(n, i, w * albedo * transmission * (1.0 - f));
-                            stats.secondary_rays += 1;
                         }
                     }
+                    continue;
                 }
-                if reflect.weight_at(i) != Vec3::ZERO {
-                    reflect.set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY), path);
-                    stats.secondary_rays += 1;
+            }
+            for i in base..base + 4 {
+                let w = level.weight[i];
+                if w == Vec3::ZERO {
+                    continue;
+                }
+                let ray = level.rays.get(i);
+                if !ray.is_traceable() {
+                    continue;
+                }
+                if hits.prim[i] == u32::MAX {
+                    // A miss: the background, without building a surface (most of a
+                    // frame around a single object).
+                    out[i] += w * shading.background;
+                    continue;
+                }
+                let hit = hits.get(i);
+                let path = level.dist_at(i) + hit.t;
+                match shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path) {
+                    Some(s) => shade_point(
+                        shading,
+                        settings,
+                        eps,
+                        &level,
+                        i,
+                        &ray,
+                        &s,
+                        path,
+                        &mut out[i],
+                        &mut sink,
+                    ),
+                    None => out[i] += w * shading.background,
                 }
             }
         }
+        stats.secondary_rays += sink.secondary_rays;
+        let LevelSink {
+            reflect,
+            refracted,
+            pass,
+            ..
+        } = sink;
         // Direct light: one shadow ray per light and lit slot. Lanes are compacted (only
         // lit slots, in slot order) so shadow packets are full and stay coherent.
+        let far = 1e3 * settings.scene_diagonal.max(1.0);
         for light in &shading.lights {
-            scratch.lit.clear();
+            scratch.cast.clear();
             if scratch.shadow.len() < n {
                 scratch.shadow.resize(n);
             }
-            let mut group: [Option<(Vec3, f32, Vec3)>; 4] = [None; 4];
-            let mut group_of = usize::MAX;
-            for i in 0..n {
-                let Some(s) = &surf[i] else { continue };
-                if diffuse_w[i] == Vec3::ZERO {
-                    continue;
-                }
-                // Four lanes at once where a whole group is lit diffusely.
-                if settings.simd
-                    && i % 4 == 0
-                    && i + 4 <= n
-                    && (0..4).all(|k| surf[i + k].is_some() && diffuse_w[i + k] != Vec3::ZERO)
-                {
-                    let ps =
-                        std::array::from_fn(|k| surf[i + k].as_ref().map_or(Vec3::ZERO, |s| s.p));
-                    group = crate::simd4::incident4(light, ps);
-                    group_of = i;
-                }
-                let inc = if group_of != usize::MAX && i / 4 == group_of / 4 {
-                    group[i % 4]
-                } else {
-                    light.incident(s.p)
-                };
-                let Some((l, dist, radiance)) = inc else {
-                    continue;
-                };
-                let cos = s.n.dot(l);
-                if cos <= 0.0 || s.ng.dot(l) <= 0.0 {
-                    continue;
-                }
-                let contrib = diffuse_w[i] * radiance * (cos * std::f32::consts::FRAC_1_PI);
-                let tmax = if dist.is_finite() {
-                    dist * (1.0 - 1e-4)
-                } else {
-                    1e3 * settings.scene_diagonal.max(1.0)
-                };
-                let k = scratch.lit.len();
-                scratch.shadow.set(k, &Ray::new(s.p, l, eps, tmax));
-                scratch.lit.push((i as u32, contrib));
+            if settings.simd {
+                crate::simd4::light_pass4(
+                    light,
+                    &scratch.slots,
+                    n,
+                    eps,
+                    far,
+                    &mut scratch.shadow,
+                    &mut scratch.cast,
+                );
+            } else {
+                light_pass(
+                    light,
+                    &scratch.slots,
+                    n,
+                    eps,
+                    far,
+                    &mut scratch.shadow,
+                    &mut scratch.cast,
+                );
             }
-            let cast = scratch.lit.len();
+            let cast = scratch.cast.len();
             if cast == 0 {
                 continue;
             }
@@ -568,7 +705,7 @@ pub fn shade_batch(
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
                 let masks = shading.has_cutouts();
-                for (k, &(i, c)) in scratch.lit.iter().enumerate() {
+                for (k, &(i, c)) in scratch.cast.iter().enumerate() {
                     // A blocked ray may only have met alpha-mask holes: walk it (rare path).
                     let blocked = scratch.occluded[k]
                         && (!masks
@@ -578,7 +715,7 @@ pub fn shade_batch(
                     }
                 }
             } else {
-                for &(i, c) in &scratch.lit {
+                for &(i, c) in &scratch.cast {
                     out[i as usize] += c;
                 }
             }

@@ -8,6 +8,7 @@
 use glam::{BVec4A, Vec2, Vec3, Vec4};
 use quadray_kernel::{HitBatch, RayBatch, Scene};
 
+use crate::shade::LitSlots;
 use crate::texture::wrap_index;
 use crate::{AlphaMode, Filter, Light, LightKind, ShadingScene, SurfacePoint, Texture};
 
@@ -125,9 +126,51 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
     out
 }
 
-/// The surfaces of slots `base..base + 4` rebuilt together into `out[base..base + 4]`, or
-/// `None` (nothing written) when the four do not share one instance and one opaque
-/// material (the caller then goes one by one).
+/// Four surfaces rebuilt together: lanes of points and normals, per-lane texture results.
+pub(crate) struct Surface4 {
+    p: V3x4,
+    n: V3x4,
+    ng: V3x4,
+    /// Bit `i`: lane `i` hit a front face.
+    front: u32,
+    tu: Vec4,
+    tv: Vec4,
+    pub(crate) material: u32,
+    pub(crate) albedo: [Vec4; 4],
+    pub(crate) emissive: [Vec3; 4],
+}
+
+impl Surface4 {
+    /// Lane `i` as a [`SurfacePoint`], for the one-by-one shading of materials the fast
+    /// path does not cover.
+    pub(crate) fn point(&self, i: usize) -> SurfacePoint {
+        SurfacePoint {
+            p: self.p.lane(i),
+            n: self.n.lane(i),
+            ng: self.ng.lane(i),
+            front: self.front & (1 << i) != 0,
+            uv: Vec2::new(self.tu[i], self.tv[i]),
+            material: self.material,
+            albedo: self.albedo[i],
+            emissive: self.emissive[i],
+        }
+    }
+
+    /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.
+    pub(crate) fn store_geometry(&self, slots: &mut LitSlots, base: usize) {
+        let put = |v: &V3x4, dst: &mut [Vec<f32>; 3]| {
+            v.x.write_to_slice(&mut dst[0][base..base + 4]);
+            v.y.write_to_slice(&mut dst[1][base..base + 4]);
+            v.z.write_to_slice(&mut dst[2][base..base + 4]);
+        };
+        put(&self.p, &mut slots.p);
+        put(&self.n, &mut slots.n);
+        put(&self.ng, &mut slots.ng);
+    }
+}
+
+/// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
+/// not share one instance and one opaque material (the caller then goes one by one).
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
     scene: &Scene,
@@ -135,8 +178,7 @@ pub(crate) fn surfaces4(
     hits: &HitBatch,
     base: usize,
     cones: [f32; 4],
-    out: &mut [Option<SurfacePoint>],
-) -> Option<()> {
+) -> Option<Surface4> {
     let inst = hits.inst[base];
     if inst == u32::MAX
         || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX)
@@ -174,7 +216,7 @@ pub(crate) fn surfaces4(
     // Vertex positions, hit points, barycentrics.
     let corner = |k: usize| V3x4::gather(|i| mesh.positions[tris[i][k] as usize]);
     let (a, b, c) = (corner(0), corner(1), corner(2));
-    let ld = |s: &[f32]| Vec4::new(s[base], s[base + 1], s[base + 2], s[base + 3]);
+    let ld = |s: &[f32]| Vec4::from_slice(&s[base..base + 4]);
     let (u, v, t) = (ld(&hits.u), ld(&hits.v), ld(&hits.t));
     let wa = Vec4::ONE - u - v;
     let dir = V3x4 {
@@ -205,11 +247,7 @@ pub(crate) fn surfaces4(
         y: e1.z * e2.x - e1.x * e2.z,
         z: e1.x * e2.y - e1.y * e2.x,
     };
-    let m = scene
-        .instance_transform(inst as usize)
-        .matrix3
-        .inverse()
-        .transpose();
+    let m = scene.instance_normal_matrix(inst as usize);
     let xf = |q: &V3x4| V3x4 {
         x: q.x * m.x_axis.x + q.y * m.y_axis.x + q.z * m.z_axis.x,
         y: q.x * m.x_axis.y + q.y * m.y_axis.y + q.z * m.z_axis.y,
@@ -245,30 +283,28 @@ pub(crate) fn surfaces4(
         tu = u0 * wa + u1 * u + u2 * v;
         tv = v0 * wa + v1 * u + v2 * v;
     }
-    let m3 = scene.instance_transform(inst as usize).matrix3;
-    let textured = mat.textured();
-    let footprint: [f32; 4] = std::array::from_fn(|i| {
-        if !textured {
-            return 0.0;
-        }
-        let d = Vec3::new(rays.dx[base + i], rays.dy[base + i], rays.dz[base + i]);
-        crate::shade::uv_footprint(mesh, tris[i], &m3, d, cones[i])
-    });
     let mut albedo = [mat.base_color; 4];
-    if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
-        let level = footprint.map(|f| tex.level_for(f));
-        let s = sample4(tex, tu, tv, level);
-        for i in 0..4 {
-            albedo[i] *= s[i];
-        }
-    }
     let mut emissive = [mat.emissive; 4];
-    if mat.emissive != Vec3::ZERO {
-        if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
+    if mat.textured() {
+        let m3 = scene.instance_transform(inst as usize).matrix3;
+        let footprint: [f32; 4] = std::array::from_fn(|i| {
+            let d = Vec3::new(rays.dx[base + i], rays.dy[base + i], rays.dz[base + i]);
+            crate::shade::uv_footprint(mesh, tris[i], &m3, d, cones[i])
+        });
+        if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
             let level = footprint.map(|f| tex.level_for(f));
             let s = sample4(tex, tu, tv, level);
             for i in 0..4 {
-                emissive[i] *= s[i].truncate();
+                albedo[i] *= s[i];
+            }
+        }
+        if mat.emissive != Vec3::ZERO {
+            if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
+                let level = footprint.map(|f| tex.level_for(f));
+                let s = sample4(tex, tu, tv, level);
+                for i in 0..4 {
+                    emissive[i] *= s[i].truncate();
+                }
             }
         }
     }
@@ -277,30 +313,42 @@ pub(crate) fn surfaces4(
     ng = V3x4::select(front, &ng, &ng.neg());
     let flip = n.dot(&ng).cmplt(Vec4::ZERO);
     n = V3x4::select(flip, &n.neg(), &n);
-    let fr = front.bitmask();
-    // Written in place: returning the four and copying them in cost a tenth of shading.
-    for (i, o) in out[base..base + 4].iter_mut().enumerate() {
-        *o = Some(SurfacePoint {
-            p: p.lane(i),
-            n: n.lane(i),
-            ng: ng.lane(i),
-            front: fr & (1 << i) != 0,
-            uv: Vec2::new(tu[i], tv[i]),
-            material,
-            albedo: albedo[i],
-            emissive: emissive[i],
-        });
-    }
-    Some(())
+    Some(Surface4 {
+        p,
+        n,
+        ng,
+        front: front.bitmask(),
+        tu,
+        tv,
+        material,
+        albedo,
+        emissive,
+    })
 }
 
-/// [`Light::incident`] for four points at once: unit direction to the light, distance and
-/// radiance scale per lane; lanes in `None` get nothing.
-pub(crate) fn incident4(light: &Light, p: [Vec3; 4]) -> [Option<(Vec3, f32, Vec3)>; 4] {
+/// [`Light::incident`] for four points at once: unit directions to the light, distances,
+/// the radiance scale (`intensity` times attenuation) and which lanes are lit at all.
+fn incident4(light: &Light, q: &V3x4) -> (V3x4, Vec4, Vec4, BVec4A) {
     match light.kind {
-        LightKind::Directional { .. } => std::array::from_fn(|i| light.incident(p[i])),
+        LightKind::Directional { direction } => {
+            let l = -direction.normalize_or_zero();
+            let lit = if l == Vec3::ZERO {
+                BVec4A::FALSE
+            } else {
+                BVec4A::TRUE
+            };
+            (
+                V3x4 {
+                    x: Vec4::splat(l.x),
+                    y: Vec4::splat(l.y),
+                    z: Vec4::splat(l.z),
+                },
+                Vec4::INFINITY,
+                Vec4::splat(light.intensity),
+                lit,
+            )
+        }
         LightKind::Point { position } | LightKind::Spot { position, .. } => {
-            let q = V3x4::gather(|i| p[i]);
             let to = V3x4 {
                 x: Vec4::splat(position.x) - q.x,
                 y: Vec4::splat(position.y) - q.y,
@@ -337,11 +385,64 @@ pub(crate) fn incident4(light: &Light, p: [Vec3; 4]) -> [Option<(Vec3, f32, Vec3
                 atten *= s * s;
             }
             let lit = ok & atten.cmpgt(Vec4::ZERO);
-            let m = lit.bitmask();
-            std::array::from_fn(|i| {
-                (m & (1 << i) != 0)
-                    .then(|| (l.lane(i), d[i], light.color * (light.intensity * atten[i])))
-            })
+            (l, d, Vec4::splat(light.intensity) * atten, lit)
+        }
+    }
+}
+
+/// The light pass four slots a step: for every slot of `slots` with diffuse weight that
+/// faces `light`, appends a shadow ray to `shadow` (from index 0, in slot order) and the
+/// slot with the radiance it receives if unblocked to `cast`. Same rule as the one-by-one
+/// pass in `shade.rs`.
+pub(crate) fn light_pass4(
+    light: &Light,
+    slots: &LitSlots,
+    n: usize,
+    eps: f32,
+    far: f32,
+    shadow: &mut RayBatch,
+    cast: &mut Vec<(u32, Vec3)>,
+) {
+    let ld3 = |v: &[Vec<f32>; 3], base: usize| V3x4 {
+        x: Vec4::from_slice(&v[0][base..base + 4]),
+        y: Vec4::from_slice(&v[1][base..base + 4]),
+        z: Vec4::from_slice(&v[2][base..base + 4]),
+    };
+    let shadow_end = Vec4::splat(1.0 - 1e-4);
+    for base in (0..n).step_by(4) {
+        let w = ld3(&slots.diffuse, base);
+        let active = w.x.cmpne(Vec4::ZERO) | w.y.cmpne(Vec4::ZERO) | w.z.cmpne(Vec4::ZERO);
+        if !active.any() {
+            continue;
+        }
+        let p = ld3(&slots.p, base);
+        let (l, d, scale, lit) = incident4(light, &p);
+        let cos = ld3(&slots.n, base).dot(&l);
+        let facing = ld3(&slots.ng, base).dot(&l).cmpgt(Vec4::ZERO);
+        let mut mask = (active & lit & facing & cos.cmpgt(Vec4::ZERO)).bitmask();
+        if mask == 0 {
+            continue;
+        }
+        let s = scale * cos * Vec4::splat(std::f32::consts::FRAC_1_PI);
+        let (cr, cg, cb) = (
+            w.x * s * Vec4::splat(light.color.x),
+            w.y * s * Vec4::splat(light.color.y),
+            w.z * s * Vec4::splat(light.color.z),
+        );
+        let tmax = Vec4::select(d.is_finite_mask(), d * shadow_end, Vec4::splat(far));
+        while mask != 0 {
+            let i = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            let k = cast.len();
+            shadow.ox[k] = p.x[i];
+            shadow.oy[k] = p.y[i];
+            shadow.oz[k] = p.z[i];
+            shadow.dx[k] = l.x[i];
+            shadow.dy[k] = l.y[i];
+            shadow.dz[k] = l.z[i];
+            shadow.tmin[k] = eps;
+            shadow.tmax[k] = tmax[i];
+            cast.push(((base + i) as u32, Vec3::new(cr[i], cg[i], cb[i])));
         }
     }
 }

@@ -214,8 +214,9 @@ impl ShadingScene {
 /// The area of a ray cone's footprint in texture space (UV units squared) on triangle
 /// `tri` of `mesh` placed by `m`, for a cone of width `cone` along `dir` (ray cones,
 /// Akenine-Moller et al. 2019: the cone's width over the cosine of incidence, scaled by
-/// the triangle's texture-to-world area ratio); 0 without UVs or a cone. Computed lane by
-/// lane by the SIMD path too, so both read the same level.
+/// the triangle's texture-to-world area ratio); 0 without UVs or a cone. Written out
+/// component by component in the operation order of the four-lane twin in `simd4.rs`, so
+/// that both read the same mip level.
 pub(crate) fn uv_footprint(mesh: &Mesh, tri: [u32; 3], m: &Mat3A, dir: Vec3, cone: f32) -> f32 {
     let Some(uvs) = &mesh.uvs else {
         return 0.0;
@@ -224,12 +225,35 @@ pub(crate) fn uv_footprint(mesh: &Mesh, tri: [u32; 3], m: &Mat3A, dir: Vec3, con
         return 0.0;
     }
     let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
-    let cross = (*m * (b - a)).cross(*m * (c - a));
     let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
-    let uv2 = (tb - ta).perp_dot(tc - ta).abs();
-    // (uv area / world area) * (cone / cos)^2 with cos = |cross . dir| / (|cross| |dir|).
-    let cd = cross.dot(dir);
-    let x = uv2 * cross.length() * cone * cone * dir.length_squared() / (cd * cd);
+    let world = |e: Vec3| {
+        Vec3::new(
+            (m.x_axis.x * e.x + m.y_axis.x * e.y) + m.z_axis.x * e.z,
+            (m.x_axis.y * e.x + m.y_axis.y * e.y) + m.z_axis.y * e.z,
+            (m.x_axis.z * e.x + m.y_axis.z * e.y) + m.z_axis.z * e.z,
+        )
+    };
+    let (e1, e2) = (world(b - a), world(c - a));
+    let cross = Vec3::new(
+        e1.y * e2.z - e1.z * e2.y,
+        e1.z * e2.x - e1.x * e2.z,
+        e1.x * e2.y - e1.y * e2.x,
+    );
+    footprint_of(
+        cross,
+        ((tb.x - ta.x) * (tc.y - ta.y) - (tb.y - ta.y) * (tc.x - ta.x)).abs(),
+        dir,
+        cone,
+    )
+}
+
+/// (uv area / world area) * (cone / cos)^2 with cos = |cross . dir| / (|cross| |dir|),
+/// from the world-space edge cross product and twice the UV area; 0 when not finite.
+fn footprint_of(cross: Vec3, uv2: f32, dir: Vec3, cone: f32) -> f32 {
+    let len = ((cross.x * cross.x + cross.y * cross.y) + cross.z * cross.z).sqrt();
+    let cd = (cross.x * dir.x + cross.y * dir.y) + cross.z * dir.z;
+    let dl2 = (dir.x * dir.x + dir.y * dir.y) + dir.z * dir.z;
+    let x = uv2 * len * cone * cone * dl2 / (cd * cd);
     if x.is_finite() { x } else { 0.0 }
 }
 

@@ -126,6 +126,35 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
     out
 }
 
+/// [`crate::shade::uv_footprint`] of four lanes, from the object-space edges `e1`, `e2`,
+/// twice the UV areas and the ray directions, in the same operation order.
+fn footprint4(
+    m: &glam::Mat3A,
+    e1: &V3x4,
+    e2: &V3x4,
+    uv2: Vec4,
+    dir: &V3x4,
+    cone: Vec4,
+) -> [f32; 4] {
+    let world = |e: &V3x4| V3x4 {
+        x: (e.x * m.x_axis.x + e.y * m.y_axis.x) + e.z * m.z_axis.x,
+        y: (e.x * m.x_axis.y + e.y * m.y_axis.y) + e.z * m.z_axis.y,
+        z: (e.x * m.x_axis.z + e.y * m.y_axis.z) + e.z * m.z_axis.z,
+    };
+    let (w1, w2) = (world(e1), world(e2));
+    let cross = V3x4 {
+        x: w1.y * w2.z - w1.z * w2.y,
+        y: w1.z * w2.x - w1.x * w2.z,
+        z: w1.x * w2.y - w1.y * w2.x,
+    };
+    let len = ((cross.x * cross.x + cross.y * cross.y) + cross.z * cross.z).sqrt();
+    let cd = (cross.x * dir.x + cross.y * dir.y) + cross.z * dir.z;
+    let dl2 = (dir.x * dir.x + dir.y * dir.y) + dir.z * dir.z;
+    let x = uv2 * len * cone * cone * dl2 / (cd * cd);
+    let ok = x.is_finite_mask() & cone.cmpgt(Vec4::ZERO);
+    Vec4::select(ok, x, Vec4::ZERO).to_array()
+}
+
 /// Four surfaces rebuilt together: lanes of points and normals, per-lane texture results.
 pub(crate) struct Surface4 {
     p: V3x4,
@@ -266,6 +295,7 @@ pub(crate) fn surfaces4(
     }
     // UVs and the texture fetch.
     let (mut tu, mut tv) = (Vec4::ZERO, Vec4::ZERO);
+    let mut uv_area2 = None;
     if let Some(uvs) = &mesh.uvs {
         let g = |k: usize| -> (Vec4, Vec4) {
             let q = [
@@ -282,15 +312,22 @@ pub(crate) fn surfaces4(
         let ((u0, v0), (u1, v1), (u2, v2)) = (g(0), g(1), g(2));
         tu = u0 * wa + u1 * u + u2 * v;
         tv = v0 * wa + v1 * u + v2 * v;
+        uv_area2 = Some(((u1 - u0) * (v2 - v0) - (v1 - v0) * (u2 - u0)).abs());
     }
     let mut albedo = [mat.base_color; 4];
     let mut emissive = [mat.emissive; 4];
     if mat.textured() {
-        let m3 = scene.instance_transform(inst as usize).matrix3;
-        let footprint: [f32; 4] = std::array::from_fn(|i| {
-            let d = Vec3::new(rays.dx[base + i], rays.dy[base + i], rays.dz[base + i]);
-            crate::shade::uv_footprint(mesh, tris[i], &m3, d, cones[i])
-        });
+        let footprint = match uv_area2 {
+            Some(uv2) => footprint4(
+                &scene.instance_transform(inst as usize).matrix3,
+                &e1,
+                &e2,
+                uv2,
+                &dir,
+                Vec4::from_array(cones),
+            ),
+            None => [0.0; 4],
+        };
         if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
             let level = footprint.map(|f| tex.level_for(f));
             let s = sample4(tex, tu, tv, level);

@@ -52,6 +52,7 @@ fn bench_kernels(c: &mut Criterion) {
         Kernel::Packet4,
         Kernel::Packet8,
         Kernel::Packet16,
+        Kernel::Packet32,
     ] {
         let Some(sel) = KernelSelection::new(k) else {
             eprintln!("not run: {} (this CPU lacks the width)", k.name());

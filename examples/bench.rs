@@ -39,7 +39,7 @@ struct Args {
     only: Option<String>,
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
-    /// mono, packet4, packet8, packet16, auto, or all
+    /// mono, packet4, packet8, packet16, packet32, auto, or all
     #[arg(long, default_value = "all")]
     kernel: String,
     /// Thread counts, comma separated
@@ -188,6 +188,7 @@ fn run(args: Args) -> Result<(), String> {
             Kernel::Packet4,
             Kernel::Packet8,
             Kernel::Packet16,
+            Kernel::Packet32,
         ]
     } else {
         vec![

@@ -34,7 +34,7 @@ struct Args {
     /// Worker threads
     #[arg(long, default_value_t = 2)]
     threads: usize,
-    /// Kernel: mono, packet4, packet8, packet16 or auto
+    /// Kernel: mono, packet4, packet8, packet16, packet32 or auto
     #[arg(long, default_value = "auto")]
     kernel: String,
     /// Samples per pixel along each axis (n x n stratified)

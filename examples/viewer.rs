@@ -114,7 +114,8 @@ fn main() {
                     let p =
                         c.target + glam::Vec3::new(r * a.cos(), (c.eye - c.target).y, r * a.sin());
                     *t = Transform::from_translation(p).looking_at(c.target, glam::Vec3::Y);
-                    k.0 = quadray::kernel::Kernel::ALL[f as usize % 5];
+                    k.0 = quadray::kernel::Kernel::ALL
+                        [f as usize % quadray::kernel::Kernel::ALL.len()];
                 }
             }
         }

@@ -42,6 +42,7 @@ fn frames_render_and_kernel_swaps_give_identical_images() {
         Kernel::Packet4,
         Kernel::Packet8,
         Kernel::Packet16,
+        Kernel::Packet32,
         Kernel::Auto,
     ] {
         let mut q = app.world_mut().query::<&mut TraceKernel>();

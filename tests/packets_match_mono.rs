@@ -13,7 +13,12 @@ use quadray::{Layout, prepare};
 
 fn widths() -> Vec<(String, KernelSelection)> {
     let mut out = Vec::new();
-    for k in [Kernel::Packet4, Kernel::Packet8, Kernel::Packet16] {
+    for k in [
+        Kernel::Packet4,
+        Kernel::Packet8,
+        Kernel::Packet16,
+        Kernel::Packet32,
+    ] {
         match KernelSelection::new(k) {
             Some(sel) => out.push((format!("{}/{}", k.name(), sel.backend().name()), sel)),
             None => println!("NOT RUN: {} (this CPU lacks the SIMD width)", k.name()),

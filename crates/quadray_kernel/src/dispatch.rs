@@ -24,6 +24,8 @@ pub enum Kernel {
     Packet8,
     /// 4x4 rays in 16 lanes (AVX-512).
     Packet16,
+    /// 8x4 rays in 32 lanes (two AVX-512 registers).
+    Packet32,
     /// The widest packet this CPU runs natively.
     #[default]
     Auto,
@@ -31,11 +33,12 @@ pub enum Kernel {
 
 impl Kernel {
     /// Every kernel, in the order benchmarks list them.
-    pub const ALL: [Kernel; 5] = [
+    pub const ALL: [Kernel; 6] = [
         Kernel::Mono,
         Kernel::Packet4,
         Kernel::Packet8,
         Kernel::Packet16,
+        Kernel::Packet32,
         Kernel::Auto,
     ];
 
@@ -46,6 +49,7 @@ impl Kernel {
             Kernel::Packet4 => "packet4",
             Kernel::Packet8 => "packet8",
             Kernel::Packet16 => "packet16",
+            Kernel::Packet32 => "packet32",
             Kernel::Auto => "auto",
         }
     }
@@ -142,12 +146,12 @@ pub struct KernelSelection {
 
 impl KernelSelection {
     /// The native backend for `kernel` on this CPU; `None` when the CPU has no SIMD unit of
-    /// that width (Packet8 without AVX2, Packet16 without AVX-512F). `Auto` always resolves.
+    /// that width (Packet8 without AVX2, Packet16 and Packet32 without AVX-512F). `Auto` always resolves.
     /// With scalar forced (see [`scalar_forced`]) every width runs on the portable backend.
     pub fn new(kernel: Kernel) -> Option<KernelSelection> {
         let f = cpu_features();
         let kernel = match kernel {
-            Kernel::Auto if f.avx512f => Kernel::Packet16,
+            Kernel::Auto if f.avx512f => Kernel::Packet32,
             Kernel::Auto if f.avx2 => Kernel::Packet8,
             Kernel::Auto => Kernel::Packet4,
             k => k,
@@ -166,7 +170,7 @@ impl KernelSelection {
             Kernel::Packet4 if cfg!(target_arch = "aarch64") => Backend::Neon,
             Kernel::Packet4 => Backend::Portable,
             Kernel::Packet8 if f.avx2 => Backend::Avx2,
-            Kernel::Packet16 if f.avx512f => Backend::Avx512,
+            Kernel::Packet16 | Kernel::Packet32 if f.avx512f => Backend::Avx512,
             _ => return None,
         };
         Some(KernelSelection { kernel, backend })
@@ -214,6 +218,7 @@ impl KernelSelection {
             Kernel::Packet4 | Kernel::Auto => 4,
             Kernel::Packet8 => 8,
             Kernel::Packet16 => 16,
+            Kernel::Packet32 => 32,
         }
     }
     /// Pixel footprint `(w, h)` of one packet: 1x1, 2x2, 4x2 or 4x4.
@@ -222,7 +227,8 @@ impl KernelSelection {
             1 => (1, 1),
             4 => (2, 2),
             8 => (4, 2),
-            _ => (4, 4),
+            16 => (4, 4),
+            _ => (8, 4),
         }
     }
 }
@@ -256,6 +262,9 @@ pub fn intersect_batch(
         (Backend::Avx2, _) => unsafe { intersect_avx2(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX-512 backend is only made after detecting AVX-512F.
+        (Backend::Avx512, 32) => unsafe { intersect_avx512x2(scene, rays, hits, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, _) => {
@@ -263,7 +272,8 @@ pub fn intersect_batch(
         }
         (_, 4) => intersect_loop::<Portable<4>>(scene, rays, hits, &mut stats),
         (_, 8) => intersect_loop::<Portable<8>>(scene, rays, hits, &mut stats),
-        (_, _) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
+        (_, 16) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
+        (_, _) => intersect_loop::<Portable<32>>(scene, rays, hits, &mut stats),
     }
     stats
 }
@@ -308,6 +318,9 @@ pub fn occluded_batch_first(
         (Backend::Avx2, _) => unsafe { occluded_avx2(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX-512F.
+        (Backend::Avx512, 32) => unsafe { occluded_avx512x2(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, _) => {
@@ -315,7 +328,8 @@ pub fn occluded_batch_first(
         }
         (_, 4) => occluded_loop::<Portable<4>>(scene, rays, out, &mut stats),
         (_, 8) => occluded_loop::<Portable<8>>(scene, rays, out, &mut stats),
-        (_, _) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),
+        (_, 16) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),
+        (_, _) => occluded_loop::<Portable<32>>(scene, rays, out, &mut stats),
     }
     stats
 }
@@ -384,4 +398,24 @@ unsafe fn occluded_avx512(
     stats: &mut TraceStats,
 ) {
     occluded_loop::<crate::simd::avx512::Avx512>(scene, rays, out, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn intersect_avx512x2(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
+    intersect_loop::<crate::simd::avx512x2::Avx512x2>(scene, rays, hits, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn occluded_avx512x2(
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
+    occluded_loop::<crate::simd::avx512x2::Avx512x2>(scene, rays, out, stats)
 }

@@ -22,6 +22,8 @@ use crate::{HitBatch, RayBatch, TraceStats};
 const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
 const STACK: usize = MAX_TREE_DEPTH as usize + 4;
 const NO_ID: u32 = u32::MAX;
+/// The widest packet (lane bits are a `u32`).
+const MAX_LANES: usize = 32;
 
 #[derive(Clone, Copy)]
 struct Packet<L: Lanes> {
@@ -260,15 +262,20 @@ fn woop_lanes_exact<L: Lanes>(
     tbest: L::F,
 ) -> Option<(L::M, L::F, L::F, L::F)> {
     let s = spill(p);
-    let mut sx = [0.0f32; 16];
-    let mut sy = [0.0f32; 16];
-    let mut sz = [0.0f32; 16];
-    let mut tb = [0.0f32; 16];
+    let mut sx = [0.0f32; MAX_LANES];
+    let mut sy = [0.0f32; MAX_LANES];
+    let mut sz = [0.0f32; MAX_LANES];
+    let mut tb = [0.0f32; MAX_LANES];
     L::store(sh.sx, &mut sx);
     L::store(sh.sy, &mut sy);
     L::store(sh.sz, &mut sz);
     L::store(tbest, &mut tb);
-    let (mut t, mut u, mut w, mut hit) = ([0.0f32; 16], [0.0f32; 16], [0.0f32; 16], [0.0f32; 16]);
+    let (mut t, mut u, mut w, mut hit) = (
+        [0.0f32; MAX_LANES],
+        [0.0f32; MAX_LANES],
+        [0.0f32; MAX_LANES],
+        [0.0f32; MAX_LANES],
+    );
     for i in 0..L::N {
         let o = [s.o[0][i], s.o[1][i], s.o[2][i]];
         let lane = Shear {
@@ -634,18 +641,18 @@ fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
     }
 }
 
-struct Lanes16 {
-    o: [[f32; 16]; 3],
-    d: [[f32; 16]; 3],
-    tmin: [f32; 16],
+struct Spilled {
+    o: [[f32; MAX_LANES]; 3],
+    d: [[f32; MAX_LANES]; 3],
+    tmin: [f32; MAX_LANES],
 }
 
 #[inline(always)]
-fn spill<L: Lanes>(p: &Packet<L>) -> Lanes16 {
-    let mut s = Lanes16 {
-        o: [[0.0; 16]; 3],
-        d: [[0.0; 16]; 3],
-        tmin: [0.0; 16],
+fn spill<L: Lanes>(p: &Packet<L>) -> Spilled {
+    let mut s = Spilled {
+        o: [[0.0; MAX_LANES]; 3],
+        d: [[0.0; MAX_LANES]; 3],
+        tmin: [0.0; MAX_LANES],
     };
     for a in 0..3 {
         L::store(p.o[a], &mut s.o[a]);
@@ -665,11 +672,11 @@ fn instance_fallback<L: Lanes>(
     inst: u32,
 ) {
     let s = spill(p);
-    let mut t = [0.0f32; 16];
-    let mut u = [0.0f32; 16];
-    let mut v = [0.0f32; 16];
-    let mut prim = [0.0f32; 16];
-    let mut ins = [0.0f32; 16];
+    let mut t = [0.0f32; MAX_LANES];
+    let mut u = [0.0f32; MAX_LANES];
+    let mut v = [0.0f32; MAX_LANES];
+    let mut prim = [0.0f32; MAX_LANES];
+    let mut ins = [0.0f32; MAX_LANES];
     L::store(hit.t, &mut t);
     L::store(hit.u, &mut u);
     L::store(hit.v, &mut v);
@@ -717,7 +724,7 @@ fn instance_fallback_occluded<L: Lanes>(
     occ: &mut u32,
 ) {
     let s = spill(p);
-    let mut tm = [0.0f32; 16];
+    let mut tm = [0.0f32; MAX_LANES];
     L::store(tmax, &mut tm);
     for i in 0..L::N {
         if live & (1 << i) == 0 || *occ & (1 << i) != 0 {
@@ -900,7 +907,7 @@ pub(crate) fn intersect_packet<L: Lanes>(
 /// Stores lanes holding u32 bit patterns into a u32 slice.
 #[inline(always)]
 fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
-    let mut tmp = [0.0f32; 16];
+    let mut tmp = [0.0f32; MAX_LANES];
     L::store(v, &mut tmp);
     for (o, t) in out[..L::N].iter_mut().zip(&tmp) {
         *o = t.to_bits();
@@ -1003,7 +1010,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
 /// A lane mask from a bit pattern (rare path: instance fallback).
 #[inline(always)]
 fn mask_from_bits<L: Lanes>(bits: u32) -> L::M {
-    let mut v = [0.0f32; 16];
+    let mut v = [0.0f32; MAX_LANES];
     for (i, x) in v.iter_mut().enumerate() {
         *x = if bits & (1 << i) != 0 { 1.0 } else { 0.0 };
     }

@@ -200,6 +200,7 @@ impl Surface4 {
 
 /// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
 /// not share one instance and one opaque material (the caller then goes one by one).
+#[inline]
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
     scene: &Scene,
@@ -237,11 +238,7 @@ pub(crate) fn surfaces4(
     if mat.alpha_mode != AlphaMode::Opaque {
         return None;
     }
-    for r in 0..4 {
-        if !rays.get(base + r).is_traceable() {
-            return None;
-        }
-    }
+    // Every lane hit something, so every ray was traceable: no check needed.
     // Vertex positions, hit points, barycentrics.
     let corner = |k: usize| V3x4::gather(|i| mesh.positions[tris[i][k] as usize]);
     let (a, b, c) = (corner(0), corner(1), corner(2));

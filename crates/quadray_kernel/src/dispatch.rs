@@ -8,7 +8,7 @@
 
 use std::sync::OnceLock;
 
-use crate::packet::{intersect_packet, occluded_packet};
+use crate::packet::{ShadowCache, intersect_packet, occluded_packet};
 use crate::simd::Lanes;
 use crate::simd::portable::Portable;
 use crate::{HitBatch, RayBatch, Scene, TraceStats};
@@ -357,9 +357,10 @@ fn occluded_loop<L: Lanes>(
     stats: &mut TraceStats,
 ) {
     debug_assert!(out.len() % L::N == 0 && out.len() <= rays.len());
+    let mut cache = ShadowCache::new();
     let mut base = 0;
     while base + L::N <= out.len() {
-        occluded_packet::<L>(scene, rays, base, out, stats);
+        occluded_packet::<L>(scene, rays, base, out, stats, &mut cache);
         base += L::N;
     }
 }

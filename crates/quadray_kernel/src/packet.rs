@@ -452,6 +452,7 @@ fn occluded_tree<L: Lanes>(
     active: L::M,
     tmax: L::F,
     occ: &mut L::M,
+    blocker: &mut u32,
 ) {
     let (mut active, mut tn, mut tf) =
         clip_box(&tree.clip_bounds(), p, tmax, L::andnot(active, *occ));
@@ -536,6 +537,7 @@ fn occluded_tree<L: Lanes>(
                 Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, tmax),
             };
             if let Some((m, _, _, _)) = h {
+                *blocker = ti;
                 *occ = L::or(*occ, L::and(m, started));
                 // Stop as soon as every lane that started is blocked.
                 if L::bits(*occ) & live == live {
@@ -924,6 +926,7 @@ fn occluded_lanes<L: Lanes>(
     ok: L::M,
     tmax: L::F,
     occ: &mut L::M,
+    cache: &mut ShadowCache,
 ) {
     let live = L::bits(ok);
     let mut stack = [0u32; 64];
@@ -942,17 +945,25 @@ fn occluded_lanes<L: Lanes>(
             continue;
         }
         for k in node.first..node.first + node.count {
-            let inst = &scene.instances[scene.top_order[k as usize] as usize];
+            let idx = scene.top_order[k as usize];
+            let inst = &scene.instances[idx as usize];
             let tree = instance_tree(scene, inst);
             if inst.identity {
-                occluded_tree::<L>(tree, p, neg, L::andnot(act, *occ), tmax, occ);
+                let mut blocker = NO_ID;
+                occluded_tree::<L>(tree, p, neg, L::andnot(act, *occ), tmax, occ, &mut blocker);
+                if blocker != NO_ID {
+                    cache.remember(idx, blocker);
+                }
             } else {
                 let (iact, _, _) = clip_box(&inst.bounds, p, tmax, L::andnot(act, *occ));
                 let act_bits = L::bits(iact);
                 if act_bits != 0 {
                     let q = to_object::<L>(p, &inst.object_from_world);
                     match coherent_signs::<L>(&q.rcp, act_bits) {
-                        Some(qneg) => occluded_tree::<L>(tree, &q, qneg, iact, tmax, occ),
+                        Some(qneg) => {
+                            let mut unused = NO_ID;
+                            occluded_tree::<L>(tree, &q, qneg, iact, tmax, occ, &mut unused)
+                        }
                         None => {
                             let mut bits = L::bits(*occ);
                             instance_fallback_occluded::<L>(tree, &q, act_bits, tmax, &mut bits);
@@ -970,6 +981,46 @@ fn occluded_lanes<L: Lanes>(
     }
 }
 
+/// The triangles that last blocked a shadow packet (of identity instances, tested with
+/// Wald's records), most recent first: Haines and Greenberg's shadow cache, per batch.
+pub(crate) struct ShadowCache {
+    /// (instance, triangle) pairs; `NO_ID` marks an empty entry.
+    entries: [(u32, u32); 2],
+}
+
+impl ShadowCache {
+    pub(crate) fn new() -> ShadowCache {
+        ShadowCache {
+            entries: [(NO_ID, NO_ID); 2],
+        }
+    }
+    #[inline(always)]
+    fn remember(&mut self, inst: u32, tri: u32) {
+        if self.entries[0] != (inst, tri) {
+            self.entries[1] = self.entries[0];
+            self.entries[0] = (inst, tri);
+        }
+    }
+    /// The lanes of `ok` that a remembered triangle blocks in `(tmin, tmax)`.
+    #[inline(always)]
+    fn test<L: Lanes>(&self, scene: &Scene, p: &Packet<L>, tmax: L::F, ok: L::M) -> L::M {
+        let mut occ = L::andnot(ok, ok);
+        for &(inst, tri) in &self.entries {
+            let Some(data) = scene.instances.get(inst as usize) else {
+                continue;
+            };
+            let tree = instance_tree(scene, data);
+            if !data.identity || tree.watertight() || tri as usize >= tree.triangles().len() {
+                continue;
+            }
+            if let Some((m, _, _, _)) = wald_lanes::<L>(tri_at(tree.triangles(), tri), p, tmax) {
+                occ = L::or(occ, L::and(m, ok));
+            }
+        }
+        occ
+    }
+}
+
 /// Occlusion of the packet at `base`; `out[i]` is true when ray `base + i` is blocked.
 #[inline(always)]
 pub(crate) fn occluded_packet<L: Lanes>(
@@ -978,6 +1029,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
     base: usize,
     out: &mut [bool],
     stats: &mut TraceStats,
+    cache: &mut ShadowCache,
 ) {
     let (p, ok, tmax) = load_packet::<L>(rays, base);
     let live = L::bits(ok);
@@ -986,22 +1038,38 @@ pub(crate) fn occluded_packet<L: Lanes>(
         out[base..base + L::N].fill(false);
         return;
     }
+    // Neighbouring shadow rays are mostly blocked by the same triangles: test the last
+    // blockers first, and skip the traversal when they block every lane.
+    let cached = cache.test::<L>(scene, &p, tmax, ok);
+    let ok = L::andnot(ok, cached);
+    let live_left = L::bits(ok);
+    if live_left == 0 {
+        stats.packets += 1;
+        out[base..base + L::N]
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, o)| *o = live & (1 << i) != 0);
+        return;
+    }
+    let (live, whole) = (live_left, live);
     let Some(groups) = sign_groups::<L>(&p.rcp, live, stats) else {
+        let blocked = L::bits(cached);
         for i in 0..L::N {
-            out[base + i] = live & (1 << i) != 0 && scene.occluded(&rays.get(base + i));
+            out[base + i] = blocked & (1 << i) != 0
+                || live & (1 << i) != 0 && scene.occluded(&rays.get(base + i));
         }
         return;
     };
-    let mut occ = L::andnot(ok, ok);
+    let mut occ = cached;
     for &(neg, lanes) in groups.iter().take_while(|g| g.1 != 0) {
         let m = if lanes == live {
             ok
         } else {
             mask_from_bits::<L>(lanes)
         };
-        occluded_lanes::<L>(scene, &p, neg, m, tmax, &mut occ);
+        occluded_lanes::<L>(scene, &p, neg, m, tmax, &mut occ, cache);
     }
-    let bits = L::bits(occ) & live;
+    let bits = L::bits(occ) & whole;
     for i in 0..L::N {
         out[base + i] = bits & (1 << i) != 0;
     }

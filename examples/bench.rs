@@ -316,6 +316,7 @@ fn run(args: Args) -> Result<(), String> {
                     .count();
                 let (mut prim_s, mut shad_s, mut frame_s) = (Vec::new(), Vec::new(), Vec::new());
                 let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
+                let mut blocked_pct = 0.0;
                 let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
                 let mut sb = ShadowBuffers::default();
                 for f in 0..args.warmup + args.frames.max(1) {
@@ -339,6 +340,7 @@ fn run(args: Args) -> Result<(), String> {
                         frame_s.push(total);
                     }
                     shadow_rays = s.rays;
+                    blocked_pct = 100.0 * s.blocked as f64 / s.rays.max(1) as f64;
                     let ps = p.stats();
                     fallback_pct = 100.0 * ps.fallback_packets as f64
                         / (ps.packets + ps.fallback_packets).max(1) as f64;
@@ -362,6 +364,7 @@ fn run(args: Args) -> Result<(), String> {
                     "shadow_rays": shadow_rays,
                     "fallback_pct": (fallback_pct * 100.0).round() / 100.0,
                     "shadow_fallback_pct": (shadow_fallback_pct * 100.0).round() / 100.0,
+                    "shadow_blocked_pct": (blocked_pct * 10.0).round() / 10.0,
                     "depth_pixels_differing_from_mono": differ,
                     "cpu": format!("{cpu} ({})", sel.backend().name()),
                 });

@@ -655,3 +655,26 @@ fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
     let (lo, hi) = (full.iter().min().unwrap(), full.iter().max().unwrap());
     assert!(hi - lo > 100, "full-resolution pixels span only {lo}..{hi}");
 }
+
+#[test]
+fn srgb8_encoding_clamps_every_input_and_tracks_the_exact_curve() {
+    assert_eq!(linear_to_srgb8(f32::NAN), 0);
+    assert_eq!(linear_to_srgb8(-1.0), 0);
+    assert_eq!(linear_to_srgb8(f32::NEG_INFINITY), 0);
+    assert_eq!(linear_to_srgb8(0.0), 0);
+    assert_eq!(linear_to_srgb8(1.0), 255);
+    assert_eq!(linear_to_srgb8(7.5), 255);
+    assert_eq!(linear_to_srgb8(f32::INFINITY), 255);
+    let mut last = 0;
+    for i in 0..=10_000 {
+        let c = i as f32 / 10_000.0;
+        let got = linear_to_srgb8(c);
+        let exact = quadray::shade::linear_to_srgb(c) * 255.0;
+        assert!(
+            (got as f32 - exact).abs() <= 1.0,
+            "{c}: {got} against {exact}"
+        );
+        assert!(got >= last, "not monotonic at {c}");
+        last = got;
+    }
+}

@@ -110,9 +110,13 @@ impl Srgb8Table {
     /// Encodes `c` (clamped to 0..1; NaN is 0).
     #[inline]
     pub fn encode(&self, c: f32) -> u8 {
-        // The float-to-int cast saturates (NaN and negatives to 0, +inf to the maximum),
-        // so the `min` is the only clamp needed.
-        self.0[((c * 4095.0 + 0.5) as usize).min(4095)]
+        // Clamped first (a NaN fails `> 0` and becomes 0), so the index conversion needs no
+        // saturation checks: this runs three times per pixel.
+        let x = c * 4095.0 + 0.5;
+        let x = if x > 0.0 { x.min(4095.0) } else { 0.0 };
+        // SAFETY: `x` is finite and in 0..=4095 here.
+        let i = unsafe { x.to_int_unchecked::<u32>() } as usize;
+        self.0[i]
     }
 }
 

@@ -53,6 +53,9 @@ struct Args {
     /// footprint (A/B timing and comparison)
     #[arg(long)]
     no_texture_lod: bool,
+    /// Tile side in pixels (default: the scheduler's measured default)
+    #[arg(long)]
+    tile: Option<u32>,
     /// Render this many extra frames and report the median frame time as fps
     #[arg(long, default_value_t = 0)]
     repeat: usize,
@@ -114,6 +117,9 @@ fn run(args: Args) -> Result<(), String> {
     settings.shade.max_depth = args.max_depth;
     settings.shade.simd = !args.no_simd_shading;
     settings.texture_lod = !args.no_texture_lod;
+    if let Some(t) = args.tile {
+        settings.tile = t;
+    }
     settings.shade.scene_diagonal = prepared.bounds.diagonal();
     let total = tile_count(args.size.0, args.size.1, settings.tile);
     let done = AtomicUsize::new(0);

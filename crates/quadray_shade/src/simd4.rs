@@ -277,9 +277,12 @@ pub(crate) fn surfaces4(
         z: q.x * m.x_axis.z + q.y * m.y_axis.z + q.z * m.z_axis.z,
     };
     let (mut ng, ng_len2) = xf(&cross).normalized();
-    let (back, _) = dir.normalized();
-    let back = back.neg();
-    ng = V3x4::select(ng_len2.cmpgt(Vec4::ZERO), &ng, &back);
+    let has_area = ng_len2.cmpgt(Vec4::ZERO);
+    if !has_area.all() {
+        // A degenerate lane faces the ray (rare: the tree drops zero-area triangles).
+        let (back, _) = dir.normalized();
+        ng = V3x4::select(has_area, &ng, &back.neg());
+    }
     // Shading normal: interpolated vertex normals where the mesh has them.
     let mut n = ng;
     if let Some(ns) = &mesh.normals {

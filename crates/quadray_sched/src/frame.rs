@@ -25,6 +25,9 @@ pub struct TileHits {
     pub rays: RayBatch,
     /// Their hits.
     pub hits: HitBatch,
+    /// Some slot hit something (found by the worker that traced the tile, so the shadow
+    /// pass need not scan every tile's hits on the calling thread).
+    pub any_hit: bool,
     /// Counters.
     pub stats: TraceStats,
 }
@@ -72,6 +75,7 @@ impl PrimaryPass {
                     order,
                     rays: RayBatch::new(n),
                     hits: HitBatch::new(RayBatch::new(n).len()),
+                    any_hit: false,
                     stats: TraceStats::default(),
                 }
             })
@@ -168,6 +172,7 @@ pub fn trace_primary_into(
             let t: &mut TileHits = &mut guard;
             fill_primary(&mut t.rays, camera, &t.tile, &t.order);
             t.stats = intersect_batch(sel, scene, &t.rays, &mut t.hits);
+            t.any_hit = t.hits.prim.iter().any(|&p| p != u32::MAX);
         })?;
     }
     pass.seconds = start.elapsed().as_secs_f64();
@@ -231,7 +236,7 @@ pub fn trace_shadows_into(
     // sky, and a job costs a hand-over to a worker.
     let mut busy = Vec::with_capacity(n);
     for (i, (t, occ)) in primary.tiles.iter().zip(buf.blocked.iter_mut()).enumerate() {
-        if t.hits.prim.iter().any(|&p| p != u32::MAX) {
+        if t.any_hit {
             busy.push(i);
         } else {
             occ.clear();

@@ -337,12 +337,25 @@ struct LevelSink<'a> {
     secondary_rays: u64,
 }
 
+/// The mirror and transmission weights Whitted shading gives a material. It has no glossy
+/// lobe: only smooth metal (roughness below 0.5) mirrors; rough metal is shaded as diffuse
+/// with its base colour.
+fn whitted_lobes(mat: &Material) -> (f32, f32) {
+    let metallic = if mat.roughness < 0.5 {
+        mat.metallic.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (
+        metallic,
+        mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic),
+    )
+}
+
 /// True when a material needs nothing but its surface, emission and diffuse light: opaque,
-/// no mirror (Whitted mirrors only smooth metal), no transmission.
+/// no mirror, no transmission.
 fn plain(mat: &Material) -> bool {
-    mat.alpha_mode == AlphaMode::Opaque
-        && (mat.roughness >= 0.5 || mat.metallic <= 0.0)
-        && mat.transmission <= 0.0
+    mat.alpha_mode == AlphaMode::Opaque && whitted_lobes(mat) == (0.0, 0.0)
 }
 
 /// Shades slot `i` of `level` at surface `s` one by one: emission and ambient into `out`,
@@ -389,14 +402,7 @@ fn shade_point(
     let w = w * coverage;
     let albedo = s.albedo.truncate();
     *out += w * (s.emissive + albedo * shading.ambient);
-    // Whitted has no glossy lobe: only smooth metal (roughness below 0.5) mirrors; rough
-    // metal is shaded as diffuse with its base colour.
-    let metallic = if mat.roughness < 0.5 {
-        mat.metallic.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let transmission = mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic);
+    let (metallic, transmission) = whitted_lobes(mat);
     sink.slots
         .set(i, s, w * albedo * ((1.0 - metallic) * (1.0 - transmission)));
     if level.depth >= settings.max_depth {

@@ -106,7 +106,10 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
                 let xb = wrap_index(xi + 1, iw, t.sampler.wrap_u);
                 let ya = wrap_index(yi, ih, t.sampler.wrap_v);
                 let yb = wrap_index(yi + 1, ih, t.sampler.wrap_v);
-                [c[0][i], c[1][i], c[2][i], c[3][i]] = img.texel_quad(xa, xb, ya, yb);
+                c[0][i] = img.texel(xa, ya);
+                c[1][i] = img.texel(xb, ya);
+                c[2][i] = img.texel(xa, yb);
+                c[3][i] = img.texel(xb, yb);
             }
             // Channel-major: lanes of each channel blend in one vector.
             for ch in 0..4 {

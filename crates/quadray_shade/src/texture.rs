@@ -274,34 +274,6 @@ impl Image {
             Texels::Linear(t) => t[i],
         }
     }
-
-    /// The four texels of a bilinear footprint: `(xa, ya)`, `(xb, ya)`, `(xa, yb)` and
-    /// `(xb, yb)`, all in range. Equal to four [`Image::texel`] calls, with one format
-    /// match and one bounds check per row.
-    #[inline]
-    pub fn texel_quad(&self, xa: u32, xb: u32, ya: u32, yb: u32) -> [Vec4; 4] {
-        let (ra, rb) = ((ya * self.width) as usize, (yb * self.width) as usize);
-        let (xa, xb) = (xa as usize, xb as usize);
-        match &self.texels {
-            Texels::Srgb8(t) => {
-                let lut = srgb_decode_table();
-                let dec = |p: [u8; 4]| {
-                    Vec4::new(
-                        lut[p[0] as usize],
-                        lut[p[1] as usize],
-                        lut[p[2] as usize],
-                        p[3] as f32 * (1.0 / 255.0),
-                    )
-                };
-                let (top, bottom) = (
-                    &t[ra..ra + self.width as usize],
-                    &t[rb..rb + self.width as usize],
-                );
-                [dec(top[xa]), dec(top[xb]), dec(bottom[xa]), dec(bottom[xb])]
-            }
-            Texels::Linear(t) => [t[ra + xa], t[ra + xb], t[rb + xa], t[rb + xb]],
-        }
-    }
 }
 
 /// How coordinates outside [0, 1] map back in (glTF sampler wrap modes).
@@ -409,9 +381,8 @@ impl Texture {
                 let xb = wrap_index(x0 + 1, img.width, self.sampler.wrap_u);
                 let ya = wrap_index(y0, img.height, self.sampler.wrap_v);
                 let yb = wrap_index(y0 + 1, img.height, self.sampler.wrap_v);
-                let [c00, c10, c01, c11] = img.texel_quad(xa, xb, ya, yb);
-                let top = c00.lerp(c10, tx);
-                let bottom = c01.lerp(c11, tx);
+                let top = img.texel(xa, ya).lerp(img.texel(xb, ya), tx);
+                let bottom = img.texel(xa, yb).lerp(img.texel(xb, yb), tx);
                 top.lerp(bottom, ty)
             }
         }

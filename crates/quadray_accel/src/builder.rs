@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use glam::Vec3;
 
+use crate::huge::huge_page_copy;
 use crate::tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, split_box};
 use crate::{Aabb, Mesh, WaldTriangle};
 
@@ -334,14 +335,14 @@ impl KdTree {
                 bytes,
                 build_ms: 0.0,
             },
-            nodes,
-            leaf_tris,
+            nodes: huge_page_copy(nodes),
+            leaf_tris: huge_page_copy(leaf_tris),
             verts: if s.watertight {
-                (0..n).map(|i| mesh.triangle(i)).collect()
+                huge_page_copy((0..n).map(|i| mesh.triangle(i)).collect())
             } else {
                 Vec::new()
             },
-            tris,
+            tris: huge_page_copy(tris),
             bounds: if kept == 0 { Aabb::EMPTY } else { bounds },
             clip_bounds: if kept == 0 {
                 Aabb::EMPTY

@@ -9,6 +9,7 @@
 
 mod aabb;
 mod builder;
+mod huge;
 mod mesh;
 #[cfg(feature = "plugin")]
 pub mod plugin;

@@ -467,6 +467,23 @@ pub(crate) fn light_pass4(
             w.z * s * Vec4::splat(light.color.z),
         );
         let tmax = Vec4::select(d.is_finite_mask(), d * shadow_end, Vec4::splat(far));
+        let k = cast.len();
+        if mask == 0xF {
+            // All four lit (most of a frame): whole-vector stores. `k <= base`, and the
+            // batch holds `n` rays, so `k + 4` fits.
+            let put = |v: Vec4, dst: &mut Vec<f32>| v.write_to_slice(&mut dst[k..k + 4]);
+            put(p.x, &mut shadow.ox);
+            put(p.y, &mut shadow.oy);
+            put(p.z, &mut shadow.oz);
+            put(l.x, &mut shadow.dx);
+            put(l.y, &mut shadow.dy);
+            put(l.z, &mut shadow.dz);
+            put(Vec4::splat(eps), &mut shadow.tmin);
+            put(tmax, &mut shadow.tmax);
+            let (cr, cg, cb) = (cr.to_array(), cg.to_array(), cb.to_array());
+            cast.extend((0..4).map(|i| ((base + i) as u32, Vec3::new(cr[i], cg[i], cb[i]))));
+            continue;
+        }
         while mask != 0 {
             let i = mask.trailing_zeros() as usize;
             mask &= mask - 1;

@@ -21,6 +21,7 @@ struct V3x4 {
 }
 
 impl V3x4 {
+    #[inline(always)]
     fn gather(f: impl Fn(usize) -> Vec3) -> V3x4 {
         let v = [f(0), f(1), f(2), f(3)];
         V3x4 {
@@ -29,12 +30,15 @@ impl V3x4 {
             z: Vec4::new(v[0].z, v[1].z, v[2].z, v[3].z),
         }
     }
+    #[inline(always)]
     fn lane(&self, i: usize) -> Vec3 {
         Vec3::new(self.x[i], self.y[i], self.z[i])
     }
+    #[inline(always)]
     fn dot(&self, o: &V3x4) -> Vec4 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
+    #[inline(always)]
     fn lerp3(a: &V3x4, b: &V3x4, c: &V3x4, wa: Vec4, u: Vec4, v: Vec4) -> V3x4 {
         V3x4 {
             x: a.x * wa + b.x * u + c.x * v,
@@ -42,6 +46,7 @@ impl V3x4 {
             z: a.z * wa + b.z * u + c.z * v,
         }
     }
+    #[inline(always)]
     fn normalized(&self) -> (V3x4, Vec4) {
         let len2 = self.dot(self);
         let ok = len2.cmpgt(Vec4::ZERO);
@@ -55,6 +60,7 @@ impl V3x4 {
             len2,
         )
     }
+    #[inline(always)]
     fn select(m: BVec4A, a: &V3x4, b: &V3x4) -> V3x4 {
         V3x4 {
             x: Vec4::select(m, a.x, b.x),
@@ -62,6 +68,7 @@ impl V3x4 {
             z: Vec4::select(m, a.z, b.z),
         }
     }
+    #[inline(always)]
     fn neg(&self) -> V3x4 {
         V3x4 {
             x: -self.x,
@@ -128,6 +135,7 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
 
 /// [`crate::shade::uv_footprint`] of four lanes, from the object-space edges `e1`, `e2`,
 /// twice the UV areas and the ray directions, in the same operation order.
+#[inline(always)]
 fn footprint4(
     m: &glam::Mat3A,
     e1: &V3x4,
@@ -172,6 +180,7 @@ pub(crate) struct Surface4 {
 impl Surface4 {
     /// Lane `i` as a [`SurfacePoint`], for the one-by-one shading of materials the fast
     /// path does not cover.
+    #[inline(always)]
     pub(crate) fn point(&self, i: usize) -> SurfacePoint {
         SurfacePoint {
             p: self.p.lane(i),
@@ -186,6 +195,7 @@ impl Surface4 {
     }
 
     /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.
+    #[inline(always)]
     pub(crate) fn store_geometry(&self, slots: &mut LitSlots, base: usize) {
         let put = |v: &V3x4, dst: &mut [Vec<f32>; 3]| {
             v.x.write_to_slice(&mut dst[0][base..base + 4]);
@@ -200,7 +210,7 @@ impl Surface4 {
 
 /// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
 /// not share one instance and one opaque material (the caller then goes one by one).
-#[inline]
+#[inline(always)]
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
     scene: &Scene,
@@ -365,6 +375,7 @@ pub(crate) fn surfaces4(
 
 /// [`Light::incident`] for four points at once: unit directions to the light, distances,
 /// the radiance scale (`intensity` times attenuation) and which lanes are lit at all.
+#[inline(always)]
 fn incident4(light: &Light, q: &V3x4) -> (V3x4, Vec4, Vec4, BVec4A) {
     match light.kind {
         LightKind::Directional { direction } => {
@@ -431,6 +442,7 @@ fn incident4(light: &Light, q: &V3x4) -> (V3x4, Vec4, Vec4, BVec4A) {
 /// faces `light`, appends a shadow ray to `shadow` (from index 0, in slot order) and the
 /// slot with the radiance it receives if unblocked to `cast`. Same rule as the one-by-one
 /// pass in `shade.rs`.
+#[inline(always)]
 pub(crate) fn light_pass4(
     light: &Light,
     slots: &LitSlots,

@@ -72,6 +72,7 @@ enum Texels {
     Linear(Vec<Vec4>),
 }
 
+#[inline(always)]
 fn srgb_decode_table() -> &'static [f32; 256] {
     static T: std::sync::LazyLock<[f32; 256]> =
         std::sync::LazyLock::new(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)));

@@ -103,8 +103,8 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
             let (fx, fy) = (x - Vec4::splat(0.5), y - Vec4::splat(0.5));
             let (x0, y0) = (fx.floor(), fy.floor());
             let (tx, ty) = (fx - x0, fy - y0);
-            // Gather the four corners of each lane, then blend all lanes together.
-            let mut c = [[Vec4::ZERO; 4]; 4];
+            // Each lane's four texels blend as RGBA vectors: the same per-channel arithmetic
+            // as a channel-major blend, without transposing sixteen texels.
             for i in 0..4 {
                 let img = imgs[i];
                 let (iw, ih) = (img.width(), img.height());
@@ -113,20 +113,12 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
                 let xb = wrap_index(xi + 1, iw, t.sampler.wrap_u);
                 let ya = wrap_index(yi, ih, t.sampler.wrap_v);
                 let yb = wrap_index(yi + 1, ih, t.sampler.wrap_v);
-                c[0][i] = img.texel(xa, ya);
-                c[1][i] = img.texel(xb, ya);
-                c[2][i] = img.texel(xa, yb);
-                c[3][i] = img.texel(xb, yb);
-            }
-            // Channel-major: lanes of each channel blend in one vector.
-            for ch in 0..4 {
-                let g = |k: usize| Vec4::new(c[k][0][ch], c[k][1][ch], c[k][2][ch], c[k][3][ch]);
-                let top = g(0) + (g(1) - g(0)) * tx;
-                let bottom = g(2) + (g(3) - g(2)) * tx;
-                let r = top + (bottom - top) * ty;
-                for i in 0..4 {
-                    out[i][ch] = r[i];
-                }
+                let (c0, c1) = (img.texel(xa, ya), img.texel(xb, ya));
+                let (c2, c3) = (img.texel(xa, yb), img.texel(xb, yb));
+                let (sx, sy) = (Vec4::splat(tx[i]), Vec4::splat(ty[i]));
+                let top = c0 + (c1 - c0) * sx;
+                let bottom = c2 + (c3 - c2) * sx;
+                out[i] = top + (bottom - top) * sy;
             }
         }
     }

@@ -11,7 +11,9 @@ use quadray_kernel::{
 };
 use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
 
-use crate::tiles::{Tile, fill_primary, packet_order, tiles};
+use crate::tiles::{
+    Tile, fill_primary, fill_primary_packets, for_each_packet_slot, packet_order, tiles,
+};
 use crate::{PoolError, WorkerPool};
 
 /// The primary hits of one tile, in packet order.
@@ -445,17 +447,22 @@ fn render_tile(
     tiles_done: &AtomicUsize,
 ) -> TileOut {
     {
-        let order = packet_order(&tile, sel.footprint());
-        let mut color = vec![Vec3::ZERO; order.len().div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
+        let footprint = sel.footprint();
+        let slots = (tile.w.div_ceil(footprint.0)
+            * footprint.0
+            * tile.h.div_ceil(footprint.1)
+            * footprint.1) as usize;
+        let mut color = vec![Vec3::ZERO; slots.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
         let mut hits = HitBatch::default();
         let mut stats = quadray_shade::ShadeStats::default();
         let mut depth = Vec::new();
         for sy in 0..spp {
             for sx in 0..spp {
                 if spp == 1 && settings.jitter == (0.0, 0.0) {
-                    fill_primary(rays, camera, &tile, &order);
+                    fill_primary_packets(rays, camera, &tile, footprint);
                 } else {
                     // Stratified: one sample in each cell of an spp x spp grid.
+                    let order = packet_order(&tile, footprint);
                     rays.resize(order.len());
                     for (s, slot) in order.iter().enumerate() {
                         let (x, y) = slot.unwrap_or((tile.x0, tile.y0));
@@ -491,9 +498,11 @@ fn render_tile(
                 stats.simd_slots += st.simd_slots;
             }
         }
-        let inv = 1.0 / (spp * spp) as f32;
-        for c in &mut color {
-            *c *= inv;
+        if spp > 1 {
+            let inv = 1.0 / (spp * spp) as f32;
+            for c in &mut color {
+                *c *= inv;
+            }
         }
         // Encode and put in rows in the worker: the main thread only copies rows (scattering
         // the frame's pixels from packet order on the main thread was serial time).
@@ -504,9 +513,8 @@ fn render_tile(
         } else {
             vec![f32::INFINITY; (tile.w * tile.h) as usize]
         };
-        for (s, slot) in order.iter().enumerate() {
-            let Some((x, y)) = slot else { continue };
-            let i = ((y - tile.y0) * tile.w + (x - tile.x0)) as usize;
+        for_each_packet_slot(&tile, footprint, |s, x, y| {
+            let i = (y * tile.w + x) as usize;
             let c = color[s];
             rgba[i * 4..i * 4 + 3].copy_from_slice(&[
                 lut.encode(c.x),
@@ -516,7 +524,7 @@ fn render_tile(
             if let Some(d) = depth_rows.get_mut(i) {
                 *d = depth[s];
             }
-        }
+        });
         tiles_done.fetch_add(1, Ordering::Relaxed);
         (tile, rgba, depth_rows, stats)
     }

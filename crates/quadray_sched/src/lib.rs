@@ -21,7 +21,10 @@ pub use frame::{
 };
 pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};
-pub use tiles::{DEFAULT_TILE, Tile, fill_primary, packet_order, tiles};
+pub use tiles::{
+    DEFAULT_TILE, Tile, fill_primary, fill_primary_packets, for_each_packet_slot, packet_order,
+    tiles,
+};
 
 /// The types most users need.
 pub mod prelude {

@@ -90,8 +90,6 @@ pub fn fill_primary(
             sy[j as usize] = camera.screen_y(tile.y0 + j);
         }
     }
-    let eye = camera.eye();
-    let (f, r, u) = camera.basis();
     for (i, slot) in order.iter().enumerate() {
         let (x, y) = match slot {
             Some(p) => *p,
@@ -106,8 +104,15 @@ pub fn fill_primary(
         rays.dx[i] = a;
         rays.dy[i] = b;
     }
+    finish_primary(rays, camera, order.len());
+}
+
+/// Turns the screen coordinates left in `dx`, `dy` of the first `n` slots into unit
+/// directions from the eye, and clears the slots past `n`.
+fn finish_primary(rays: &mut RayBatch, camera: &PrimaryRays, n: usize) {
+    let eye = camera.eye();
+    let (f, r, u) = camera.basis();
     // `PrimaryRays::dir_from`, written out as a branch-free loop that vectorizes.
-    let n = order.len();
     let (dx, rest) = (&mut rays.dx[..n], (&mut rays.dy[..n], &mut rays.dz[..n]));
     let (dy, dz) = rest;
     for ((x, y), z) in dx.iter_mut().zip(dy.iter_mut()).zip(dz.iter_mut()) {
@@ -125,8 +130,91 @@ pub fn fill_primary(
     rays.oz[..n].fill(eye.z);
     rays.tmin[..n].fill(0.0);
     rays.tmax[..n].fill(f32::INFINITY);
-    for i in order.len()..rays.len() {
+    for i in n..rays.len() {
         rays.clear_slot(i);
+    }
+}
+
+/// The pixel (tile-relative) behind slot `(lx, ly)` of packet `(px, py)` of a `w x h` tile
+/// in packets of `fw x fh`: the slot's own pixel, or for a lane past the edge the pixel
+/// [`fill_primary`] repeats there (the packet's last real lane before it).
+#[inline(always)]
+fn packet_pixel(
+    px: u32,
+    py: u32,
+    lx: u32,
+    ly: u32,
+    (fw, fh): (u32, u32),
+    w: u32,
+    h: u32,
+) -> (u32, u32) {
+    let (x, y) = (px * fw + lx, py * fh + ly);
+    if y < h {
+        (x.min(w - 1), y)
+    } else {
+        ((px * fw + fw - 1).min(w - 1), h - 1)
+    }
+}
+
+/// [`fill_primary`] with the order of [`packet_order`] computed as it goes, not read from a
+/// list: the same rays, bit for bit.
+pub fn fill_primary_packets(
+    rays: &mut RayBatch,
+    camera: &PrimaryRays,
+    tile: &Tile,
+    footprint: (u32, u32),
+) {
+    let (fw, fh) = footprint;
+    let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
+    let n = (pw * ph * fw * fh) as usize;
+    if rays.len() != n.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN {
+        rays.resize(n);
+    }
+    let sx: Vec<f32> = (0..tile.w).map(|i| camera.screen_x(tile.x0 + i)).collect();
+    let sy: Vec<f32> = (0..tile.h).map(|j| camera.screen_y(tile.y0 + j)).collect();
+    let mut k = 0;
+    for py in 0..ph {
+        for px in 0..pw {
+            let inside = (px + 1) * fw <= tile.w && (py + 1) * fh <= tile.h;
+            for ly in 0..fh {
+                if inside {
+                    // A whole row of lanes: one run of the column coordinates.
+                    let x = (px * fw) as usize;
+                    rays.dx[k..k + fw as usize].copy_from_slice(&sx[x..x + fw as usize]);
+                    rays.dy[k..k + fw as usize].fill(sy[(py * fh + ly) as usize]);
+                    k += fw as usize;
+                    continue;
+                }
+                for lx in 0..fw {
+                    let (x, y) = packet_pixel(px, py, lx, ly, footprint, tile.w, tile.h);
+                    rays.dx[k] = sx[x as usize];
+                    rays.dy[k] = sy[y as usize];
+                    k += 1;
+                }
+            }
+        }
+    }
+    finish_primary(rays, camera, n);
+}
+
+/// The slots of [`packet_order`] with their tile-relative pixels, padding left out, in
+/// slot order, without building the list.
+pub fn for_each_packet_slot(tile: &Tile, (fw, fh): (u32, u32), mut f: impl FnMut(usize, u32, u32)) {
+    let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
+    let mut k = 0;
+    for py in 0..ph {
+        for px in 0..pw {
+            for ly in 0..fh {
+                let y = py * fh + ly;
+                for lx in 0..fw {
+                    let x = px * fw + lx;
+                    if x < tile.w && y < tile.h {
+                        f(k, x, y);
+                    }
+                    k += 1;
+                }
+            }
+        }
     }
 }
 
@@ -140,4 +228,62 @@ fn pixel_of_padding(i: usize, order: &[Option<(u32, u32)>], tile: &Tile) -> (u32
         }
     }
     (tile.x0, tile.y0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+    use quadray_kernel::Camera;
+
+    #[test]
+    fn packet_fill_and_slot_walk_match_the_order_list() {
+        let cam = Camera {
+            eye: Vec3::new(0.3, 0.2, 4.0),
+            target: Vec3::ZERO,
+            up: Vec3::Y,
+            vfov_deg: 50.0,
+        };
+        let (w, h) = (803, 601);
+        let primary = cam.primary_rays(w, h).unwrap();
+        for footprint in [(1, 1), (2, 2), (4, 2), (4, 4), (8, 4)] {
+            for side in [4, 12, 32] {
+                for tile in tiles(w, h, side) {
+                    let order = packet_order(&tile, footprint);
+                    let (mut a, mut b) = (RayBatch::default(), RayBatch::default());
+                    fill_primary(&mut a, &primary, &tile, &order);
+                    fill_primary_packets(&mut b, &primary, &tile, footprint);
+                    assert_eq!(a.len(), b.len());
+                    for i in 0..a.len() {
+                        let (ra, rb) = (a.get(i), b.get(i));
+                        assert_eq!(
+                            (
+                                ra.origin,
+                                ra.dir.to_array().map(f32::to_bits),
+                                ra.tmin,
+                                ra.tmax
+                            ),
+                            (
+                                rb.origin,
+                                rb.dir.to_array().map(f32::to_bits),
+                                rb.tmin,
+                                rb.tmax
+                            ),
+                            "tile {tile:?}, footprint {footprint:?}, slot {i}"
+                        );
+                    }
+                    let mut walked = Vec::new();
+                    for_each_packet_slot(&tile, footprint, |s, x, y| {
+                        walked.push((s, tile.x0 + x, tile.y0 + y));
+                    });
+                    let listed: Vec<_> = order
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(s, p)| p.map(|(x, y)| (s, x, y)))
+                        .collect();
+                    assert_eq!(walked, listed, "tile {tile:?}, footprint {footprint:?}");
+                }
+            }
+        }
+    }
 }

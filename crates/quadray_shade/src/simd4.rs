@@ -125,6 +125,18 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
     out
 }
 
+/// The mip level of each lane's footprint, written out: `[f32; 4]::map` here stayed an
+/// out-of-line call per group.
+#[inline(always)]
+fn levels_for(tex: &Texture, footprint: &[f32; 4]) -> [u32; 4] {
+    [
+        tex.level_for(footprint[0]),
+        tex.level_for(footprint[1]),
+        tex.level_for(footprint[2]),
+        tex.level_for(footprint[3]),
+    ]
+}
+
 /// [`crate::shade::uv_footprint`] of four lanes, from the object-space edges `e1`, `e2`,
 /// twice the UV areas and the ray directions, in the same operation order.
 #[inline(always)]
@@ -331,7 +343,7 @@ pub(crate) fn surfaces4(
             None => [0.0; 4],
         };
         if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
-            let level = footprint.map(|f| tex.level_for(f));
+            let level = levels_for(tex, &footprint);
             let s = sample4(tex, tu, tv, level);
             for i in 0..4 {
                 albedo[i] *= s[i];
@@ -339,7 +351,7 @@ pub(crate) fn surfaces4(
         }
         if mat.emissive != Vec3::ZERO {
             if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
-                let level = footprint.map(|f| tex.level_for(f));
+                let level = levels_for(tex, &footprint);
                 let s = sample4(tex, tu, tv, level);
                 for i in 0..4 {
                     emissive[i] *= s[i].truncate();

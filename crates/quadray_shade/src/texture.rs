@@ -347,6 +347,7 @@ impl Texture {
     /// surface: the level whose texel side is nearest the
     /// footprint's in log2, `round(0.5 log2(texels covered))`, read off the float's
     /// exponent: `floor(log2(2 y) / 2)`.
+    #[inline]
     pub fn level_for(&self, footprint: f32) -> u32 {
         let y = 2.0 * footprint * (self.image.width() as f32 * self.image.height() as f32);
         if !(y >= 4.0) {

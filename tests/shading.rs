@@ -678,3 +678,37 @@ fn srgb8_encoding_clamps_every_input_and_tracks_the_exact_curve() {
         last = got;
     }
 }
+
+#[test]
+fn rgb_encoding_matches_the_channel_encoding_on_every_kind_of_input() {
+    let lut = quadray::shade::srgb8_table();
+    let special = [
+        f32::NAN,
+        f32::NEG_INFINITY,
+        -1.0,
+        -0.0,
+        0.0,
+        1e-7,
+        0.0031308,
+        0.5,
+        0.99999,
+        1.0,
+        7.5,
+        f32::MAX,
+        f32::INFINITY,
+    ];
+    let mut values: Vec<f32> = special.to_vec();
+    values.extend((0..=4096).map(|i| i as f32 / 4096.0));
+    for (k, &r) in values.iter().enumerate() {
+        let (g, b) = (
+            values[(k * 7 + 3) % values.len()],
+            values[(k * 13 + 5) % values.len()],
+        );
+        let got = lut.encode_rgb(Vec3::new(r, g, b));
+        assert_eq!(
+            got,
+            [lut.encode(r), lut.encode(g), lut.encode(b), 255],
+            "{r} {g} {b}"
+        );
+    }
+}

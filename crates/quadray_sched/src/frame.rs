@@ -515,12 +515,7 @@ fn render_tile(
         };
         for_each_packet_slot(&tile, footprint, |s, x, y| {
             let i = (y * tile.w + x) as usize;
-            let c = color[s];
-            rgba[i * 4..i * 4 + 3].copy_from_slice(&[
-                lut.encode(c.x),
-                lut.encode(c.y),
-                lut.encode(c.z),
-            ]);
+            rgba[i * 4..i * 4 + 4].copy_from_slice(&lut.encode_rgb(color[s]));
             if let Some(d) = depth_rows.get_mut(i) {
                 *d = depth[s];
             }

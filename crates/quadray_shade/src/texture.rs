@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use glam::{Vec2, Vec4};
+use glam::{Vec2, Vec3, Vec4};
 
 /// Largest texture side accepted (a guard against decompression bombs).
 pub const MAX_TEXTURE_SIDE: u32 = 16384;
@@ -118,6 +118,21 @@ impl Srgb8Table {
         // SAFETY: `x` is finite and in 0..=4095 here.
         let i = unsafe { x.to_int_unchecked::<u32>() } as usize;
         self.0[i]
+    }
+}
+
+impl Srgb8Table {
+    /// An RGB colour as opaque RGBA8: [`Srgb8Table::encode`] of each channel, with the
+    /// three channels scaled and clamped in one vector.
+    #[inline]
+    pub fn encode_rgb(&self, c: Vec3) -> [u8; 4] {
+        let x = Vec4::new(c.x, c.y, c.z, 0.0) * 4095.0 + Vec4::splat(0.5);
+        // As `encode`: NaN fails the compare and becomes 0, then the top is clamped.
+        let x = Vec4::select(x.cmpgt(Vec4::ZERO), x, Vec4::ZERO).min(Vec4::splat(4095.0));
+        let [r, g, b, _] = x.to_array();
+        // SAFETY: each lane is finite and in 0..=4095 here.
+        let i = |v: f32| unsafe { v.to_int_unchecked::<u32>() } as usize;
+        [self.0[i(r)], self.0[i(g)], self.0[i(b)], 255]
     }
 }
 

@@ -11,9 +11,7 @@ use quadray_kernel::{
 };
 use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
 
-use crate::tiles::{
-    Tile, fill_primary, fill_primary_packets, for_each_packet_slot, packet_order, tiles,
-};
+use crate::tiles::{Tile, fill_primary_packets, for_each_packet_slot, packet_order, tiles};
 use crate::{PoolError, WorkerPool};
 
 /// The primary hits of one tile, in packet order.
@@ -165,6 +163,7 @@ pub fn trace_primary_into(
             sel.footprint(),
         );
     }
+    let footprint = pass.footprint;
     let start = Instant::now();
     {
         // One uncontended lock per tile hands each job its own buffers.
@@ -172,7 +171,7 @@ pub fn trace_primary_into(
         pool.map(cells.len(), |i| {
             let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
             let t: &mut TileHits = &mut guard;
-            fill_primary(&mut t.rays, camera, &t.tile, &t.order);
+            fill_primary_packets(&mut t.rays, camera, &t.tile, footprint);
             t.stats = intersect_batch(sel, scene, &t.rays, &mut t.hits);
             t.any_hit = t.hits.prim.iter().any(|&p| p != u32::MAX);
         })?;

@@ -110,6 +110,25 @@ pub fn fill_primary(
 /// Turns the screen coordinates left in `dx`, `dy` of the first `n` slots into unit
 /// directions from the eye, and clears the slots past `n`.
 fn finish_primary(rays: &mut RayBatch, camera: &PrimaryRays, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { finish_primary_avx2(rays, camera, n) };
+    }
+    finish_primary_impl(rays, camera, n)
+}
+
+/// [`finish_primary`] vectorized 8 wide. Square roots and divisions round the same at
+/// any width and no multiply-adds are fused, so the rays are the same bit for bit; this
+/// loop is a tenth of a small scene's primary-ray time at 4 wide.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn finish_primary_avx2(rays: &mut RayBatch, camera: &PrimaryRays, n: usize) {
+    finish_primary_impl(rays, camera, n)
+}
+
+#[inline(always)]
+fn finish_primary_impl(rays: &mut RayBatch, camera: &PrimaryRays, n: usize) {
     let eye = camera.eye();
     let (f, r, u) = camera.basis();
     // `PrimaryRays::dir_from`, written out as a branch-free loop that vectorizes.
@@ -283,6 +302,35 @@ mod tests {
                         .collect();
                     assert_eq!(walked, listed, "tile {tile:?}, footprint {footprint:?}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_dispatched_direction_pass_matches_the_portable_one_bit_for_bit() {
+        let cam = Camera {
+            eye: Vec3::new(-3.0, 1.5, 2.0),
+            target: Vec3::new(0.2, 0.1, -0.3),
+            up: Vec3::Y,
+            vfov_deg: 75.0,
+        };
+        let primary = cam.primary_rays(803, 601).unwrap();
+        for tile in tiles(803, 601, 32) {
+            let mut a = RayBatch::default();
+            fill_primary_packets(&mut a, &primary, &tile, (8, 4));
+            let n = a.len();
+            // Screen coordinates again, then both direction passes over copies.
+            for (i, slot) in packet_order(&tile, (8, 4)).iter().enumerate() {
+                let (x, y) = slot.unwrap_or((tile.x0, tile.y0));
+                a.dx[i] = primary.screen_x(x);
+                a.dy[i] = primary.screen_y(y);
+            }
+            let mut b = a.clone();
+            finish_primary(&mut a, &primary, n);
+            finish_primary_impl(&mut b, &primary, n);
+            for i in 0..n {
+                let bits = |r: &RayBatch| [r.dx[i], r.dy[i], r.dz[i]].map(f32::to_bits);
+                assert_eq!(bits(&a), bits(&b), "tile {tile:?}, slot {i}");
             }
         }
     }

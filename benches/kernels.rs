@@ -47,13 +47,7 @@ fn bench_kernels(c: &mut Criterion) {
     let (p, rays) = scene();
     let mono = KernelSelection::new(Kernel::Mono).expect("mono");
     let mut g = c.benchmark_group("primary 256x256, default scene");
-    for k in [
-        Kernel::Mono,
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-    ] {
+    for k in std::iter::once(Kernel::Mono).chain(Kernel::PACKETS) {
         let Some(sel) = KernelSelection::new(k) else {
             eprintln!("not run: {} (this CPU lacks the width)", k.name());
             continue;

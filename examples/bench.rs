@@ -183,13 +183,9 @@ fn run(args: Args) -> Result<(), String> {
         }]
     };
     let kernels: Vec<Kernel> = if args.kernel == "all" {
-        vec![
-            Kernel::Mono,
-            Kernel::Packet4,
-            Kernel::Packet8,
-            Kernel::Packet16,
-            Kernel::Packet32,
-        ]
+        std::iter::once(Kernel::Mono)
+            .chain(Kernel::PACKETS)
+            .collect()
     } else {
         vec![
             Kernel::from_name(&args.kernel)

@@ -37,14 +37,7 @@ fn frames_render_and_kernel_swaps_give_identical_images() {
     assert_eq!(first.len(), 160 * 120 * 4);
     assert!(first.chunks(4).any(|p| p[0] != first[0]), "image is flat");
     let mut images = Vec::new();
-    for k in [
-        Kernel::Mono,
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-        Kernel::Auto,
-    ] {
+    for k in Kernel::ALL {
         let mut q = app.world_mut().query::<&mut TraceKernel>();
         q.single_mut(app.world_mut()).unwrap().0 = k;
         app.update();

@@ -148,12 +148,7 @@ proptest! {
             }
             let mut hits = HitBatch::default();
             let mut occ = Vec::new();
-            for k in [
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-    ] {
+            for k in Kernel::PACKETS {
                 for sel in [KernelSelection::new(k), Some(KernelSelection::portable(k))].into_iter().flatten() {
                     intersect_batch(sel, &scene, &batch, &mut hits);
                     occluded_batch(sel, &scene, &batch, &mut occ);

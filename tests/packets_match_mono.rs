@@ -13,12 +13,7 @@ use quadray::{Layout, prepare};
 
 fn widths() -> Vec<(String, KernelSelection)> {
     let mut out = Vec::new();
-    for k in [
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-    ] {
+    for k in Kernel::PACKETS {
         match KernelSelection::new(k) {
             Some(sel) => out.push((format!("{}/{}", k.name(), sel.backend().name()), sel)),
             None => println!("NOT RUN: {} (this CPU lacks the SIMD width)", k.name()),

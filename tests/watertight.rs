@@ -112,12 +112,7 @@ fn leaks(scene: &Scene, sel: KernelSelection, targets: &[Vec3], rounds: u32) -> 
 #[test]
 fn the_watertight_test_lets_no_ray_through_shared_edges_and_vertices() {
     let mut selections = vec![KernelSelection::new(Kernel::Mono).unwrap()];
-    for k in [
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-    ] {
+    for k in Kernel::PACKETS {
         match KernelSelection::new(k) {
             Some(s) => selections.push(s),
             None => println!("NOT RUN: {} natively (this CPU lacks the width)", k.name()),

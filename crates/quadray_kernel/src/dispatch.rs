@@ -32,6 +32,14 @@ pub enum Kernel {
 }
 
 impl Kernel {
+    /// The packet kernels, narrowest first.
+    pub const PACKETS: [Kernel; 4] = [
+        Kernel::Packet4,
+        Kernel::Packet8,
+        Kernel::Packet16,
+        Kernel::Packet32,
+    ];
+
     /// Every kernel, in the order benchmarks list them.
     pub const ALL: [Kernel; 6] = [
         Kernel::Mono,

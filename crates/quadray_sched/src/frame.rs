@@ -11,7 +11,9 @@ use quadray_kernel::{
 };
 use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
 
-use crate::tiles::{Tile, fill_primary_packets, for_each_packet_slot, packet_order, tiles};
+use crate::tiles::{
+    Tile, fill_primary_packets, for_each_packet_slot, packet_order, packet_slots, tiles,
+};
 use crate::{PoolError, WorkerPool};
 
 /// The primary hits of one tile, in packet order.
@@ -447,10 +449,7 @@ fn render_tile(
 ) -> TileOut {
     {
         let footprint = sel.footprint();
-        let slots = (tile.w.div_ceil(footprint.0)
-            * footprint.0
-            * tile.h.div_ceil(footprint.1)
-            * footprint.1) as usize;
+        let slots = packet_slots(&tile, footprint);
         let mut color = vec![Vec3::ZERO; slots.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
         let mut hits = HitBatch::default();
         let mut stats = quadray_shade::ShadeStats::default();

@@ -23,7 +23,7 @@ pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};
 pub use tiles::{
     DEFAULT_TILE, Tile, fill_primary, fill_primary_packets, for_each_packet_slot, packet_order,
-    tiles,
+    packet_slots, tiles,
 };
 
 /// The types most users need.

@@ -46,25 +46,16 @@ pub fn tiles(width: u32, height: u32, side: u32) -> Vec<Tile> {
 /// by row inside each. Slot `i` maps to a pixel, or to `None` for a lane past the image edge
 /// (such a lane repeats the nearest real pixel's ray, so the packet stays coherent).
 pub fn packet_order(tile: &Tile, footprint: (u32, u32)) -> Vec<Option<(u32, u32)>> {
-    let (fw, fh) = footprint;
-    let pw = tile.w.div_ceil(fw);
-    let ph = tile.h.div_ceil(fh);
-    let mut out = Vec::with_capacity((pw * ph * fw * fh) as usize);
-    for py in 0..ph {
-        for px in 0..pw {
-            for ly in 0..fh {
-                for lx in 0..fw {
-                    let (x, y) = (px * fw + lx, py * fh + ly);
-                    out.push(if x < tile.w && y < tile.h {
-                        Some((tile.x0 + x, tile.y0 + y))
-                    } else {
-                        None
-                    });
-                }
-            }
-        }
-    }
+    let mut out = vec![None; packet_slots(tile, footprint)];
+    for_each_packet_slot(tile, footprint, |s, x, y| {
+        out[s] = Some((tile.x0 + x, tile.y0 + y));
+    });
     out
+}
+
+/// Slots of a tile in packets of `fw x fh`, padding lanes included.
+pub fn packet_slots(tile: &Tile, (fw, fh): (u32, u32)) -> usize {
+    (tile.w.div_ceil(fw) * fw * tile.h.div_ceil(fh) * fh) as usize
 }
 
 /// Fills `rays` with the primary rays of `order`; padding lanes repeat a real neighbour.
@@ -185,7 +176,7 @@ pub fn fill_primary_packets(
 ) {
     let (fw, fh) = footprint;
     let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
-    let n = (pw * ph * fw * fh) as usize;
+    let n = packet_slots(tile, footprint);
     if rays.len() != n.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN {
         rays.resize(n);
     }
@@ -291,16 +282,19 @@ mod tests {
                             "tile {tile:?}, footprint {footprint:?}, slot {i}"
                         );
                     }
-                    let mut walked = Vec::new();
+                    // The layout itself: packets row by row, lanes row by row in each,
+                    // every pixel of the tile exactly once.
+                    let (fw, fh) = footprint;
+                    let pw = tile.w.div_ceil(fw);
+                    let mut seen = vec![0u32; (tile.w * tile.h) as usize];
                     for_each_packet_slot(&tile, footprint, |s, x, y| {
-                        walked.push((s, tile.x0 + x, tile.y0 + y));
+                        let (p, l) = (s as u32 / (fw * fh), s as u32 % (fw * fh));
+                        let expect = ((p % pw) * fw + l % fw, (p / pw) * fh + l / fw);
+                        assert_eq!((x, y), expect, "tile {tile:?}, footprint {footprint:?}");
+                        seen[(y * tile.w + x) as usize] += 1;
                     });
-                    let listed: Vec<_> = order
-                        .iter()
-                        .enumerate()
-                        .filter_map(|(s, p)| p.map(|(x, y)| (s, x, y)))
-                        .collect();
-                    assert_eq!(walked, listed, "tile {tile:?}, footprint {footprint:?}");
+                    assert!(seen.iter().all(|&c| c == 1), "tile {tile:?}, {footprint:?}");
+                    assert_eq!(order.len(), packet_slots(&tile, footprint));
                 }
             }
         }

@@ -119,9 +119,7 @@ impl Srgb8Table {
         let i = unsafe { x.to_int_unchecked::<u32>() } as usize;
         self.0[i]
     }
-}
 
-impl Srgb8Table {
     /// An RGB colour as opaque RGBA8: [`Srgb8Table::encode`] of each channel, with the
     /// three channels scaled and clamped in one vector.
     #[inline]

@@ -74,21 +74,11 @@ unsafe impl Lanes for Avx512x2 {
     #[inline(always)]
     fn min(a: [__m512; 2], b: [__m512; 2]) -> [__m512; 2] {
         // SSE's exact `a < b ? a : b` rule, as the 16-lane backend.
-        unsafe {
-            [
-                _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(a[0], b[0]), b[0], a[0]),
-                _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(a[1], b[1]), b[1], a[1]),
-            ]
-        }
+        Self::select(Self::lt(a, b), a, b)
     }
     #[inline(always)]
     fn max(a: [__m512; 2], b: [__m512; 2]) -> [__m512; 2] {
-        unsafe {
-            [
-                _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(a[0], b[0]), b[0], a[0]),
-                _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(a[1], b[1]), b[1], a[1]),
-            ]
-        }
+        Self::select(Self::gt(a, b), a, b)
     }
     #[inline(always)]
     fn lt(a: [__m512; 2], b: [__m512; 2]) -> (__mmask16, __mmask16) {

@@ -2,7 +2,7 @@
 //! median over frames, one JSON line per (scene, kernel, threads).
 //!
 //! `cargo run --release --example bench -- --scene FILE --camera ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov --light x,y,z
-//!  [--size 800x600] [--kernel all] [--threads 1,2] [--frames 10] [--depth out.pfm]`
+//!  [--size 800x600] [--kernel all] [--threads 1,2] [--frames 10] [--min-time 1] [--depth out.pfm]`
 //! or `--manifest ../shared/scenes/scenes.json [--only NAME]`.
 
 mod common;
@@ -45,9 +45,20 @@ struct Args {
     /// Thread counts, comma separated
     #[arg(long, default_value = "1,2")]
     threads: String,
-    /// Timed frames (median reported)
+    /// Timed frames at least (median reported)
     #[arg(long, default_value_t = 10)]
     frames: usize,
+    /// Time frames for at least this many seconds (embree-bench's rule, so short frames of
+    /// small scenes are not a blip)
+    #[arg(long, default_value_t = 1.0)]
+    min_time: f64,
+    /// Measure a kernel again, up to this many times, when other processes took more than
+    /// --noisy-pct of the CPUs; the least disturbed attempt is printed (embree-bench's rule)
+    #[arg(long, default_value_t = 2)]
+    retries: usize,
+    /// Share of all CPUs other processes may take before a measurement is redone
+    #[arg(long, default_value_t = 5.0)]
+    noisy_pct: f64,
     /// Warm-up frames
     #[arg(long, default_value_t = 2)]
     warmup: usize,
@@ -155,6 +166,70 @@ fn manifest_jobs(path: &Path, only: Option<&str>) -> Result<Vec<Job>, String> {
         return Err("no scene selected".into());
     }
     Ok(jobs)
+}
+
+/// Timed frames stop here even if --min-time is not reached.
+const MAX_FRAMES: usize = 1000;
+
+/// The CPU counters of Linux's /proc at one moment: all CPUs' busy and steal time, and this
+/// process's own CPU time, in USER_HZ ticks (100 per second on every Linux target).
+struct CpuSnap {
+    busy: u64,
+    steal: u64,
+    own: u64,
+    at: Instant,
+}
+
+impl CpuSnap {
+    fn now() -> Option<CpuSnap> {
+        let at = Instant::now();
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let cpu: Vec<u64> = stat
+            .lines()
+            .next()?
+            .split_whitespace()
+            .skip(1)
+            .take(8)
+            .map(|x| x.parse().ok())
+            .collect::<Option<_>>()?;
+        let own = std::fs::read_to_string("/proc/self/stat").ok()?;
+        // After the command name (in parentheses, and it may hold spaces) come the state,
+        // then fields 4 to 13; utime and stime are fields 14 and 15.
+        let rest: Vec<&str> = own[own.rfind(')')? + 1..].split_whitespace().collect();
+        let tick = |i: usize| rest.get(i).and_then(|x| x.parse::<u64>().ok());
+        Some(CpuSnap {
+            busy: cpu.first()? + cpu.get(1)? + cpu.get(2)? + cpu.get(5)? + cpu.get(6)?,
+            steal: *cpu.get(7)?,
+            own: tick(11)? + tick(12)?,
+            at,
+        })
+    }
+
+    /// Percent of all CPUs that other processes, and the hypervisor's steal, took since
+    /// `self`; `None` off Linux or over a window too short for 10 ms ticks.
+    fn noise_since(&self) -> Option<(f64, f64)> {
+        let now = CpuSnap::now()?;
+        let secs = now.at.duration_since(self.at).as_secs_f64();
+        if secs < 0.25 {
+            return None;
+        }
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        let cap = secs * cpus * 100.0;
+        let others =
+            now.busy.saturating_sub(self.busy) as f64 - now.own.saturating_sub(self.own) as f64;
+        let steal = now.steal.saturating_sub(self.steal) as f64;
+        Some((100.0 * others.max(0.0) / cap, 100.0 * steal / cap))
+    }
+}
+
+/// One timed run of a kernel: medians of the frame parts and how disturbed it was.
+struct Timing {
+    primary_s: f64,
+    shadow_s: f64,
+    frame_s: f64,
+    frames: usize,
+    others_pct: Option<f64>,
+    steal_pct: Option<f64>,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -310,39 +385,78 @@ fn run(args: Args) -> Result<(), String> {
                         !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag)
                     })
                     .count();
-                let (mut prim_s, mut shad_s, mut frame_s) = (Vec::new(), Vec::new(), Vec::new());
                 let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
                 let mut blocked_pct = 0.0;
                 let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
                 let mut sb = ShadowBuffers::default();
-                for f in 0..args.warmup + args.frames.max(1) {
-                    let t = Instant::now();
-                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
+                let mut best: Option<Timing> = None;
+                for _attempt in 0..=args.retries {
+                    let (mut prim_s, mut shad_s, mut frame_s) =
+                        (Vec::new(), Vec::new(), Vec::new());
+                    let mut snap = None;
+                    let mut timed_since = Instant::now();
+                    for f in 0.. {
+                        if f == args.warmup {
+                            snap = CpuSnap::now();
+                            timed_since = Instant::now();
+                        }
+                        let timed = prim_s.len();
+                        if timed >= args.frames.max(1)
+                            && (timed_since.elapsed().as_secs_f64() >= args.min_time
+                                || timed >= MAX_FRAMES)
+                        {
+                            break;
+                        }
+                        let t = Instant::now();
+                        trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
+                            .map_err(|e| e.to_string())?;
+                        let s = trace_shadows_into(
+                            &pool,
+                            sel,
+                            &prepared.scene,
+                            &p,
+                            job.light,
+                            diag,
+                            &mut sb,
+                        )
                         .map_err(|e| e.to_string())?;
-                    let s = trace_shadows_into(
-                        &pool,
-                        sel,
-                        &prepared.scene,
-                        &p,
-                        job.light,
-                        diag,
-                        &mut sb,
-                    )
-                    .map_err(|e| e.to_string())?;
-                    let total = t.elapsed().as_secs_f64();
-                    if f >= args.warmup {
-                        prim_s.push(p.seconds);
-                        shad_s.push(s.seconds);
-                        frame_s.push(total);
+                        let total = t.elapsed().as_secs_f64();
+                        if f >= args.warmup {
+                            prim_s.push(p.seconds);
+                            shad_s.push(s.seconds);
+                            frame_s.push(total);
+                        }
+                        shadow_rays = s.rays;
+                        blocked_pct = 100.0 * s.blocked as f64 / s.rays.max(1) as f64;
+                        let ps = p.stats();
+                        fallback_pct = 100.0 * ps.fallback_packets as f64
+                            / (ps.packets + ps.fallback_packets).max(1) as f64;
+                        shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64
+                            / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
                     }
-                    shadow_rays = s.rays;
-                    blocked_pct = 100.0 * s.blocked as f64 / s.rays.max(1) as f64;
-                    let ps = p.stats();
-                    fallback_pct = 100.0 * ps.fallback_packets as f64
-                        / (ps.packets + ps.fallback_packets).max(1) as f64;
-                    shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64
-                        / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
+                    let noise = snap.and_then(|s| s.noise_since());
+                    let timing = Timing {
+                        primary_s: median(&mut prim_s),
+                        shadow_s: median(&mut shad_s),
+                        frame_s: median(&mut frame_s),
+                        frames: prim_s.len(),
+                        others_pct: noise.map(|n| n.0),
+                        steal_pct: noise.map(|n| n.1),
+                    };
+                    let quiet = timing.others_pct.is_none_or(|o| o <= args.noisy_pct);
+                    let quieter = best.as_ref().is_none_or(|b| {
+                        timing.others_pct.unwrap_or(0.0) < b.others_pct.unwrap_or(0.0)
+                    });
+                    if quieter {
+                        best = Some(timing);
+                    }
+                    if quiet {
+                        break;
+                    }
                 }
+                let Some(timing) = best else {
+                    return Err("no measurement was made".to_string());
+                };
                 let primary = (w * h) as f64;
                 let line = serde_json::json!({
                     "scene": job.name,
@@ -352,16 +466,18 @@ fn run(args: Args) -> Result<(), String> {
                     "threads": n,
                     "width": w,
                     "height": h,
-                    "frames": args.frames.max(1),
+                    "frames": timing.frames,
                     "build_ms": (build_ms * 10.0).round() / 10.0,
-                    "primary_mrays": (primary / median(&mut prim_s) / 1e6 * 100.0).round() / 100.0,
-                    "shadow_mrays": (shadow_rays as f64 / median(&mut shad_s) / 1e6 * 100.0).round() / 100.0,
-                    "combined_mrays": ((primary + shadow_rays as f64) / median(&mut frame_s) / 1e6 * 100.0).round() / 100.0,
+                    "primary_mrays": (primary / timing.primary_s / 1e6 * 100.0).round() / 100.0,
+                    "shadow_mrays": (shadow_rays as f64 / timing.shadow_s / 1e6 * 100.0).round() / 100.0,
+                    "combined_mrays": ((primary + shadow_rays as f64) / timing.frame_s / 1e6 * 100.0).round() / 100.0,
                     "shadow_rays": shadow_rays,
                     "fallback_pct": (fallback_pct * 100.0).round() / 100.0,
                     "shadow_fallback_pct": (shadow_fallback_pct * 100.0).round() / 100.0,
                     "shadow_blocked_pct": (blocked_pct * 10.0).round() / 10.0,
                     "depth_pixels_differing_from_mono": differ,
+                    "others_cpu_pct": timing.others_pct.map(|x| (x * 10.0).round() / 10.0),
+                    "steal_pct": timing.steal_pct.map(|x| (x * 10.0).round() / 10.0),
                     "cpu": format!("{cpu} ({})", sel.backend().name()),
                 });
                 println!("{line}");

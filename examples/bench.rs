@@ -14,8 +14,8 @@ use clap::Parser;
 use quadray::accel::KdSettings;
 use quadray::kernel::{Camera, Kernel, KernelSelection};
 use quadray::sched::{
-    DEFAULT_TILE, PrimaryPass, ShadowBuffers, WorkerPool, trace_primary, trace_primary_into,
-    trace_shadows_into, write_pfm,
+    DEFAULT_TILE, PrimaryPass, ShadowBuffers, WorkerPool, decode_pfm, trace_primary,
+    trace_primary_into, trace_shadows_into, write_pfm,
 };
 use quadray::{Layout, prepare};
 
@@ -98,6 +98,12 @@ struct Args {
     /// Write mono's depth image as PFM (single-scene runs)
     #[arg(long)]
     depth: Option<PathBuf>,
+    /// Another tracer's answers on the same rays, to count the pixels where each kernel
+    /// differs: a folder with depth.pfm and shadow.bin (one byte a pixel, rows from the top:
+    /// 0 lit, 1 blocked, 255 no hit), or with --manifest a folder of such folders named by
+    /// scene, as embree-bench's run.sh writes them in its out/
+    #[arg(long)]
+    reference: Option<PathBuf>,
 }
 
 struct Job {
@@ -232,6 +238,54 @@ struct Timing {
     steal_pct: Option<f64>,
 }
 
+/// Another tracer's depth image and shadow answers for one scene.
+struct Reference {
+    depth: Vec<f32>,
+    shadow: Vec<u8>,
+}
+
+fn load_reference(dir: &Path, w: u32, h: u32) -> Result<Reference, String> {
+    let read = |name: &str| {
+        let p = dir.join(name);
+        std::fs::read(&p).map_err(|e| format!("reference {}: {e}", p.display()))
+    };
+    let (rw, rh, depth) = decode_pfm(&read("depth.pfm")?)
+        .ok_or_else(|| format!("reference {}: not a PFM depth image", dir.display()))?;
+    let shadow = read("shadow.bin")?;
+    let pixels = w as usize * h as usize;
+    if (rw, rh) != (w, h) || shadow.len() != pixels {
+        return Err(format!(
+            "reference {}: made at {rw}x{rh} with {} shadow answers, not {w}x{h}",
+            dir.display(),
+            shadow.len()
+        ));
+    }
+    Ok(Reference { depth, shadow })
+}
+
+/// Pixels whose depth differs beyond the benchmark's tolerance (both missing is agreement).
+fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
+    a.iter()
+        .zip(b)
+        .filter(|(a, b)| {
+            !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag)
+        })
+        .count()
+}
+
+/// The last frame's shadow answers per pixel, coded as [`Reference::shadow`].
+fn shadow_image(p: &PrimaryPass, sb: &ShadowBuffers) -> Vec<u8> {
+    let mut img = vec![255u8; p.width as usize * p.height as usize];
+    for (t, blocked) in p.tiles.iter().zip(&sb.blocked) {
+        for (s, px) in t.order.iter().enumerate() {
+            if let (Some((x, y)), true) = (px, t.hits.prim[s] != u32::MAX) {
+                img[(*y * p.width + *x) as usize] = u8::from(blocked[s]);
+            }
+        }
+    }
+    img
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -359,6 +413,13 @@ fn run(args: Args) -> Result<(), String> {
             write_pfm(p, w, h, &ref_depth).map_err(|e| e.to_string())?;
         }
         drop(ref_pool);
+        let other = match &args.reference {
+            Some(dir) if args.manifest.is_some() => {
+                Some(load_reference(&dir.join(&job.name), w, h)?)
+            }
+            Some(dir) => Some(load_reference(dir, w, h)?),
+            None => None,
+        };
         for &n in &threads {
             let pool = WorkerPool::new(n).map_err(|e| e.to_string())?;
             for &k in &kernels {
@@ -378,13 +439,7 @@ fn run(args: Args) -> Result<(), String> {
                 let check = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile)
                     .map_err(|e| e.to_string())?;
                 let depth = check.depth();
-                let differ = depth
-                    .iter()
-                    .zip(&ref_depth)
-                    .filter(|(a, b)| {
-                        !((a.is_infinite() && b.is_infinite()) || (**a - **b).abs() <= 1e-4 * diag)
-                    })
-                    .count();
+                let differ = depth_differences(&depth, &ref_depth, diag);
                 let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
                 let mut blocked_pct = 0.0;
                 let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
@@ -458,7 +513,7 @@ fn run(args: Args) -> Result<(), String> {
                     return Err("no measurement was made".to_string());
                 };
                 let primary = (w * h) as f64;
-                let line = serde_json::json!({
+                let mut line = serde_json::json!({
                     "scene": job.name,
                     "triangles": tris,
                     "kernel": k.name(),
@@ -480,6 +535,17 @@ fn run(args: Args) -> Result<(), String> {
                     "steal_pct": timing.steal_pct.map(|x| (x * 10.0).round() / 10.0),
                     "cpu": format!("{cpu} ({})", sel.backend().name()),
                 });
+                if let Some(r) = &other {
+                    let shadows = shadow_image(&p, &sb);
+                    line["depth_pixels_differing_from_reference"] =
+                        depth_differences(&depth, &r.depth, diag).into();
+                    line["shadow_answers_differing_from_reference"] = shadows
+                        .iter()
+                        .zip(&r.shadow)
+                        .filter(|(a, b)| a != b)
+                        .count()
+                        .into();
+                }
                 println!("{line}");
             }
         }

@@ -64,7 +64,8 @@ pub fn write_pfm(path: &Path, width: u32, height: u32, depth: &[f32]) -> Result<
         .map_err(OutputError::Io)
 }
 
-/// Decodes a PFM written by [`encode_pfm`] back to rows from the top.
+/// Decodes a little-endian greyscale PFM (as [`encode_pfm`] and embree-bench write them)
+/// back to rows from the top; `None` for anything else or a truncated file.
 pub fn decode_pfm(bytes: &[u8]) -> Option<(u32, u32, Vec<f32>)> {
     let mut parts = Vec::new();
     let mut pos = 0;
@@ -73,21 +74,56 @@ pub fn decode_pfm(bytes: &[u8]) -> Option<(u32, u32, Vec<f32>)> {
         parts.push(std::str::from_utf8(&bytes[pos..end]).ok()?.to_string());
         pos = end + 1;
     }
-    if parts[0] != "Pf" {
+    // A negative scale means little-endian samples; big-endian files are not read.
+    if parts[0] != "Pf" || !parts[2].trim().parse::<f32>().is_ok_and(|s| s < 0.0) {
         return None;
     }
     let mut wh = parts[1].split_whitespace();
     let w: u32 = wh.next()?.parse().ok()?;
     let h: u32 = wh.next()?.parse().ok()?;
     let data = &bytes[pos..];
-    if data.len() != (w * h * 4) as usize {
+    // Checked: the header's size comes from a file and may be anything.
+    let pixels = (w as usize).checked_mul(h as usize)?;
+    if data.len() != pixels.checked_mul(4)? {
         return None;
     }
-    let mut out = vec![0.0; (w * h) as usize];
+    let mut out = vec![0.0; pixels];
     for (i, c) in data.chunks_exact(4).enumerate() {
         let (row_from_bottom, x) = (i / w as usize, i % w as usize);
         let y = h as usize - 1 - row_from_bottom;
         out[y * w as usize + x] = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
     }
     Some((w, h, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pfm_round_trips_with_rows_from_the_bottom() {
+        let depth = [1.0, 2.0, 3.0, f32::INFINITY, 5.0, 6.5];
+        let bytes = encode_pfm(3, 2, &depth);
+        assert!(bytes.starts_with(b"Pf\n3 2\n-1.0\n"));
+        // The file's first row is the image's bottom row.
+        let first = &bytes[b"Pf\n3 2\n-1.0\n".len()..][..4];
+        assert_eq!(f32::from_le_bytes(first.try_into().unwrap()), f32::INFINITY);
+        assert_eq!(decode_pfm(&bytes), Some((3, 2, depth.to_vec())));
+    }
+
+    #[test]
+    fn bad_pfm_is_refused_without_panicking() {
+        let good = encode_pfm(2, 2, &[1.0; 4]);
+        assert_eq!(decode_pfm(&good[..good.len() - 1]), None, "truncated");
+        assert_eq!(decode_pfm(b"PF\n1 1\n-1.0\n\0\0\0\0"), None, "colour PFM");
+        assert_eq!(decode_pfm(b"Pf\n1 1\n1.0\n\0\0\0\0"), None, "big-endian");
+        assert_eq!(
+            decode_pfm(b"Pf\n4294967295 4294967295\n-1.0\n"),
+            None,
+            "huge header"
+        );
+        assert_eq!(decode_pfm(b"Pf\n1 x\n-1.0\n"), None, "bad size");
+        assert_eq!(decode_pfm(b"Pf"), None, "no header end");
+        assert_eq!(decode_pfm(b""), None, "empty");
+    }
 }

@@ -330,18 +330,19 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
             let far = n.first_child() + (1 - neg[a]);
             if on_plane(&r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
-                stack[sp] = (far as u32, tn, tf);
+                stack[sp] = (near as u32, tn, tf);
                 sp += 1;
-                node = near;
+                node = far;
             } else if d <= tn {
                 node = far;
             } else if d >= tf {
                 node = near;
             } else {
-                stack[sp] = (far as u32, d, tf);
+                // Far side first, as the packet kernel does (see its `occluded_tree`).
+                stack[sp] = (near as u32, tn, d);
                 sp += 1;
-                node = near;
-                tf = d;
+                node = far;
+                tn = d;
             }
             n = node_at(nodes, node);
         }

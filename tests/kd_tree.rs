@@ -1,4 +1,5 @@
-//! The kd-tree against brute force on the shared scenes, `validate()` on degenerate
+//! The kd-tree against brute force on the shared scenes (closest hits, and the shadow rays
+//! of CONVENTIONS.md for any-hit), `validate()` on degenerate
 //! inputs for every preset, and the default scene's depth image against brute force.
 
 mod common;
@@ -27,7 +28,8 @@ fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {
         p.scene.trees()[0].validate(&p.shading.meshes[0]).unwrap();
         let rays = s.camera.primary_rays(800, 600).unwrap();
         let n = if s.triangles > 100_000 { 300 } else { 2000 };
-        let (mut hits, mut ties) = (0, 0);
+        let diag = p.bounds.diagonal();
+        let (mut hits, mut ties, mut blocked) = (0, 0, 0);
         for i in 0..n {
             let (x, y) = ((rng.f() * 800.0) as u32, (rng.f() * 600.0) as u32);
             let r = rays.ray(x, y);
@@ -61,13 +63,29 @@ fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {
                     "{} ray {i}",
                     s.name
                 );
+                // The shadow ray toward the manifest's light: the tree's any-hit walk (which
+                // goes from the segment's far end) against every triangle.
+                let sr = quadray::sched::shadow_ray(&r, kd.t, s.light, diag);
+                let occ = p.scene.occluded(&sr);
+                assert_eq!(
+                    occ,
+                    p.scene.occluded_brute(&sr),
+                    "{} shadow ray of pixel ({x},{y}): {sr:?}",
+                    s.name
+                );
+                blocked += occ as usize;
             } else {
                 assert!(!p.scene.occluded(&r), "{} ray {i}", s.name);
             }
         }
         assert!(hits > n / 10, "{}: only {hits} of {n} rays hit", s.name);
+        assert!(
+            blocked > 0 && blocked < hits,
+            "{}: {blocked} of {hits} shadow rays blocked: both answers should occur",
+            s.name
+        );
         println!(
-            "{}: {hits} hits of {n} rays agree with brute force ({ties} exact ties)",
+            "{}: {hits} hits of {n} rays agree with brute force ({ties} exact ties), and so do their shadow rays ({blocked} blocked)",
             s.name
         );
     }

@@ -14,7 +14,7 @@ use clap::Parser;
 use quadray::accel::KdSettings;
 use quadray::kernel::{Camera, Kernel, KernelSelection};
 use quadray::sched::{
-    DEFAULT_TILE, PrimaryPass, ShadowBuffers, WorkerPool, decode_pfm, trace_primary,
+    DEFAULT_TILE, PrimaryPass, ShadowBuffers, ShadowPass, WorkerPool, decode_pfm, trace_primary,
     trace_primary_into, trace_shadows_into, write_pfm,
 };
 use quadray::{Layout, prepare};
@@ -273,17 +273,51 @@ fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
         .count()
 }
 
-/// The last frame's shadow answers per pixel, coded as [`Reference::shadow`].
-fn shadow_image(p: &PrimaryPass, sb: &ShadowBuffers) -> Vec<u8> {
-    let mut img = vec![255u8; p.width as usize * p.height as usize];
-    for (t, blocked) in p.tiles.iter().zip(&sb.blocked) {
-        for (s, px) in t.order.iter().enumerate() {
-            if let (Some((x, y)), true) = (px, t.hits.prim[s] != u32::MAX) {
-                img[(*y * p.width + *x) as usize] = u8::from(blocked[s]);
+/// Times `frame`, which traces one frame and returns its primary, shadow and whole seconds,
+/// by embree-bench's rules: --warmup frames, then at least --frames frames and --min-time
+/// seconds, all redone up to --retries times while other processes take more than
+/// --noisy-pct of the CPUs; the least disturbed attempt is returned.
+fn time_frames(
+    args: &Args,
+    mut frame: impl FnMut() -> Result<[f64; 3], String>,
+) -> Result<Timing, String> {
+    let mut best: Option<Timing> = None;
+    for _attempt in 0..=args.retries {
+        for _ in 0..args.warmup {
+            frame()?;
+        }
+        let snap = CpuSnap::now();
+        let since = Instant::now();
+        let mut parts: [Vec<f64>; 3] = Default::default();
+        while parts[0].len() < args.frames.max(1)
+            || (since.elapsed().as_secs_f64() < args.min_time && parts[0].len() < MAX_FRAMES)
+        {
+            for (v, x) in parts.iter_mut().zip(frame()?) {
+                v.push(x);
             }
         }
+        let noise = snap.and_then(|s| s.noise_since());
+        let [mut prim, mut shad, mut whole] = parts;
+        let timing = Timing {
+            primary_s: median(&mut prim),
+            shadow_s: median(&mut shad),
+            frame_s: median(&mut whole),
+            frames: prim.len(),
+            others_pct: noise.map(|n| n.0),
+            steal_pct: noise.map(|n| n.1),
+        };
+        let quiet = timing.others_pct.is_none_or(|o| o <= args.noisy_pct);
+        let quieter = best
+            .as_ref()
+            .is_none_or(|b| timing.others_pct.unwrap_or(0.0) < b.others_pct.unwrap_or(0.0));
+        if quieter {
+            best = Some(timing);
+        }
+        if quiet {
+            break;
+        }
     }
-    img
+    best.ok_or_else(|| "no measurement was made".to_string())
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -440,78 +474,32 @@ fn run(args: Args) -> Result<(), String> {
                     .map_err(|e| e.to_string())?;
                 let depth = check.depth();
                 let differ = depth_differences(&depth, &ref_depth, diag);
-                let (mut shadow_rays, mut fallback_pct, mut shadow_fallback_pct) = (0u64, 0.0, 0.0);
-                let mut blocked_pct = 0.0;
                 let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
                 let mut sb = ShadowBuffers::default();
-                let mut best: Option<Timing> = None;
-                for _attempt in 0..=args.retries {
-                    let (mut prim_s, mut shad_s, mut frame_s) =
-                        (Vec::new(), Vec::new(), Vec::new());
-                    let mut snap = None;
-                    let mut timed_since = Instant::now();
-                    for f in 0.. {
-                        if f == args.warmup {
-                            snap = CpuSnap::now();
-                            timed_since = Instant::now();
-                        }
-                        let timed = prim_s.len();
-                        if timed >= args.frames.max(1)
-                            && (timed_since.elapsed().as_secs_f64() >= args.min_time
-                                || timed >= MAX_FRAMES)
-                        {
-                            break;
-                        }
-                        let t = Instant::now();
-                        trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
-                            .map_err(|e| e.to_string())?;
-                        let s = trace_shadows_into(
-                            &pool,
-                            sel,
-                            &prepared.scene,
-                            &p,
-                            job.light,
-                            diag,
-                            &mut sb,
-                        )
+                let mut last = ShadowPass::default();
+                let timing = time_frames(&args, || {
+                    let t = Instant::now();
+                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
                         .map_err(|e| e.to_string())?;
-                        let total = t.elapsed().as_secs_f64();
-                        if f >= args.warmup {
-                            prim_s.push(p.seconds);
-                            shad_s.push(s.seconds);
-                            frame_s.push(total);
-                        }
-                        shadow_rays = s.rays;
-                        blocked_pct = 100.0 * s.blocked as f64 / s.rays.max(1) as f64;
-                        let ps = p.stats();
-                        fallback_pct = 100.0 * ps.fallback_packets as f64
-                            / (ps.packets + ps.fallback_packets).max(1) as f64;
-                        shadow_fallback_pct = 100.0 * s.stats.fallback_packets as f64
-                            / (s.stats.packets + s.stats.fallback_packets).max(1) as f64;
-                    }
-                    let noise = snap.and_then(|s| s.noise_since());
-                    let timing = Timing {
-                        primary_s: median(&mut prim_s),
-                        shadow_s: median(&mut shad_s),
-                        frame_s: median(&mut frame_s),
-                        frames: prim_s.len(),
-                        others_pct: noise.map(|n| n.0),
-                        steal_pct: noise.map(|n| n.1),
-                    };
-                    let quiet = timing.others_pct.is_none_or(|o| o <= args.noisy_pct);
-                    let quieter = best.as_ref().is_none_or(|b| {
-                        timing.others_pct.unwrap_or(0.0) < b.others_pct.unwrap_or(0.0)
-                    });
-                    if quieter {
-                        best = Some(timing);
-                    }
-                    if quiet {
-                        break;
-                    }
-                }
-                let Some(timing) = best else {
-                    return Err("no measurement was made".to_string());
-                };
+                    last = trace_shadows_into(
+                        &pool,
+                        sel,
+                        &prepared.scene,
+                        &p,
+                        job.light,
+                        diag,
+                        &mut sb,
+                    )
+                    .map_err(|e| e.to_string())?;
+                    Ok([p.seconds, last.seconds, t.elapsed().as_secs_f64()])
+                })?;
+                let shadow_rays = last.rays;
+                let blocked_pct = 100.0 * last.blocked as f64 / last.rays.max(1) as f64;
+                let ps = p.stats();
+                let fallback_pct = 100.0 * ps.fallback_packets as f64
+                    / (ps.packets + ps.fallback_packets).max(1) as f64;
+                let shadow_fallback_pct = 100.0 * last.stats.fallback_packets as f64
+                    / (last.stats.packets + last.stats.fallback_packets).max(1) as f64;
                 let primary = (w * h) as f64;
                 let mut line = serde_json::json!({
                     "scene": job.name,
@@ -536,7 +524,12 @@ fn run(args: Args) -> Result<(), String> {
                     "cpu": format!("{cpu} ({})", sel.backend().name()),
                 });
                 if let Some(r) = &other {
-                    let shadows = shadow_image(&p, &sb);
+                    // Coded as embree-bench's shadow.bin: 0 lit, 1 blocked, 255 no hit.
+                    let shadows: Vec<u8> = p
+                        .shadow_answers(&sb.blocked)
+                        .iter()
+                        .map(|a| a.map_or(255, u8::from))
+                        .collect();
                     line["depth_pixels_differing_from_reference"] =
                         depth_differences(&depth, &r.depth, diag).into();
                     line["shadow_answers_differing_from_reference"] = shadows

@@ -112,16 +112,10 @@ fn check_camera(
         );
         // Shadow answers, pixel by pixel (slot orders differ between widths).
         let (_, p_shadow) = trace_shadows(pool, sel, scene, &p, light, diag).unwrap();
-        let blocked = |pass: &PrimaryPass, occ: &Vec<Vec<bool>>| {
-            let mut img = vec![false; (w * h) as usize];
-            for (t, o) in pass.tiles.iter().zip(occ) {
-                for (s, px) in t.order.iter().enumerate() {
-                    if let Some((x, y)) = px {
-                        img[(*y * w + *x) as usize] = o[s];
-                    }
-                }
-            }
-            img
+        // Misses count as unblocked: hit and miss differences are the depth check's.
+        let blocked = |pass: &PrimaryPass, occ: &Vec<Vec<bool>>| -> Vec<bool> {
+            let answers = pass.shadow_answers(occ);
+            answers.iter().map(|a| a.unwrap_or(false)).collect()
         };
         let (bm, bp) = (blocked(&m, &m_shadow), blocked(&p, &p_shadow));
         let differ = bm.iter().zip(&bp).filter(|(a, b)| a != b).count();

@@ -447,7 +447,7 @@ fn intersect_tree<L: Lanes>(
 ///
 /// Walks each segment from its far end back: any hit answers, so the order is free, and a
 /// shadow ray's blocker is more often near the light than near the surface it leaves, whose
-/// dense cells it must cross last (counted on the shared scenes: 3-6% fewer node steps and
+/// dense cells it must cross last (counted on the shared scenes: 2-6% fewer node steps and
 /// 5-15% fewer triangle tests per packet, the same answers).
 #[inline(always)]
 fn occluded_tree<L: Lanes>(

@@ -103,23 +103,34 @@ impl PrimaryPass {
 
     /// Depth image, rows from the top: `t` per pixel, `+inf` for a miss.
     pub fn depth(&self) -> Vec<f32> {
-        self.per_pixel(f32::INFINITY, |t, i| t.hits.t[i])
+        self.per_pixel(f32::INFINITY, |_, t, i| t.hits.t[i])
     }
 
     /// Triangle and instance id per pixel (`u32::MAX` for a miss), rows from the top.
     pub fn ids(&self) -> Vec<(u32, u32)> {
-        self.per_pixel((u32::MAX, u32::MAX), |t, i| {
+        self.per_pixel((u32::MAX, u32::MAX), |_, t, i| {
             (t.hits.prim[i], t.hits.inst[i])
         })
     }
 
-    /// An image of `value(tile, slot)` at every slot's pixel, `empty` elsewhere.
-    fn per_pixel<T: Copy>(&self, empty: T, value: impl Fn(&TileHits, usize) -> T) -> Vec<T> {
+    /// The shadow answer per pixel, rows from the top, of `blocked` (per tile and slot, as
+    /// [`trace_shadows`] returns it for this pass): `None` where the primary ray missed.
+    pub fn shadow_answers(&self, blocked: &[Vec<bool>]) -> Vec<Option<bool>> {
+        self.per_pixel(None, |tile, t, i| {
+            if t.hits.prim[i] == u32::MAX {
+                return None;
+            }
+            blocked.get(tile).and_then(|b| b.get(i)).copied()
+        })
+    }
+
+    /// An image of `value(tile index, tile, slot)` at every slot's pixel, `empty` elsewhere.
+    fn per_pixel<T: Copy>(&self, empty: T, value: impl Fn(usize, &TileHits, usize) -> T) -> Vec<T> {
         let mut d = vec![empty; self.width as usize * self.height as usize];
-        for t in &self.tiles {
+        for (k, t) in self.tiles.iter().enumerate() {
             for (i, p) in t.order.iter().enumerate() {
                 if let Some((x, y)) = p {
-                    d[(*y * self.width + *x) as usize] = value(t, i);
+                    d[(*y * self.width + *x) as usize] = value(k, t, i);
                 }
             }
         }

@@ -11,6 +11,8 @@ use std::sync::OnceLock;
 use crate::packet::{ShadowCache, intersect_packet, occluded_packet};
 use crate::simd::Lanes;
 use crate::simd::portable::Portable;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::{avx2::Avx2, pair::Pair};
 use crate::{HitBatch, RayBatch, Scene, TraceStats};
 
 /// The ray kernel a caller asks for.
@@ -22,11 +24,13 @@ pub enum Kernel {
     Packet4,
     /// 4x2 rays in 8 lanes (AVX2).
     Packet8,
-    /// 4x4 rays in 16 lanes (AVX-512).
+    /// 4x4 rays in 16 lanes (AVX-512, or two AVX2 registers).
     Packet16,
-    /// 8x4 rays in 32 lanes (two AVX-512 registers).
+    /// 8x4 rays in 32 lanes (two AVX-512 registers, or four AVX2 registers).
     Packet32,
-    /// The widest packet this CPU runs natively.
+    /// The fastest packet this CPU runs natively: Packet32 with AVX-512, Packet16 with
+    /// AVX2 (whose 32 lanes need four registers a value and spill: 10-15% slower,
+    /// measured on Zen 1), else Packet4.
     #[default]
     Auto,
 }
@@ -85,7 +89,7 @@ pub enum Backend {
     Sse,
     /// NEON, 4 lanes.
     Neon,
-    /// AVX2, 8 lanes.
+    /// AVX2: 8 lanes, or 16 and 32 in two and four registers.
     Avx2,
     /// AVX-512F, 16 lanes.
     Avx512,
@@ -160,7 +164,7 @@ impl KernelSelection {
         let f = cpu_features();
         let kernel = match kernel {
             Kernel::Auto if f.avx512f => Kernel::Packet32,
-            Kernel::Auto if f.avx2 => Kernel::Packet8,
+            Kernel::Auto if f.avx2 => Kernel::Packet16,
             Kernel::Auto => Kernel::Packet4,
             k => k,
         };
@@ -179,6 +183,7 @@ impl KernelSelection {
             Kernel::Packet4 => Backend::Portable,
             Kernel::Packet8 if f.avx2 => Backend::Avx2,
             Kernel::Packet16 | Kernel::Packet32 if f.avx512f => Backend::Avx512,
+            Kernel::Packet16 | Kernel::Packet32 if f.avx2 => Backend::Avx2,
             _ => return None,
         };
         Some(KernelSelection { kernel, backend })
@@ -267,7 +272,17 @@ pub fn intersect_batch(
         (Backend::Sse, _) => intersect_loop::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX2 backend is only made after detecting AVX2.
-        (Backend::Avx2, _) => unsafe { intersect_avx2(scene, rays, hits, &mut stats) },
+        (Backend::Avx2, 8) => unsafe { intersect_avx2::<Avx2>(scene, rays, hits, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Backend::Avx2, 16) => unsafe {
+            intersect_avx2::<Pair<Avx2>>(scene, rays, hits, &mut stats)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Backend::Avx2, _) => unsafe {
+            intersect_avx2::<Pair<Pair<Avx2>>>(scene, rays, hits, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX-512 backend is only made after detecting AVX-512F.
         (Backend::Avx512, 32) => unsafe { intersect_avx512x2(scene, rays, hits, &mut stats) },
@@ -323,7 +338,15 @@ pub fn occluded_batch_first(
         (Backend::Sse, _) => occluded_loop::<crate::simd::sse::Sse>(scene, rays, out, &mut stats),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX2.
-        (Backend::Avx2, _) => unsafe { occluded_avx2(scene, rays, out, &mut stats) },
+        (Backend::Avx2, 8) => unsafe { occluded_avx2::<Avx2>(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Backend::Avx2, 16) => unsafe { occluded_avx2::<Pair<Avx2>>(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        (Backend::Avx2, _) => unsafe {
+            occluded_avx2::<Pair<Pair<Avx2>>>(scene, rays, out, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX-512F.
         (Backend::Avx512, 32) => unsafe { occluded_avx512x2(scene, rays, out, &mut stats) },
@@ -375,18 +398,23 @@ fn occluded_loop<L: Lanes>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn intersect_avx2(
+unsafe fn intersect_avx2<L: Lanes>(
     scene: &Scene,
     rays: &RayBatch,
     hits: &mut HitBatch,
     stats: &mut TraceStats,
 ) {
-    intersect_loop::<crate::simd::avx2::Avx2>(scene, rays, hits, stats)
+    intersect_loop::<L>(scene, rays, hits, stats)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn occluded_avx2(scene: &Scene, rays: &RayBatch, out: &mut [bool], stats: &mut TraceStats) {
-    occluded_loop::<crate::simd::avx2::Avx2>(scene, rays, out, stats)
+unsafe fn occluded_avx2<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
+    occluded_loop::<L>(scene, rays, out, stats)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]

@@ -10,9 +10,13 @@ use std::sync::OnceLock;
 
 use crate::packet::{ShadowCache, intersect_packet, occluded_packet};
 use crate::simd::Lanes;
-use crate::simd::portable::Portable;
 #[cfg(target_arch = "x86_64")]
-use crate::simd::{avx2::Avx2, pair::Pair};
+use crate::simd::avx2::Avx2;
+#[cfg(target_arch = "aarch64")]
+use crate::simd::neon::Neon;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+use crate::simd::pair::Pair;
+use crate::simd::portable::Portable;
 use crate::{HitBatch, RayBatch, Scene, TraceStats};
 
 /// The ray kernel a caller asks for.
@@ -87,7 +91,7 @@ pub enum Backend {
     Portable,
     /// SSE, 4 lanes.
     Sse,
-    /// NEON, 4 lanes.
+    /// NEON: 4 lanes, or 8 and 16 in two and four registers.
     Neon,
     /// AVX2: 8 lanes, or 16 and 32 in two and four registers.
     Avx2,
@@ -157,8 +161,10 @@ pub struct KernelSelection {
 }
 
 impl KernelSelection {
-    /// The native backend for `kernel` on this CPU; `None` when the CPU has no SIMD unit of
-    /// that width (Packet8 without AVX2, Packet16 and Packet32 without AVX-512F). `Auto` always resolves.
+    /// The native backend for `kernel` on this CPU; `None` when the CPU lacks the SIMD
+    /// unit for that width: on x86_64, Packet8 to Packet32 need AVX2 (Packet16 and Packet32
+    /// run on AVX-512F where present); on aarch64, NEON runs Packet4 to Packet16. `Auto`
+    /// always resolves.
     /// With scalar forced (see [`scalar_forced`]) every width runs on the portable backend.
     pub fn new(kernel: Kernel) -> Option<KernelSelection> {
         let f = cpu_features();
@@ -184,6 +190,8 @@ impl KernelSelection {
             Kernel::Packet8 if f.avx2 => Backend::Avx2,
             Kernel::Packet16 | Kernel::Packet32 if f.avx512f => Backend::Avx512,
             Kernel::Packet16 | Kernel::Packet32 if f.avx2 => Backend::Avx2,
+            // NEON is baseline on aarch64; its 32 registers hold the wider packets.
+            Kernel::Packet8 | Kernel::Packet16 if cfg!(target_arch = "aarch64") => Backend::Neon,
             _ => return None,
         };
         Some(KernelSelection { kernel, backend })
@@ -290,9 +298,11 @@ pub fn intersect_batch(
         // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "aarch64")]
-        (Backend::Neon, _) => {
-            intersect_loop::<crate::simd::neon::Neon>(scene, rays, hits, &mut stats)
-        }
+        (Backend::Neon, 4) => intersect_loop::<Neon>(scene, rays, hits, &mut stats),
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, 8) => intersect_loop::<Pair<Neon>>(scene, rays, hits, &mut stats),
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, _) => intersect_loop::<Pair<Pair<Neon>>>(scene, rays, hits, &mut stats),
         (_, 4) => intersect_loop::<Portable<4>>(scene, rays, hits, &mut stats),
         (_, 8) => intersect_loop::<Portable<8>>(scene, rays, hits, &mut stats),
         (_, 16) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
@@ -354,9 +364,11 @@ pub fn occluded_batch_first(
         // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "aarch64")]
-        (Backend::Neon, _) => {
-            occluded_loop::<crate::simd::neon::Neon>(scene, rays, out, &mut stats)
-        }
+        (Backend::Neon, 4) => occluded_loop::<Neon>(scene, rays, out, &mut stats),
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, 8) => occluded_loop::<Pair<Neon>>(scene, rays, out, &mut stats),
+        #[cfg(target_arch = "aarch64")]
+        (Backend::Neon, _) => occluded_loop::<Pair<Pair<Neon>>>(scene, rays, out, &mut stats),
         (_, 4) => occluded_loop::<Portable<4>>(scene, rays, out, &mut stats),
         (_, 8) => occluded_loop::<Portable<8>>(scene, rays, out, &mut stats),
         (_, 16) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),

@@ -1,5 +1,6 @@
 //! Two registers of any backend as one packet of twice the width: `Pair<Avx2>` gives the
-//! 4x4-ray packets and `Pair<Pair<Avx2>>` the 8x4-ray packets on CPUs without AVX-512.
+//! 4x4-ray packets and `Pair<Pair<Avx2>>` the 8x4-ray packets on CPUs without AVX-512;
+//! `Pair<Neon>` and `Pair<Pair<Neon>>` the 4x2 and 4x4 packets on aarch64.
 //!
 //! A kd-tree step costs a packet the node load, one compare per register and a branch, so
 //! a wider packet spreads that cost over more rays; the lanes of both halves come from

@@ -326,10 +326,10 @@ fn intersect_tree<L: Lanes>(
     p: &Packet<L>,
     neg: [usize; 3],
     active: L::M,
-    hit: &mut PacketHit<L>,
+    out: &mut PacketHit<L>,
     inst: u32,
 ) {
-    let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, hit.t, active);
+    let (mut active, mut tn, mut tf) = clip_box(&tree.clip_bounds(), p, out.t, active);
     let live = L::bits(active);
     if live == 0 || tree.bounds().is_empty() {
         return;
@@ -343,7 +343,7 @@ fn intersect_tree<L: Lanes>(
         match packet_shear::<L>(p, live) {
             Some(sh) => Some(sh),
             None => {
-                instance_fallback::<L>(tree, p, live, hit, inst);
+                instance_fallback::<L>(tree, p, live, out, inst);
                 return;
             }
         }
@@ -358,7 +358,11 @@ fn intersect_tree<L: Lanes>(
     let mut tested = Mailbox::new();
     let mut done = L::andnot(active, L::all_lanes());
     let mut node = 0usize;
-    loop {
+    // The hits live in registers (a value, not behind `out`) until the walk ends: updated
+    // in place through `out`, LLVM turned the masked updates into masked stores
+    // (`vmaskmovps`), which take dozens of micro-ops each on AMD's Zen.
+    let mut hit = *out;
+    'walk: loop {
         // Descend: a child is visited when any active lane needs it. (The same descent is
         // written out in `occluded_tree`. Tried: one shared `#[inline(always)]` function
         // with `&mut` state: packet4 primary +31%, occluded +40% in `cargo bench --bench
@@ -422,12 +426,12 @@ fn intersect_tree<L: Lanes>(
         }
         done = L::or(done, L::and(active, L::le(hit.t, tf)));
         if L::bits(done) & live == live {
-            return;
+            break 'walk;
         }
         // Pop the nearest far node that some unfinished lane still needs.
         loop {
             if sp == 0 {
-                return;
+                break 'walk;
             }
             sp -= 1;
             // SAFETY: entries below the push count were written.
@@ -441,6 +445,7 @@ fn intersect_tree<L: Lanes>(
             }
         }
     }
+    *out = hit;
 }
 
 /// Any hit of a coherent packet in one tree over `(tmin, tmax)`; sets lanes of `occ`.

@@ -13,7 +13,7 @@ pub(crate) mod avx512;
 pub(crate) mod avx512x2;
 #[cfg(target_arch = "aarch64")]
 pub(crate) mod neon;
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 pub(crate) mod pair;
 pub(crate) mod portable;
 #[cfg(target_arch = "x86_64")]

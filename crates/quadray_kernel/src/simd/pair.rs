@@ -103,3 +103,81 @@ unsafe impl<L: Lanes> Lanes for Pair<L> {
         [L::all_lanes(); 2]
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::portable::Portable;
+    use super::*;
+
+    type Two = Pair<Portable<4>>;
+    type Eight = Portable<8>;
+
+    fn bits_of(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// Every operation of a pair of 4-lane registers equals the 8-lane backend's, lane for
+    /// lane and bit for bit, including the lane order of masks and sign bits.
+    #[test]
+    fn a_pair_of_four_lanes_is_eight_lanes() {
+        let specials = [
+            0.0,
+            -0.0,
+            1.0,
+            -2.5,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            3e-39,
+        ];
+        let mut seed = 0x9e37_79b9_u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            if seed % 4 == 0 {
+                specials[(seed >> 8) as usize % specials.len()]
+            } else {
+                (seed >> 8) as f32 / (1 << 20) as f32 - 8.0
+            }
+        };
+        for _ in 0..500 {
+            let a: Vec<f32> = (0..8).map(|_| next()).collect();
+            let b: Vec<f32> = (0..8).map(|_| next()).collect();
+            let (pa, pb) = (Two::load(&a), Two::load(&b));
+            let (ea, eb) = (Eight::load(&a), Eight::load(&b));
+            let same = |p: [[f32; 4]; 2], e: [f32; 8], what: &str| {
+                let mut out = [0.0f32; 8];
+                Two::store(p, &mut out);
+                assert_eq!(bits_of(&out), bits_of(&e), "{what} of {a:?} and {b:?}");
+            };
+            same(Two::add(pa, pb), Eight::add(ea, eb), "add");
+            same(Two::sub(pa, pb), Eight::sub(ea, eb), "sub");
+            same(Two::mul(pa, pb), Eight::mul(ea, eb), "mul");
+            same(Two::div(pa, pb), Eight::div(ea, eb), "div");
+            same(Two::min(pa, pb), Eight::min(ea, eb), "min");
+            same(Two::max(pa, pb), Eight::max(ea, eb), "max");
+            same(Two::splat(a[3]), Eight::splat(a[3]), "splat");
+            let masks = [
+                (Two::lt(pa, pb), Eight::lt(ea, eb)),
+                (Two::le(pa, pb), Eight::le(ea, eb)),
+                (Two::gt(pa, pb), Eight::gt(ea, eb)),
+                (Two::ge(pa, pb), Eight::ge(ea, eb)),
+            ];
+            for (pm, em) in masks {
+                assert_eq!(Two::bits(pm), Eight::bits(em));
+                same(Two::select(pm, pa, pb), Eight::select(em, ea, eb), "select");
+            }
+            let (pm, em) = (Two::lt(pa, pb), Eight::lt(ea, eb));
+            let (pn, en) = (Two::ge(pa, pb), Eight::ge(ea, eb));
+            assert_eq!(Two::bits(Two::and(pm, pn)), Eight::bits(Eight::and(em, en)));
+            assert_eq!(Two::bits(Two::or(pm, pn)), Eight::bits(Eight::or(em, en)));
+            assert_eq!(
+                Two::bits(Two::andnot(pm, pn)),
+                Eight::bits(Eight::andnot(em, en))
+            );
+            assert_eq!(Two::sign_bits(pa), Eight::sign_bits(ea));
+            assert_eq!(Two::bits(Two::all_lanes()), Eight::bits(Eight::all_lanes()));
+        }
+    }
+}

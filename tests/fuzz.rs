@@ -149,7 +149,7 @@ proptest! {
             let mut hits = HitBatch::default();
             let mut occ = Vec::new();
             for k in Kernel::PACKETS {
-                for sel in [KernelSelection::new(k), Some(KernelSelection::portable(k))].into_iter().flatten() {
+                for sel in KernelSelection::every_backend(k) {
                     intersect_batch(sel, &scene, &batch, &mut hits);
                     occluded_batch(sel, &scene, &batch, &mut occ);
                     for i in 0..rays.len() {

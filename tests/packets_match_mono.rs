@@ -14,12 +14,14 @@ use quadray::{Layout, prepare};
 fn widths() -> Vec<(String, KernelSelection)> {
     let mut out = Vec::new();
     for k in Kernel::PACKETS {
-        match KernelSelection::new(k) {
-            Some(sel) => out.push((format!("{}/{}", k.name(), sel.backend().name()), sel)),
-            None => println!("NOT RUN: {} (this CPU lacks the SIMD width)", k.name()),
+        if KernelSelection::new(k).is_none() {
+            println!("NOT RUN: {} (this CPU lacks the SIMD width)", k.name());
         }
-        let p = KernelSelection::portable(k);
-        out.push((format!("{}/{}", k.name(), p.backend().name()), p));
+        // Every backend that runs this width here (SSE with and without VEX encodings,
+        // AVX2 pairs on AVX-512 machines too), then the portable one.
+        for sel in KernelSelection::every_backend(k) {
+            out.push((format!("{}/{}", k.name(), sel.backend().name()), sel));
+        }
     }
     out
 }

@@ -113,11 +113,10 @@ fn leaks(scene: &Scene, sel: KernelSelection, targets: &[Vec3], rounds: u32) -> 
 fn the_watertight_test_lets_no_ray_through_shared_edges_and_vertices() {
     let mut selections = vec![KernelSelection::new(Kernel::Mono).unwrap()];
     for k in Kernel::PACKETS {
-        match KernelSelection::new(k) {
-            Some(s) => selections.push(s),
-            None => println!("NOT RUN: {} natively (this CPU lacks the width)", k.name()),
+        if KernelSelection::new(k).is_none() {
+            println!("NOT RUN: {} natively (this CPU lacks the width)", k.name());
         }
-        selections.push(KernelSelection::portable(k));
+        selections.extend(KernelSelection::every_backend(k));
     }
     for (name, mesh) in [("sphere", sphere(97, 61)), ("cube", cube(13))] {
         let t = targets(&mesh);

@@ -91,6 +91,10 @@ pub enum Backend {
     Portable,
     /// SSE, 4 lanes.
     Sse,
+    /// The SSE backend's 4 lanes compiled with VEX encodings, on CPUs with AVX2: the same
+    /// instructions in three-operand form, which spares the register copies of SSE's
+    /// two-operand form (Zen 1, one thread: packet4 primary +5-7%, shadows +6-11%).
+    SseVex,
     /// NEON: 4 lanes, or 8 and 16 in two and four registers.
     Neon,
     /// AVX2: 8 lanes, or 16 and 32 in two and four registers.
@@ -106,6 +110,7 @@ impl Backend {
             Backend::Mono => "scalar",
             Backend::Portable => "portable",
             Backend::Sse => "sse2",
+            Backend::SseVex => "sse-vex",
             Backend::Neon => "neon",
             Backend::Avx2 => "avx2",
             Backend::Avx512 => "avx512f",
@@ -153,6 +158,24 @@ pub fn scalar_forced() -> bool {
     })
 }
 
+/// True when `backend` runs `kernel`'s width natively on this CPU.
+fn runs(backend: Backend, kernel: Kernel) -> bool {
+    use Kernel::*;
+    let f = cpu_features();
+    match backend {
+        Backend::Mono => kernel == Mono,
+        Backend::Portable => !matches!(kernel, Mono | Auto),
+        Backend::Sse => kernel == Packet4 && cfg!(target_arch = "x86_64"),
+        Backend::SseVex => kernel == Packet4 && f.avx2,
+        // NEON is baseline on aarch64; its 32 registers hold the wider packets.
+        Backend::Neon => {
+            matches!(kernel, Packet4 | Packet8 | Packet16) && cfg!(target_arch = "aarch64")
+        }
+        Backend::Avx2 => matches!(kernel, Packet8 | Packet16 | Packet32) && f.avx2,
+        Backend::Avx512 => matches!(kernel, Packet16 | Packet32) && f.avx512f,
+    }
+}
+
 /// A kernel resolved for this CPU: a width and the backend that runs it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct KernelSelection {
@@ -183,18 +206,44 @@ impl KernelSelection {
         if scalar_forced() {
             return Some(Self::portable(kernel));
         }
-        let backend = match kernel {
-            Kernel::Packet4 if cfg!(target_arch = "x86_64") => Backend::Sse,
-            Kernel::Packet4 if cfg!(target_arch = "aarch64") => Backend::Neon,
-            Kernel::Packet4 => Backend::Portable,
-            Kernel::Packet8 if f.avx2 => Backend::Avx2,
-            Kernel::Packet16 | Kernel::Packet32 if f.avx512f => Backend::Avx512,
-            Kernel::Packet16 | Kernel::Packet32 if f.avx2 => Backend::Avx2,
-            // NEON is baseline on aarch64; its 32 registers hold the wider packets.
-            Kernel::Packet8 | Kernel::Packet16 if cfg!(target_arch = "aarch64") => Backend::Neon,
-            _ => return None,
+        // The preferred backend that runs this width here. Packet4 always has one: the
+        // portable backend on targets with neither SSE nor NEON.
+        Self::NATIVE
+            .into_iter()
+            .find(|&b| runs(b, kernel))
+            .or((kernel == Kernel::Packet4).then_some(Backend::Portable))
+            .map(|backend| KernelSelection { kernel, backend })
+    }
+
+    /// Native backends, most preferred first.
+    const NATIVE: [Backend; 5] = [
+        Backend::Avx512,
+        Backend::Avx2,
+        Backend::SseVex,
+        Backend::Sse,
+        Backend::Neon,
+    ];
+
+    /// Every backend this CPU runs `kernel` on: the one [`KernelSelection::new`] picks
+    /// first, then the other native ones, then the portable one, for tests that check each
+    /// against the others. `Auto` resolves first; `Mono` gives the mono kernel alone, and
+    /// with scalar forced every width gives the portable backend alone.
+    pub fn every_backend(kernel: Kernel) -> Vec<KernelSelection> {
+        let Some(first) = Self::new(kernel) else {
+            return vec![Self::portable(kernel)];
         };
-        Some(KernelSelection { kernel, backend })
+        let kernel = first.kernel;
+        if kernel == Kernel::Mono || first.backend == Backend::Portable {
+            return vec![first];
+        }
+        let mut out = vec![first];
+        for backend in Self::NATIVE {
+            if backend != first.backend && runs(backend, kernel) {
+                out.push(KernelSelection { kernel, backend });
+            }
+        }
+        out.push(Self::portable(kernel));
+        out
     }
 
     /// `kernel` on the portable backend (any CPU): the reference the SIMD backends are
@@ -279,6 +328,11 @@ pub fn intersect_batch(
         #[cfg(target_arch = "x86_64")]
         (Backend::Sse, _) => intersect_loop::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats),
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: a selection with the SSE-VEX backend is only made after detecting AVX2.
+        (Backend::SseVex, _) => unsafe {
+            intersect_avx2::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats)
+        },
+        #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX2 backend is only made after detecting AVX2.
         (Backend::Avx2, 8) => unsafe { intersect_avx2::<Avx2>(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "x86_64")]
@@ -346,6 +400,11 @@ pub fn occluded_batch_first(
         }
         #[cfg(target_arch = "x86_64")]
         (Backend::Sse, _) => occluded_loop::<crate::simd::sse::Sse>(scene, rays, out, &mut stats),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: made only after detecting AVX2.
+        (Backend::SseVex, _) => unsafe {
+            occluded_avx2::<crate::simd::sse::Sse>(scene, rays, out, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX2.
         (Backend::Avx2, 8) => unsafe { occluded_avx2::<Avx2>(scene, rays, out, &mut stats) },

@@ -33,7 +33,7 @@ pub enum Kernel {
     /// 8x4 rays in 32 lanes (two AVX-512 registers, or four AVX2 registers).
     Packet32,
     /// The fastest packet this CPU runs natively: Packet32 with AVX-512, Packet16 with
-    /// AVX2 (whose 32 lanes need four registers a value and spill: 10-15% slower,
+    /// AVX2 (whose 32 lanes need four registers a value and spill: 5-15% slower,
     /// measured on Zen 1), else Packet4.
     #[default]
     Auto,
@@ -158,13 +158,13 @@ pub fn scalar_forced() -> bool {
     })
 }
 
-/// True when `backend` runs `kernel`'s width natively on this CPU.
+/// True when the native lane backend `backend` runs `kernel`'s width on this CPU.
 fn runs(backend: Backend, kernel: Kernel) -> bool {
     use Kernel::*;
     let f = cpu_features();
     match backend {
-        Backend::Mono => kernel == Mono,
-        Backend::Portable => !matches!(kernel, Mono | Auto),
+        // Not lane backends of the CPU: `KernelSelection` picks them without asking.
+        Backend::Mono | Backend::Portable => false,
         Backend::Sse => kernel == Packet4 && cfg!(target_arch = "x86_64"),
         Backend::SseVex => kernel == Packet4 && f.avx2,
         // NEON is baseline on aarch64; its 32 registers hold the wider packets.

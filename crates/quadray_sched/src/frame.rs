@@ -194,12 +194,94 @@ pub fn trace_primary_into(
 }
 
 /// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
+///
+/// The direction is `to * (1 / |to|)`, as embree-bench writes it, so both tracers cast the
+/// same rays bit for bit; [`shadow_rays_into`] makes the same rays in batches.
 #[inline]
 pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ray {
     let p = primary.origin + t * primary.dir;
     let to = light - p;
     let dist = to.length();
-    Ray::new(p, to / dist, 1e-4 * scene_diagonal, dist * (1.0 - 1e-4))
+    let inv = 1.0 / dist;
+    Ray::new(p, to * inv, 1e-4 * scene_diagonal, dist * (1.0 - 1e-4))
+}
+
+/// Writes the shadow rays of the primary slots `slots` (with hit distances `t`) to the
+/// first `slots.len()` slots of `out`, which must hold that many: the rays of
+/// [`shadow_ray`], bit for bit.
+///
+/// The square root and division of each ray, one by one, were about a fifth of the
+/// shadow pass on a Zen 1 core, where both are slow; gathered into one straight loop they
+/// run 8 wide on AVX2 (4 wide on any other x86_64 or aarch64).
+pub fn shadow_rays_into(
+    out: &mut RayBatch,
+    primary: &RayBatch,
+    t: &[f32],
+    slots: &[u32],
+    light: Vec3,
+    scene_diagonal: f32,
+) {
+    assert!(out.len() >= slots.len(), "shadow batch too small");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { shadow_rays_avx2(out, primary, t, slots, light, scene_diagonal) };
+    }
+    shadow_rays_impl(out, primary, t, slots, light, scene_diagonal)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn shadow_rays_avx2(
+    out: &mut RayBatch,
+    primary: &RayBatch,
+    t: &[f32],
+    slots: &[u32],
+    light: Vec3,
+    scene_diagonal: f32,
+) {
+    shadow_rays_impl(out, primary, t, slots, light, scene_diagonal)
+}
+
+#[inline(always)]
+fn shadow_rays_impl(
+    out: &mut RayBatch,
+    primary: &RayBatch,
+    t: &[f32],
+    slots: &[u32],
+    light: Vec3,
+    scene_diagonal: f32,
+) {
+    let n = slots.len();
+    // Gather the hit points (scalar: the slots are scattered). Every array cut to `t`'s
+    // length, so that one bounds check covers all seven loads.
+    let m = t.len();
+    let (px, py, pz) = (&primary.ox[..m], &primary.oy[..m], &primary.oz[..m]);
+    let (qx, qy, qz) = (&primary.dx[..m], &primary.dy[..m], &primary.dz[..m]);
+    let (ox, oy, oz) = (&mut out.ox[..n], &mut out.oy[..n], &mut out.oz[..n]);
+    for (k, &s) in slots.iter().enumerate() {
+        let s = s as usize;
+        let ts = t[s];
+        ox[k] = px[s] + ts * qx[s];
+        oy[k] = py[s] + ts * qy[s];
+        oz[k] = pz[s] + ts * qz[s];
+    }
+    // Then the rest in one loop over contiguous slices, which vectorizes. The operations
+    // are `shadow_ray`'s in its order, none fused, so the bits are the same.
+    let tmin = 1e-4 * scene_diagonal;
+    let (ox, oy, oz) = (&out.ox[..n], &out.oy[..n], &out.oz[..n]);
+    let (dx, dy, dz) = (&mut out.dx[..n], &mut out.dy[..n], &mut out.dz[..n]);
+    let (t0, t1) = (&mut out.tmin[..n], &mut out.tmax[..n]);
+    for k in 0..n {
+        let (lx, ly, lz) = (light.x - ox[k], light.y - oy[k], light.z - oz[k]);
+        let dist = ((lx * lx + ly * ly) + lz * lz).sqrt();
+        let inv = 1.0 / dist;
+        dx[k] = lx * inv;
+        dy[k] = ly * inv;
+        dz[k] = lz * inv;
+        t0[k] = tmin;
+        t1[k] = dist * (1.0 - 1e-4);
+    }
 }
 
 /// Per-tile shadow rays and answers, reused across frames.
@@ -284,13 +366,7 @@ pub fn trace_shadows_into(
             cast += (slot.is_some() & (*prim != u32::MAX)) as usize;
         }
         slots.truncate(cast);
-        for (k, &s) in slots.iter().enumerate() {
-            let s = s as usize;
-            rays.set(
-                k,
-                &shadow_ray(&th.rays.get(s), th.hits.t[s], light, scene_diagonal),
-            );
-        }
+        shadow_rays_into(rays, &th.rays, &th.hits.t, &slots, light, scene_diagonal);
         let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
         for k in cast..padded {
             rays.clear_slot(k);
@@ -569,4 +645,59 @@ fn assemble(
     frame.depth = depth;
     frame.seconds = start.elapsed().as_secs_f64();
     Ok(frame)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Primary rays from a few origins in many directions, hits at assorted distances, and
+    /// slots taken out of order (as a tile's lit slots are).
+    fn primaries() -> (RayBatch, Vec<f32>, Vec<u32>) {
+        let n = 301;
+        let mut rays = RayBatch::new(n);
+        let mut t = vec![0.0; n];
+        let mut x = 0x9e37_79b9u32;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as f32 / u32::MAX as f32 * 2.0 - 1.0
+        };
+        for (i, ti) in t.iter_mut().enumerate() {
+            let o = Vec3::new(next() * 5.0, next() * 5.0, next() * 5.0);
+            let d = Vec3::new(next(), next(), next()).normalize_or(Vec3::X);
+            rays.set(i, &Ray::new(o, d, 0.0, f32::INFINITY));
+            *ti = (next() + 1.0) * 40.0;
+        }
+        let slots = (0..n as u32)
+            .rev()
+            .step_by(2)
+            .chain((0..n as u32).step_by(7))
+            .collect();
+        (rays, t, slots)
+    }
+
+    #[test]
+    fn batched_shadow_rays_are_shadow_ray_bit_for_bit() {
+        let (primary, t, slots) = primaries();
+        let light = Vec3::new(1.5, 30.0, -2.25);
+        let diag = 17.3;
+        let mut dispatched = RayBatch::new(slots.len());
+        let mut plain = RayBatch::new(slots.len());
+        shadow_rays_into(&mut dispatched, &primary, &t, &slots, light, diag);
+        shadow_rays_impl(&mut plain, &primary, &t, &slots, light, diag);
+        let bits = |r: &Ray| {
+            [r.origin.to_array(), r.dir.to_array(), [r.tmin, r.tmax, 0.0]]
+                .map(|a| a.map(f32::to_bits))
+        };
+        for (k, &s) in slots.iter().enumerate() {
+            let one = shadow_ray(&primary.get(s as usize), t[s as usize], light, diag);
+            assert_eq!(bits(&dispatched.get(k)), bits(&one), "slot {s}, lane {k}");
+            assert_eq!(bits(&plain.get(k)), bits(&one), "slot {s}, lane {k}");
+            // And it is a shadow ray: unit length, ending just short of the light.
+            assert!((one.dir.length() - 1.0).abs() < 1e-5);
+            assert!((one.at(one.tmax) - light).length() <= 1e-3 * (light - one.origin).length());
+        }
+    }
 }

@@ -174,7 +174,28 @@ pub fn fill_primary_packets(
     tile: &Tile,
     footprint: (u32, u32),
 ) {
-    let (fw, fh) = footprint;
+    // The kernels' footprints get their own copies of the loop, with the row length a
+    // constant: a run of two or four columns is then a few moves, not a `memcpy` call
+    // (which `perf` showed at 6% of packet4's primary time on zuk).
+    match footprint {
+        (1, 1) => fill_packets::<1, 1>(rays, camera, tile, footprint),
+        (2, 2) => fill_packets::<2, 2>(rays, camera, tile, footprint),
+        (4, 2) => fill_packets::<4, 2>(rays, camera, tile, footprint),
+        (4, 4) => fill_packets::<4, 4>(rays, camera, tile, footprint),
+        (8, 4) => fill_packets::<8, 4>(rays, camera, tile, footprint),
+        _ => fill_packets::<0, 0>(rays, camera, tile, footprint),
+    }
+}
+
+/// [`fill_primary_packets`] for a footprint of `FW x FH`, or of `footprint` when `FW` is 0.
+#[inline(always)]
+fn fill_packets<const FW: u32, const FH: u32>(
+    rays: &mut RayBatch,
+    camera: &PrimaryRays,
+    tile: &Tile,
+    footprint: (u32, u32),
+) {
+    let (fw, fh) = if FW == 0 { footprint } else { (FW, FH) };
     let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
     let n = packet_slots(tile, footprint);
     if rays.len() != n.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN {
@@ -209,7 +230,26 @@ pub fn fill_primary_packets(
 
 /// The slots of [`packet_order`] with their tile-relative pixels, padding left out, in
 /// slot order, without building the list.
-pub fn for_each_packet_slot(tile: &Tile, (fw, fh): (u32, u32), mut f: impl FnMut(usize, u32, u32)) {
+pub fn for_each_packet_slot(tile: &Tile, footprint: (u32, u32), f: impl FnMut(usize, u32, u32)) {
+    // As in `fill_primary_packets`: constant footprints for the kernels' own.
+    match footprint {
+        (1, 1) => packet_slots_walk::<1, 1>(tile, footprint, f),
+        (2, 2) => packet_slots_walk::<2, 2>(tile, footprint, f),
+        (4, 2) => packet_slots_walk::<4, 2>(tile, footprint, f),
+        (4, 4) => packet_slots_walk::<4, 4>(tile, footprint, f),
+        (8, 4) => packet_slots_walk::<8, 4>(tile, footprint, f),
+        _ => packet_slots_walk::<0, 0>(tile, footprint, f),
+    }
+}
+
+/// [`for_each_packet_slot`] for a footprint of `FW x FH`, or of `footprint` when `FW` is 0.
+#[inline(always)]
+fn packet_slots_walk<const FW: u32, const FH: u32>(
+    tile: &Tile,
+    footprint: (u32, u32),
+    mut f: impl FnMut(usize, u32, u32),
+) {
+    let (fw, fh) = if FW == 0 { footprint } else { (FW, FH) };
     let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
     let mut k = 0;
     for py in 0..ph {
@@ -256,7 +296,8 @@ mod tests {
         };
         let (w, h) = (803, 601);
         let primary = cam.primary_rays(w, h).unwrap();
-        for footprint in [(1, 1), (2, 2), (4, 2), (4, 4), (8, 4)] {
+        // The kernels' footprints, and (3, 2) for the loop with a run-time footprint.
+        for footprint in [(1, 1), (2, 2), (4, 2), (4, 4), (8, 4), (3, 2)] {
             for side in [4, 12, 32] {
                 for tile in tiles(w, h, side) {
                     let order = packet_order(&tile, footprint);

@@ -203,6 +203,9 @@ fn fill_packets<const FW: u32, const FH: u32>(
     }
     let sx: Vec<f32> = (0..tile.w).map(|i| camera.screen_x(tile.x0 + i)).collect();
     let sy: Vec<f32> = (0..tile.h).map(|j| camera.screen_y(tile.y0 + j)).collect();
+    // Slices taken once: through `rays`, each store made LLVM reload the other array's
+    // pointer, since it could not rule out that the store changed it.
+    let (dx, dy) = (&mut rays.dx[..], &mut rays.dy[..]);
     let mut k = 0;
     for py in 0..ph {
         for px in 0..pw {
@@ -211,15 +214,15 @@ fn fill_packets<const FW: u32, const FH: u32>(
                 if inside {
                     // A whole row of lanes: one run of the column coordinates.
                     let x = (px * fw) as usize;
-                    rays.dx[k..k + fw as usize].copy_from_slice(&sx[x..x + fw as usize]);
-                    rays.dy[k..k + fw as usize].fill(sy[(py * fh + ly) as usize]);
+                    dx[k..k + fw as usize].copy_from_slice(&sx[x..x + fw as usize]);
+                    dy[k..k + fw as usize].fill(sy[(py * fh + ly) as usize]);
                     k += fw as usize;
                     continue;
                 }
                 for lx in 0..fw {
                     let (x, y) = packet_pixel(px, py, lx, ly, footprint, tile.w, tile.h);
-                    rays.dx[k] = sx[x as usize];
-                    rays.dy[k] = sy[y as usize];
+                    dx[k] = sx[x as usize];
+                    dy[k] = sy[y as usize];
                     k += 1;
                 }
             }

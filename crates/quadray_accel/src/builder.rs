@@ -572,8 +572,8 @@ impl Builder<'_> {
         // zeroing two fixed 3x256 tables per node was a third of the build time.
         let mut counts = std::mem::take(&mut self.counts);
         counts.clear();
-        counts.resize(6 * bins, 0);
-        let (start, end) = counts.split_at_mut(3 * bins);
+        counts.resize(12 * bins, 0);
+        let (start, end) = counts.split_at_mut(6 * bins);
         let e = b.max - b.min;
         let scale = Vec3::new(
             if e.x > 0.0 { bins as f32 / e.x } else { 0.0 },
@@ -581,6 +581,7 @@ impl Builder<'_> {
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
         bin_refs(refs, b.min, scale, bins, start, end);
+        let (start, end) = (&start[..3 * bins], &end[..3 * bins]);
         let n = refs.len();
         let mut best: Option<Split> = None;
         let mut cost_buf = std::mem::take(&mut self.costs);
@@ -764,24 +765,34 @@ impl Builder<'_> {
 }
 
 /// Counts, per axis, the references whose lower bound falls in each bin (`start`) and
-/// those whose upper bound does (`end`); each table holds `3 * bins` counters.
+/// those whose upper bound does (`end`), into the first `3 * bins` counters of each
+/// table; each table holds `6 * bins` counters, the second half zero on entry and used as
+/// scratch.
 fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32], end: &mut [u32]) {
-    assert!(start.len() >= 3 * bins && end.len() >= 3 * bins);
+    assert!(start.len() >= 6 * bins && end.len() >= 6 * bins);
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::*;
         // SAFETY: SSE2 is part of x86_64. The loads read the 16 bytes of `lo` + `tri` and
         // of `hi` + `_pad` inside one 32-byte `Ref`. Indices are clamped into 0..bins in
         // float (NaN becomes 0: `max_ps` returns its second operand), then offset by the
-        // axis' table, so every write is inside the 3 * bins counters asserted above.
+        // axis' table and copy, so every write is inside the 6 * bins counters asserted above.
         unsafe {
             let minv = _mm_setr_ps(min.x, min.y, min.z, 0.0);
             let sc = _mm_setr_ps(scale.x, scale.y, scale.z, 0.0);
             let zero = _mm_setzero_ps();
             let top = _mm_set1_ps((bins - 1) as f32);
-            let base = _mm_setr_epi32(0, bins as i32, 2 * bins as i32, 0);
+            // Neighbouring references mostly fall in the same bins, and increments of one
+            // counter in a row wait on each other through memory; every other reference
+            // counts into the second half of the tables, folded in at the end.
+            let copy = 3 * bins as i32;
+            let bases = [
+                _mm_setr_epi32(0, bins as i32, 2 * bins as i32, 0),
+                _mm_setr_epi32(copy, copy + bins as i32, copy + 2 * bins as i32, 0),
+            ];
             let (sp, ep) = (start.as_mut_ptr(), end.as_mut_ptr());
-            for r in refs {
+            for (k, r) in refs.iter().enumerate() {
+                let base = bases[k & 1];
                 let p = r as *const Ref as *const f32;
                 let lo = _mm_loadu_ps(p);
                 let hi = _mm_loadu_ps(p.add(4));
@@ -800,6 +811,11 @@ fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32]
                 *ep.add(b[1] as usize) += 1;
                 *ep.add(b[2] as usize) += 1;
             }
+        }
+        let n = 3 * bins;
+        for i in 0..n {
+            start[i] += start[n + i];
+            end[i] += end[n + i];
         }
     }
     #[cfg(not(target_arch = "x86_64"))]

@@ -196,7 +196,7 @@ pub fn trace_primary_into(
 /// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
 ///
 /// The direction is `to * (1 / |to|)`, as embree-bench writes it, so both tracers cast the
-/// same rays bit for bit; [`shadow_rays_into`] makes the same rays in batches.
+/// same rays bit for bit. The shadow pass makes the same rays in batches.
 #[inline]
 pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ray {
     let p = primary.origin + t * primary.dir;
@@ -207,13 +207,14 @@ pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ra
 }
 
 /// Writes the shadow rays of the primary slots `slots` (with hit distances `t`) to the
-/// first `slots.len()` slots of `out`, which must hold that many: the rays of
-/// [`shadow_ray`], bit for bit.
+/// first `slots.len()` slots of `out`: the rays of [`shadow_ray`], bit for bit. Crate
+/// private: the shadow pass sizes `out` and takes `slots` from the tile it made, which the
+/// indexing here relies on.
 ///
 /// The square root and division of each ray, one by one, were about a fifth of the
 /// shadow pass on a Zen 1 core, where both are slow; gathered into one straight loop they
 /// run 8 wide on AVX2 (4 wide on any other x86_64 or aarch64).
-pub fn shadow_rays_into(
+pub(crate) fn shadow_rays_into(
     out: &mut RayBatch,
     primary: &RayBatch,
     t: &[f32],

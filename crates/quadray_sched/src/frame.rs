@@ -195,8 +195,9 @@ pub fn trace_primary_into(
 
 /// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
 ///
-/// The direction is `to * (1 / |to|)`, as embree-bench writes it, so both tracers cast the
-/// same rays bit for bit. The shadow pass makes the same rays in batches.
+/// The direction is `to * (1 / |to|)`, as embree-bench writes it: from the same hit point,
+/// both tracers aim the same direction bit for bit. The shadow pass makes these rays in
+/// batches.
 #[inline]
 pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ray {
     let p = primary.origin + t * primary.dir;

@@ -68,7 +68,7 @@ struct Args {
     /// Run every packet width on the portable backend (A/B against SIMD)
     #[arg(long)]
     portable: bool,
-    /// kd-tree preset: fast, balanced or quality
+    /// kd-tree preset: fast, balanced, quality or rebuild
     #[arg(long, default_value = "balanced")]
     preset: String,
     /// Override the preset's traversal cost
@@ -89,6 +89,10 @@ struct Args {
     /// Use the watertight triangle test (Woop, Benthin and Wald 2013)
     #[arg(long)]
     watertight: bool,
+    /// Override the preset's axes: cut binned nodes across their longest axis only (true)
+    /// or try all three (false)
+    #[arg(long)]
+    longest_axis_only: Option<bool>,
     /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
     #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
     build_presets: String,
@@ -385,6 +389,9 @@ fn run(args: Args) -> Result<(), String> {
         kd.exact_below = v;
     }
     kd.watertight = args.watertight;
+    if let Some(v) = args.longest_axis_only {
+        kd.longest_axis_only = v;
+    }
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
         let tris = data.triangle_count();

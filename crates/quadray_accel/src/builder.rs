@@ -40,6 +40,10 @@ pub struct KdSettings {
     /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)
     /// and have every kernel use it on this tree, instead of Wald's projection test.
     pub watertight: bool,
+    /// Binned nodes look for a cut across their longest axis only, which bins a third of
+    /// the bounds: faster builds for slightly costlier trees. Small nodes still try all
+    /// three axes.
+    pub longest_axis_only: bool,
 }
 
 impl KdSettings {
@@ -55,6 +59,7 @@ impl KdSettings {
         bins: 32,
         exact_below: 0,
         watertight: false,
+        longest_axis_only: false,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
     /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s
@@ -68,13 +73,18 @@ impl KdSettings {
         ..Self::BALANCED
     };
     /// Builds for meshes rebuilt every frame (deforming characters, cloth): high traversal
-    /// cost and leaves of up to 8 triangles give shallow trees. Measured (one core):
-    /// sibenik 31 ms and bathroom 0.22 s (0.42 and 0.59 µs per triangle) against FAST's
-    /// 55 ms and 0.34 s; a 100k-triangle deforming mesh in 46-50 ms.
+    /// cost and leaves of up to 8 triangles give shallow trees, and binned nodes cut only
+    /// their longest axis, as Wald (2007, "On fast construction of SAH-based bounding
+    /// volume hierarchies") bins. Measured on Zen 1, one core: the 100k-triangle deforming
+    /// mesh of the `dynamic` example rebuilds in 56-58 ms (median of 30 frames) against
+    /// 81-83 ms when all three axes are binned, and its frames trace as fast. Not for
+    /// architecture: bathroom builds in 0.33 s against 0.45 s, but packet16 rays through its
+    /// tree run about a third slower (zuk a fifth), so static meshes keep [`Self::FAST`].
     pub const REBUILD: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 8,
         traversal_cost: 8.0,
+        longest_axis_only: true,
         ..Self::BALANCED
     };
     /// Slower builds: the exact event sweep for nodes of up to 256 references.
@@ -580,7 +590,28 @@ impl Builder<'_> {
             if e.y > 0.0 { bins as f32 / e.y } else { 0.0 },
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
-        bin_refs(refs, b.min, scale, bins, start, end);
+        let longest = if e.x >= e.y && e.x >= e.z {
+            0
+        } else if e.y >= e.z {
+            1
+        } else {
+            2
+        };
+        let axes = if self.s.longest_axis_only {
+            bin_refs_on_axis(
+                refs,
+                longest,
+                b.min[longest],
+                scale[longest],
+                bins,
+                start,
+                end,
+            );
+            longest..longest + 1
+        } else {
+            bin_refs(refs, b.min, scale, bins, start, end);
+            0..3
+        };
         let (start, end) = (&start[..3 * bins], &end[..3 * bins]);
         let n = refs.len();
         let mut best: Option<Split> = None;
@@ -592,7 +623,7 @@ impl Builder<'_> {
         costs.resize(3 * bins, f32::INFINITY);
         let (costs, rest) = costs.split_at_mut(bins);
         let (left, right) = rest.split_at_mut(bins);
-        for a in 0..3 {
+        for a in axes {
             if !(e[a] > 0.0) {
                 continue;
             }
@@ -764,6 +795,38 @@ impl Builder<'_> {
     }
 }
 
+/// [`bin_refs`] for one axis: its counters go where `bin_refs` puts that axis'.
+fn bin_refs_on_axis(
+    refs: &[Ref],
+    axis: usize,
+    min: f32,
+    scale: f32,
+    bins: usize,
+    start: &mut [u32],
+    end: &mut [u32],
+) {
+    let top = (bins - 1) as f32;
+    let (start, start2) = start[axis * bins..].split_at_mut(3 * bins);
+    let (end, end2) = end[axis * bins..].split_at_mut(3 * bins);
+    let bin = |x: f32| ((x - min) * scale).max(0.0).min(top) as usize;
+    // Two copies of the counters, as in `bin_refs`.
+    let mut pairs = refs.chunks_exact(2);
+    for p in &mut pairs {
+        start[bin(p[0].lo[axis])] += 1;
+        end[bin(p[0].hi[axis])] += 1;
+        start2[bin(p[1].lo[axis])] += 1;
+        end2[bin(p[1].hi[axis])] += 1;
+    }
+    for r in pairs.remainder() {
+        start[bin(r.lo[axis])] += 1;
+        end[bin(r.hi[axis])] += 1;
+    }
+    for i in 0..bins {
+        start[i] += start2[i];
+        end[i] += end2[i];
+    }
+}
+
 /// Counts, per axis, the references whose lower bound falls in each bin (`start`) and
 /// those whose upper bound does (`end`), into the first `3 * bins` counters of each
 /// table; each table holds `6 * bins` counters, the second half zero on entry and used as
@@ -828,6 +891,62 @@ fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32]
                 let i1 = ((r.hi[a] - min[a]) * scale[a]).max(0.0).min(top) as usize;
                 start[a * bins + i0] += 1;
                 end[a * bins + i1] += 1;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_axis_binning_counts_what_three_axis_binning_counts_on_that_axis() {
+        let mut seed = 1u32;
+        let mut f = || {
+            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 3.0 - 1.0
+        };
+        // Bounds inside, outside and on the edges of the node, and NaN.
+        let mut refs: Vec<Ref> = (0..101)
+            .map(|i| {
+                let (a, b) = ([f(), f(), f()], [f(), f(), f()]);
+                let lo = [a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2])];
+                let hi = [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])];
+                Ref {
+                    lo,
+                    tri: i,
+                    hi,
+                    _pad: 0,
+                }
+            })
+            .collect();
+        refs[7].lo[1] = f32::NAN;
+        refs[8].hi = [1.0; 3];
+        refs[9].lo = [0.0; 3];
+        let (min, max) = (Vec3::ZERO, Vec3::ONE);
+        for bins in [2, 7, 16, 32] {
+            let scale = Vec3::splat(bins as f32) / (max - min);
+            let mut start = vec![0; 6 * bins];
+            let mut end = vec![0; 6 * bins];
+            bin_refs(&refs, min, scale, bins, &mut start, &mut end);
+            for axis in 0..3 {
+                let mut s1 = vec![0; 6 * bins];
+                let mut e1 = vec![0; 6 * bins];
+                bin_refs_on_axis(&refs, axis, min[axis], scale[axis], bins, &mut s1, &mut e1);
+                let at = axis * bins..(axis + 1) * bins;
+                assert_eq!(
+                    s1[at.clone()],
+                    start[at.clone()],
+                    "start, {bins} bins, axis {axis}"
+                );
+                assert_eq!(
+                    e1[at.clone()],
+                    end[at.clone()],
+                    "end, {bins} bins, axis {axis}"
+                );
+                // Every reference counted once, the NaN one included.
+                assert_eq!(s1[at].iter().sum::<u32>(), refs.len() as u32);
             }
         }
     }

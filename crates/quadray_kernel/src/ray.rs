@@ -174,6 +174,30 @@ impl RayBatch {
         self.tmax[i] = -1.0;
     }
 
+    /// [`Ray::is_traceable`] of every slot into `out` (resized to match), in one pass over
+    /// the arrays that the compiler vectorises; shading reads it instead of rebuilding each
+    /// ray to test it.
+    pub fn traceable_into(&self, out: &mut Vec<bool>) {
+        let n = self.len();
+        out.clear();
+        out.resize(n, false);
+        // `|x| < inf` is false for infinities and NaN, and `tmin <= tmax` when either is NaN.
+        let fin = |x: f32| x.abs() < f32::INFINITY;
+        // Sliced to one length so that the loop has no bounds checks and vectorises.
+        let (ox, oy, oz) = (&self.ox[..n], &self.oy[..n], &self.oz[..n]);
+        let (dx, dy, dz) = (&self.dx[..n], &self.dy[..n], &self.dz[..n]);
+        let (tmin, tmax) = (&self.tmin[..n], &self.tmax[..n]);
+        for (i, t) in out.iter_mut().enumerate() {
+            *t = fin(ox[i])
+                & fin(oy[i])
+                & fin(oz[i])
+                & fin(dx[i])
+                & fin(dy[i])
+                & fin(dz[i])
+                & (tmin[i] <= tmax[i]);
+        }
+    }
+
     /// The ray at slot `i`.
     pub fn get(&self, i: usize) -> Ray {
         Ray {
@@ -265,5 +289,52 @@ impl std::ops::AddAssign for TraceStats {
         self.rays += o.rays;
         self.packets += o.packets;
         self.fallback_packets += o.fallback_packets;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batch_traceability_is_each_rays_own() {
+        let odd = [
+            0.0,
+            -2.5,
+            1e30,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MAX,
+        ];
+        let mut b = RayBatch::new(70);
+        let mut k = 0usize;
+        let mut pick = || {
+            k = (k * 7 + 3) % 1009;
+            odd[k % odd.len()]
+        };
+        let mut rays = Vec::new();
+        for i in 0..70 {
+            // Mostly ordinary rays, each with one component or bound taken from `odd`.
+            let mut c = [0.5, 1.0, -1.0, 0.3, -0.2, 0.9, 0.0, 10.0];
+            c[i % 8] = pick();
+            let r = Ray {
+                origin: Vec3::new(c[0], c[1], c[2]),
+                dir: Vec3::new(c[3], c[4], c[5]),
+                tmin: c[6],
+                tmax: c[7],
+            };
+            b.set(i, &r);
+            rays.push(r);
+        }
+        let mut live = Vec::new();
+        b.traceable_into(&mut live);
+        assert_eq!(live.len(), b.len());
+        for (i, r) in rays.iter().enumerate() {
+            assert_eq!(live[i], r.is_traceable(), "slot {i}: {r:?}");
+        }
+        // Slots never set are untraceable.
+        assert!(live[70..].iter().all(|&l| !l));
+        assert!(live.iter().any(|&l| l) && live[..70].iter().any(|&l| !l));
     }
 }

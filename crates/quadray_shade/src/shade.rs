@@ -283,6 +283,8 @@ pub struct ShadeScratch {
     shadow: RayBatch,
     occluded: Vec<bool>,
     cast: Vec<(u32, Vec3)>,
+    /// Slots of the level being shaded that carry weight and a traceable ray.
+    live: Vec<bool>,
 }
 
 /// What the light pass reads of each slot of a level, structure-of-arrays so that it runs
@@ -584,10 +586,15 @@ pub fn shade_batch(
             }
             first = false;
         }
+        level.rays.traceable_into(&mut scratch.live);
+        for (l, w) in scratch.live.iter_mut().zip(&level.weight) {
+            *l &= *w != Vec3::ZERO;
+        }
+        let live = &scratch.live;
         if scratch.hits.prim[..n].iter().all(|&p| p == u32::MAX) {
             // Nothing hit (sky around a single object): background only, no surfaces.
             for i in 0..n {
-                if level.weight[i] != Vec3::ZERO && level.rays.get(i).is_traceable() {
+                if live[i] {
                     out[i] += level.weight[i] * shading.background;
                 }
             }
@@ -646,20 +653,17 @@ pub fn shade_batch(
                 }
             }
             for i in base..base + 4 {
+                if !live[i] {
+                    continue;
+                }
                 let w = level.weight[i];
-                if w == Vec3::ZERO {
-                    continue;
-                }
-                let ray = level.rays.get(i);
-                if !ray.is_traceable() {
-                    continue;
-                }
                 if hits.prim[i] == u32::MAX {
                     // A miss: the background, without building a surface (most of a
                     // frame around a single object).
                     out[i] += w * shading.background;
                     continue;
                 }
+                let ray = level.rays.get(i);
                 let hit = hits.get(i);
                 let path = level.dist_at(i) + hit.t;
                 match shading.surface_cone(scene, &ray, &hit, settings.pixel_spread * path) {

@@ -41,8 +41,9 @@ pub struct KdSettings {
     /// and have every kernel use it on this tree, instead of Wald's projection test.
     pub watertight: bool,
     /// Binned nodes look for a cut across their longest axis only, which bins a third of
-    /// the bounds: faster builds for slightly costlier trees. Small nodes still try all
-    /// three axes.
+    /// the bounds: builds about a quarter faster. The trees of smooth meshes cost about
+    /// the same; those of architecture trace up to a third slower (see [`Self::REBUILD`]).
+    /// Small nodes still try all three axes.
     pub longest_axis_only: bool,
 }
 

@@ -12,7 +12,7 @@ use quadray_kernel::{
 use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
 
 use crate::tiles::{
-    Tile, fill_primary_packets, for_each_packet_slot, packet_order, packet_slots, tiles,
+    Tile, fill_primary_packets, for_each_packet_row, packet_order, packet_slots, tiles,
 };
 use crate::{PoolError, WorkerPool};
 
@@ -594,19 +594,25 @@ fn render_tile(
         // Encode and put in rows in the worker: the main thread only copies rows (scattering
         // the frame's pixels from packet order on the main thread was serial time).
         let lut = srgb8_table();
-        let mut rgba = vec![255u8; (tile.w * tile.h * 4) as usize];
-        let mut depth_rows = if depth.is_empty() {
-            Vec::new()
-        } else {
-            vec![f32::INFINITY; (tile.w * tile.h) as usize]
-        };
-        for_each_packet_slot(&tile, footprint, |s, x, y| {
-            let i = (y * tile.w + x) as usize;
-            rgba[i * 4..i * 4 + 4].copy_from_slice(&lut.encode_rgb(color[s]));
-            if let Some(d) = depth_rows.get_mut(i) {
-                *d = depth[s];
-            }
+        // A packet row's pixels are contiguous in both the slots and the image row, so
+        // they are encoded as one run.
+        let mut rgba = vec![[255u8; 4]; (tile.w * tile.h) as usize];
+        for_each_packet_row(&tile, footprint, |s, x, y, len| {
+            let at = (y * tile.w + x) as usize;
+            lut.encode_rgb_run(
+                &color[s..s + len as usize],
+                &mut rgba[at..at + len as usize],
+            );
         });
+        let mut depth_rows = Vec::new();
+        if !depth.is_empty() {
+            depth_rows = vec![f32::INFINITY; (tile.w * tile.h) as usize];
+            for_each_packet_row(&tile, footprint, |s, x, y, len| {
+                let at = (y * tile.w + x) as usize;
+                depth_rows[at..at + len as usize].copy_from_slice(&depth[s..s + len as usize]);
+            });
+        }
+        let rgba = rgba.into_flattened();
         tiles_done.fetch_add(1, Ordering::Relaxed);
         (tile, rgba, depth_rows, stats)
     }

@@ -231,6 +231,32 @@ fn fill_packets<const FW: u32, const FH: u32>(
     finish_primary(rays, camera, n);
 }
 
+/// [`for_each_packet_slot`] a packet row at a time: `f(slot, x, y, len)` for each row of
+/// lanes of each packet, whose `len` real pixels are `x..x + len` of tile row `y` and lie
+/// in slots `slot..slot + len`; rows wholly past the tile's edge are left out.
+pub fn for_each_packet_row(
+    tile: &Tile,
+    footprint: (u32, u32),
+    mut f: impl FnMut(usize, u32, u32, u32),
+) {
+    let (fw, fh) = footprint;
+    let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
+    let mut k = 0;
+    for py in 0..ph {
+        for px in 0..pw {
+            let x = px * fw;
+            let len = fw.min(tile.w - x);
+            for ly in 0..fh {
+                let y = py * fh + ly;
+                if y < tile.h {
+                    f(k, x, y, len);
+                }
+                k += fw as usize;
+            }
+        }
+    }
+}
+
 /// The slots of [`packet_order`] with their tile-relative pixels, padding left out, in
 /// slot order, without building the list.
 pub fn for_each_packet_slot(tile: &Tile, footprint: (u32, u32), f: impl FnMut(usize, u32, u32)) {
@@ -338,6 +364,15 @@ mod tests {
                         seen[(y * tile.w + x) as usize] += 1;
                     });
                     assert!(seen.iter().all(|&c| c == 1), "tile {tile:?}, {footprint:?}");
+                    // The row walk visits the same slots and pixels, in the same order.
+                    let mut by_slot = Vec::new();
+                    for_each_packet_slot(&tile, footprint, |s, x, y| by_slot.push((s, x, y)));
+                    let mut by_row = Vec::new();
+                    for_each_packet_row(&tile, footprint, |s, x, y, len| {
+                        assert!(len >= 1 && len <= fw, "tile {tile:?}, {footprint:?}");
+                        by_row.extend((0..len).map(|j| (s + j as usize, x + j, y)));
+                    });
+                    assert_eq!(by_row, by_slot, "tile {tile:?}, footprint {footprint:?}");
                     assert_eq!(order.len(), packet_slots(&tile, footprint));
                 }
             }

@@ -285,6 +285,8 @@ pub struct ShadeScratch {
     cast: Vec<(u32, Vec3)>,
     /// Slots of the level being shaded that carry weight and a traceable ray.
     live: Vec<bool>,
+    /// Weight one for every slot: the first level's, never written.
+    ones: Vec<Vec3>,
 }
 
 /// What the light pass reads of each slot of a level, structure-of-arrays so that it runs
@@ -494,8 +496,9 @@ pub struct ShadeStats {
 struct Level<'a> {
     /// The first level borrows the caller's rays; later levels own theirs.
     rays: std::borrow::Cow<'a, RayBatch>,
-    /// Throughput of each slot (zero: inactive).
-    weight: Vec<Vec3>,
+    /// Throughput of each slot (zero: inactive). The first level borrows a run of ones
+    /// kept in the scratch, so tiles do not fill one each.
+    weight: std::borrow::Cow<'a, [Vec3]>,
     /// Length of each slot's path before this level's ray (the ray cone's width grows
     /// with it); empty for the primary level.
     dist: Vec<f32>,
@@ -510,7 +513,7 @@ impl Level<'_> {
     fn lazy(depth: u32, passes: u32) -> Level<'static> {
         Level {
             rays: std::borrow::Cow::Owned(RayBatch::default()),
-            weight: Vec::new(),
+            weight: std::borrow::Cow::Owned(Vec::new()),
             dist: Vec::new(),
             depth,
             passes,
@@ -519,13 +522,13 @@ impl Level<'_> {
     fn ensure(&mut self, n: usize) {
         if self.weight.is_empty() {
             self.rays.to_mut().resize(n);
-            self.weight = vec![Vec3::ZERO; n];
+            self.weight = std::borrow::Cow::Owned(vec![Vec3::ZERO; n]);
             self.dist = vec![0.0; n];
         }
     }
     fn add_weight(&mut self, n: usize, i: usize, w: Vec3) {
         self.ensure(n);
-        self.weight[i] += w;
+        self.weight.to_mut()[i] += w;
     }
     fn weight_at(&self, i: usize) -> Vec3 {
         self.weight.get(i).copied().unwrap_or(Vec3::ZERO)
@@ -570,9 +573,13 @@ pub fn shade_batch(
         );
         return stats;
     }
+    let mut ones = std::mem::take(&mut scratch.ones);
+    if ones.len() < n {
+        ones = vec![Vec3::ONE; n];
+    }
     let mut pending = vec![Level {
         rays: std::borrow::Cow::Borrowed(rays),
-        weight: vec![Vec3::ONE; n],
+        weight: std::borrow::Cow::Borrowed(&ones[..n]),
         dist: Vec::new(),
         depth: 0,
         passes: 0,
@@ -587,7 +594,7 @@ pub fn shade_batch(
             first = false;
         }
         level.rays.traceable_into(&mut scratch.live);
-        for (l, w) in scratch.live.iter_mut().zip(&level.weight) {
+        for (l, w) in scratch.live.iter_mut().zip(level.weight.iter()) {
             *l &= *w != Vec3::ZERO;
         }
         let live = &scratch.live;
@@ -760,5 +767,7 @@ pub fn shade_batch(
             }
         }
     }
+    drop(pending);
+    scratch.ones = ones;
     stats
 }

@@ -132,6 +132,67 @@ impl Srgb8Table {
         let i = |v: f32| unsafe { v.to_int_unchecked::<u32>() } as usize;
         [self.0[i(r)], self.0[i(g)], self.0[i(b)], 255]
     }
+
+    /// [`Srgb8Table::encode_rgb`] of each of `colors` into `out` (as many as the shorter
+    /// holds), four pixels a step: their twelve channels are scaled and clamped as three
+    /// 4-lane vectors, with no lane spent on alpha.
+    pub fn encode_rgb_run(&self, colors: &[Vec3], out: &mut [[u8; 4]]) {
+        const { assert!(std::mem::size_of::<Vec3>() == 12) };
+        let n = colors.len().min(out.len());
+        let (colors, out) = (&colors[..n], &mut out[..n]);
+        let mut quads = colors.chunks_exact(4);
+        let mut outs = out.chunks_exact_mut(4);
+        for (c, o) in (&mut quads).zip(&mut outs) {
+            let idx = quad_indices(c);
+            for (k, px) in o.iter_mut().enumerate() {
+                // The mask keeps the index in the table without changing it (at most 4095).
+                let lut = |j: usize| self.0[(idx[3 * k + j] & 4095) as usize];
+                *px = [lut(0), lut(1), lut(2), 255];
+            }
+        }
+        for (c, o) in quads.remainder().iter().zip(outs.into_remainder()) {
+            *o = self.encode_rgb(*c);
+        }
+    }
+}
+
+/// The table indices of the twelve channels of four colours, as [`Srgb8Table::encode`]
+/// computes them.
+#[inline(always)]
+fn quad_indices(c: &[Vec3]) -> [u32; 12] {
+    debug_assert_eq!(c.len(), 4);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        let mut idx = [0u32; 12];
+        // SAFETY: SSE2 is part of x86_64. `c` holds four `Vec3`s of three f32 each
+        // (asserted 12 bytes, no padding), so the three unaligned loads read its 48 bytes
+        // and the stores write `idx`'s.
+        unsafe {
+            let p = c.as_ptr() as *const f32;
+            let (scale, half) = (_mm_set1_ps(4095.0), _mm_set1_ps(0.5));
+            let (zero, top) = (_mm_setzero_ps(), _mm_set1_ps(4095.0));
+            for q in 0..3 {
+                let x = _mm_add_ps(_mm_mul_ps(_mm_loadu_ps(p.add(4 * q)), scale), half);
+                // As `encode`: NaN fails the compare and becomes 0, then the top is clamped.
+                let x = _mm_min_ps(_mm_and_ps(x, _mm_cmpgt_ps(x, zero)), top);
+                _mm_storeu_si128(
+                    idx.as_mut_ptr().add(4 * q) as *mut __m128i,
+                    _mm_cvttps_epi32(x),
+                );
+            }
+        }
+        idx
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        std::array::from_fn(|j| {
+            let x = c[j / 3][j % 3] * 4095.0 + 0.5;
+            let x = if x > 0.0 { x.min(4095.0) } else { 0.0 };
+            // SAFETY: `x` is finite and in 0..=4095 here.
+            unsafe { x.to_int_unchecked::<u32>() }
+        })
+    }
 }
 
 /// sRGB transfer function, encode (linear to 0..1), clamped.
@@ -401,5 +462,46 @@ impl Texture {
                 top.lerp(bottom, ty)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_encodes_as_each_pixel_does() {
+        let lut = srgb8_table();
+        let odd = [
+            0.0,
+            1.0,
+            0.5,
+            -0.25,
+            1.75,
+            1e-7,
+            f32::NAN,
+            f32::INFINITY,
+            0.002,
+        ];
+        let colors: Vec<Vec3> = (0..23)
+            .map(|i| Vec3::new(odd[i % 9], odd[(i * 4 + 1) % 9], odd[(i * 7 + 2) % 9]))
+            .collect();
+        // Every length, so the four-pixel steps and the remainder are both covered.
+        for n in 0..colors.len() {
+            let mut out = vec![[0u8; 4]; n];
+            lut.encode_rgb_run(&colors[..n], &mut out);
+            for (i, px) in out.iter().enumerate() {
+                assert_eq!(
+                    *px,
+                    lut.encode_rgb(colors[i]),
+                    "pixel {i} of {n}: {:?}",
+                    colors[i]
+                );
+            }
+        }
+        // A shorter output takes only what it holds.
+        let mut two = [[7u8; 4]; 2];
+        lut.encode_rgb_run(&colors, &mut two);
+        assert_eq!(two, [lut.encode_rgb(colors[0]), lut.encode_rgb(colors[1])]);
     }
 }

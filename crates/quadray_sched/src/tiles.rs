@@ -258,43 +258,17 @@ pub fn for_each_packet_row(
 }
 
 /// The slots of [`packet_order`] with their tile-relative pixels, padding left out, in
-/// slot order, without building the list.
-pub fn for_each_packet_slot(tile: &Tile, footprint: (u32, u32), f: impl FnMut(usize, u32, u32)) {
-    // As in `fill_primary_packets`: constant footprints for the kernels' own.
-    match footprint {
-        (1, 1) => packet_slots_walk::<1, 1>(tile, footprint, f),
-        (2, 2) => packet_slots_walk::<2, 2>(tile, footprint, f),
-        (4, 2) => packet_slots_walk::<4, 2>(tile, footprint, f),
-        (4, 4) => packet_slots_walk::<4, 4>(tile, footprint, f),
-        (8, 4) => packet_slots_walk::<8, 4>(tile, footprint, f),
-        _ => packet_slots_walk::<0, 0>(tile, footprint, f),
-    }
-}
-
-/// [`for_each_packet_slot`] for a footprint of `FW x FH`, or of `footprint` when `FW` is 0.
-#[inline(always)]
-fn packet_slots_walk<const FW: u32, const FH: u32>(
+/// slot order, without building the list: [`for_each_packet_row`], pixel by pixel.
+pub fn for_each_packet_slot(
     tile: &Tile,
     footprint: (u32, u32),
     mut f: impl FnMut(usize, u32, u32),
 ) {
-    let (fw, fh) = if FW == 0 { footprint } else { (FW, FH) };
-    let (pw, ph) = (tile.w.div_ceil(fw), tile.h.div_ceil(fh));
-    let mut k = 0;
-    for py in 0..ph {
-        for px in 0..pw {
-            for ly in 0..fh {
-                let y = py * fh + ly;
-                for lx in 0..fw {
-                    let x = px * fw + lx;
-                    if x < tile.w && y < tile.h {
-                        f(k, x, y);
-                    }
-                    k += 1;
-                }
-            }
+    for_each_packet_row(tile, footprint, |s, x, y, len| {
+        for j in 0..len {
+            f(s + j as usize, x + j, y);
         }
-    }
+    });
 }
 
 fn pixel_of_padding(i: usize, order: &[Option<(u32, u32)>], tile: &Tile) -> (u32, u32) {

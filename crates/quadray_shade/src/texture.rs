@@ -111,13 +111,7 @@ impl Srgb8Table {
     /// Encodes `c` (clamped to 0..1; NaN is 0).
     #[inline]
     pub fn encode(&self, c: f32) -> u8 {
-        // Clamped first (a NaN fails `> 0` and becomes 0), so the index conversion needs no
-        // saturation checks: this runs three times per pixel.
-        let x = c * 4095.0 + 0.5;
-        let x = if x > 0.0 { x.min(4095.0) } else { 0.0 };
-        // SAFETY: `x` is finite and in 0..=4095 here.
-        let i = unsafe { x.to_int_unchecked::<u32>() } as usize;
-        self.0[i]
+        self.0[table_index(c) as usize]
     }
 
     /// An RGB colour as opaque RGBA8: [`Srgb8Table::encode`] of each channel, with the
@@ -156,8 +150,8 @@ impl Srgb8Table {
     }
 }
 
-/// The table indices of the twelve channels of four colours, as [`Srgb8Table::encode`]
-/// computes them.
+/// The table indices of the twelve channels of four colours: [`table_index`] of each,
+/// three 4-lane vectors at a time on x86_64.
 #[inline(always)]
 fn quad_indices(c: &[Vec3]) -> [u32; 12] {
     debug_assert_eq!(c.len(), 4);
@@ -186,13 +180,18 @@ fn quad_indices(c: &[Vec3]) -> [u32; 12] {
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        std::array::from_fn(|j| {
-            let x = c[j / 3][j % 3] * 4095.0 + 0.5;
-            let x = if x > 0.0 { x.min(4095.0) } else { 0.0 };
-            // SAFETY: `x` is finite and in 0..=4095 here.
-            unsafe { x.to_int_unchecked::<u32>() }
-        })
+        std::array::from_fn(|j| table_index(c[j / 3][j % 3]))
     }
+}
+
+/// The table index of channel `c`: clamped first (a NaN fails `> 0` and becomes 0), so the
+/// conversion needs no saturation checks, since this runs three times per pixel.
+#[inline(always)]
+fn table_index(c: f32) -> u32 {
+    let x = c * 4095.0 + 0.5;
+    let x = if x > 0.0 { x.min(4095.0) } else { 0.0 };
+    // SAFETY: `x` is finite and in 0..=4095 here.
+    unsafe { x.to_int_unchecked::<u32>() }
 }
 
 /// sRGB transfer function, encode (linear to 0..1), clamped.

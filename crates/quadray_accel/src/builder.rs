@@ -591,14 +591,14 @@ impl Builder<'_> {
             if e.y > 0.0 { bins as f32 / e.y } else { 0.0 },
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
-        let longest = if e.x >= e.y && e.x >= e.z {
-            0
-        } else if e.y >= e.z {
-            1
-        } else {
-            2
-        };
         let axes = if self.s.longest_axis_only {
+            let longest = if e.x >= e.y && e.x >= e.z {
+                0
+            } else if e.y >= e.z {
+                1
+            } else {
+                2
+            };
             bin_refs_on_axis(
                 refs,
                 longest,
@@ -796,6 +796,13 @@ impl Builder<'_> {
     }
 }
 
+/// The bin of coordinate `x` on an axis starting at `min`, `scale` bins per unit, bins
+/// `0..=top`; the float clamp maps NaN to 0 (`max` ignores a NaN operand).
+#[inline(always)]
+fn bin_of(x: f32, min: f32, scale: f32, top: f32) -> usize {
+    ((x - min) * scale).max(0.0).min(top) as usize
+}
+
 /// [`bin_refs`] for one axis: its counters go where `bin_refs` puts that axis'.
 fn bin_refs_on_axis(
     refs: &[Ref],
@@ -809,7 +816,7 @@ fn bin_refs_on_axis(
     let top = (bins - 1) as f32;
     let (start, start2) = start[axis * bins..].split_at_mut(3 * bins);
     let (end, end2) = end[axis * bins..].split_at_mut(3 * bins);
-    let bin = |x: f32| ((x - min) * scale).max(0.0).min(top) as usize;
+    let bin = |x: f32| bin_of(x, min, scale, top);
     // Two copies of the counters, as in `bin_refs`.
     let mut pairs = refs.chunks_exact(2);
     for p in &mut pairs {
@@ -887,9 +894,8 @@ fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32]
         let top = (bins - 1) as f32;
         for r in refs {
             for a in 0..3 {
-                // The float clamp maps NaN to 0 (`max` ignores a NaN operand).
-                let i0 = ((r.lo[a] - min[a]) * scale[a]).max(0.0).min(top) as usize;
-                let i1 = ((r.hi[a] - min[a]) * scale[a]).max(0.0).min(top) as usize;
+                let i0 = bin_of(r.lo[a], min[a], scale[a], top);
+                let i1 = bin_of(r.hi[a], min[a], scale[a], top);
                 start[a * bins + i0] += 1;
                 end[a * bins + i1] += 1;
             }

@@ -53,6 +53,9 @@ struct Args {
     /// footprint (A/B timing and comparison)
     #[arg(long)]
     no_texture_lod: bool,
+    /// Trace every tile, even one whose rays' frustum holds no geometry (A/B timing)
+    #[arg(long)]
+    no_tile_cull: bool,
     /// Tile side in pixels (default: the scheduler's measured default)
     #[arg(long)]
     tile: Option<u32>,
@@ -117,6 +120,7 @@ fn run(args: Args) -> Result<(), String> {
     settings.shade.max_depth = args.max_depth;
     settings.shade.simd = !args.no_simd_shading;
     settings.texture_lod = !args.no_texture_lod;
+    settings.cull_empty_tiles = !args.no_tile_cull;
     if let Some(t) = args.tile {
         settings.tile = t;
     }
@@ -212,10 +216,12 @@ fn run(args: Args) -> Result<(), String> {
     let primary =
         u64::from(frame.width) * u64::from(frame.height) * u64::from(settings.samples_axis.pow(2));
     eprintln!(
-        "rays: {primary} primary, {} shadow, {} secondary; {:.1}% of slots shaded four at a time",
+        "rays: {primary} primary, {} shadow, {} secondary; {:.1}% of slots shaded four at a time; {} of {} tiles background only",
         frame.shadow_rays,
         frame.secondary_rays,
-        100.0 * frame.simd_slots as f64 / (primary + frame.secondary_rays).max(1) as f64
+        100.0 * frame.simd_slots as f64 / (primary + frame.secondary_rays).max(1) as f64,
+        frame.background_tiles,
+        tile_count(frame.width, frame.height, settings.tile),
     );
     Ok(())
 }

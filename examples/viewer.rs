@@ -1,6 +1,7 @@
 //! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, F12 saves a PNG.
-//! The title shows fps, primary Mrays/s, the kernel and the worker count. While the camera
-//! rests, frames with jittered sub-pixel samples accumulate into a smoother image.
+//! The title shows fps, Mrays/s traced (primary, shadow and secondary), the kernel and the
+//! worker count. While the camera rests, frames with jittered sub-pixel samples accumulate
+//! into a smoother image.
 //!
 //! `cargo run --release --example viewer -- [--scene FILE] [--workers 2] [--frames N --out DIR]`
 
@@ -193,8 +194,8 @@ fn main() {
             let fps = 1.0 / img.seconds.max(1e-9);
             let st = app.world().resource::<RenderStatus>();
             win.set_title(&format!(
-                "quadray | {fps:.1} fps | {:.1} Mrays/s primary | {} | {workers} workers | {accumulated} samples | trace+shade {:.1} ms, present {present_ms:.1} ms",
-                (w * h) as f64 * fps / 1e6,
+                "quadray | {fps:.1} fps | {:.1} Mrays/s traced | {} | {workers} workers | {accumulated} samples | trace+shade {:.1} ms, present {present_ms:.1} ms",
+                img.rays_traced as f64 * fps / 1e6,
                 kernel.name(),
                 st.render_ms
             ));

@@ -121,6 +121,10 @@ impl PrimaryRays {
     pub fn pixel_spread(&self) -> f32 {
         (2.0 * self.h / self.height as f32).atan()
     }
+    /// Half the image plane's height at unit distance: `tan(vfov / 2)`.
+    pub(crate) fn half_height(&self) -> f32 {
+        self.h
+    }
     /// The eye.
     pub fn eye(&self) -> Vec3 {
         self.eye

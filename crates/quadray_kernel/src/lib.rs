@@ -14,6 +14,7 @@
 
 mod camera;
 mod dispatch;
+mod frustum;
 mod mono;
 mod packet;
 #[cfg(feature = "plugin")]
@@ -27,6 +28,7 @@ pub use dispatch::{
     Backend, CpuFeatures, Kernel, KernelSelection, cpu_features, intersect_batch, occluded_batch,
     occluded_batch_first, scalar_forced,
 };
+pub use frustum::RayFrustum;
 pub use ray::{Hit, HitBatch, Ray, RayBatch, TraceStats, safe_rcp};
 pub use scene::{Instance, Scene, SceneError};
 

@@ -417,6 +417,9 @@ pub struct Frame {
     pub secondary_rays: u64,
     /// Slots shaded four at a time in SIMD.
     pub simd_slots: u64,
+    /// Tiles whose rays' frustum held no geometry, filled with the background without
+    /// tracing their rays (not counted in `stats`).
+    pub background_tiles: u64,
     /// Wall time, seconds.
     pub seconds: f64,
 }
@@ -439,6 +442,9 @@ pub struct RenderSettings {
     /// Read textures at the mip level of each ray cone's footprint, the cone's spread
     /// taken from the camera (unless `shade.pixel_spread` is set); off: full resolution.
     pub texture_lod: bool,
+    /// Fill a tile with the background, untraced, when the pyramid of its rays holds no
+    /// triangle ([`Scene::may_hit_frustum`]); the image is the same either way.
+    pub cull_empty_tiles: bool,
 }
 
 impl Default for RenderSettings {
@@ -450,6 +456,7 @@ impl Default for RenderSettings {
             jitter: (0.0, 0.0),
             depth: false,
             texture_lod: true,
+            cull_empty_tiles: true,
         }
     }
 }
@@ -520,8 +527,41 @@ thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, and its counts.
-type TileOut = (Tile, Vec<u8>, Vec<f32>, quadray_shade::ShadeStats);
+/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, its counts, and
+/// whether it was filled with the background untraced.
+type TileOut = (Tile, Vec<u8>, Vec<f32>, quadray_shade::ShadeStats, bool);
+
+/// A tile no ray of which can meet the scene: the background, in the colour the shading
+/// path would make (the same sums and scale), and an infinite depth.
+fn background_tile(
+    tile: Tile,
+    shading: &ShadingScene,
+    settings: &RenderSettings,
+    spp: u32,
+) -> TileOut {
+    let mut c = Vec3::ZERO;
+    for _ in 0..spp * spp {
+        c += Vec3::ONE * shading.background;
+    }
+    if spp > 1 {
+        c *= 1.0 / (spp * spp) as f32;
+    }
+    let px = srgb8_table().encode_rgb(c);
+    let n = (tile.w * tile.h) as usize;
+    let rgba = vec![px; n].into_flattened();
+    let depth = if settings.depth {
+        vec![f32::INFINITY; n]
+    } else {
+        Vec::new()
+    };
+    (
+        tile,
+        rgba,
+        depth,
+        quadray_shade::ShadeStats::default(),
+        true,
+    )
+}
 
 #[allow(clippy::too_many_arguments)]
 fn render_tile(
@@ -536,6 +576,13 @@ fn render_tile(
     scratch: &mut ShadeScratch,
     tiles_done: &AtomicUsize,
 ) -> TileOut {
+    if settings.cull_empty_tiles {
+        let frustum = camera.tile_frustum(tile.x0, tile.y0, tile.x0 + tile.w, tile.y0 + tile.h);
+        if !scene.may_hit_frustum(&frustum) {
+            tiles_done.fetch_add(1, Ordering::Relaxed);
+            return background_tile(tile, shading, settings, spp);
+        }
+    }
     {
         let footprint = sel.footprint();
         let slots = packet_slots(&tile, footprint);
@@ -614,7 +661,7 @@ fn render_tile(
         }
         let rgba = rgba.into_flattened();
         tiles_done.fetch_add(1, Ordering::Relaxed);
-        (tile, rgba, depth_rows, stats)
+        (tile, rgba, depth_rows, stats, false)
     }
 }
 
@@ -636,7 +683,7 @@ fn assemble(
     } else {
         None
     };
-    for (tile, rgba, d, st) in out {
+    for (tile, rgba, d, st, background) in out {
         let tw = tile.w as usize;
         for r in 0..tile.h as usize {
             let at = (tile.y0 as usize + r) * w as usize + tile.x0 as usize;
@@ -649,6 +696,7 @@ fn assemble(
         frame.shadow_rays += st.shadow_rays;
         frame.secondary_rays += st.secondary_rays;
         frame.simd_slots += st.simd_slots;
+        frame.background_tiles += u64::from(background);
     }
     frame.depth = depth;
     frame.seconds = start.elapsed().as_secs_f64();

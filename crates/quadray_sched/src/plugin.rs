@@ -39,6 +39,9 @@ pub struct RenderedImage {
     pub depth: Option<Vec<f32>>,
     /// Frame time, seconds.
     pub seconds: f64,
+    /// Rays traced for the frame: primary, shadow and secondary (tiles filled with the
+    /// background untraced add none).
+    pub rays_traced: u64,
 }
 
 /// Frame settings.
@@ -201,6 +204,7 @@ pub fn trace_frames(
                     rgba8: f.rgba8,
                     depth: f.depth,
                     seconds: f.seconds,
+                    rays_traced: f.stats.rays,
                 };
             }
             Err(e) => status.error = Some(e.to_string()),

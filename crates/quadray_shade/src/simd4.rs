@@ -79,8 +79,10 @@ impl V3x4 {
 }
 
 /// Bilinear (or nearest) fetch of four UVs at once, each lane at its mip level: weights
-/// and texel coordinates in vectors, the sixteen texels gathered.
-fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
+/// and texel coordinates in vectors, the sixteen texels gathered. With `rgb_only`, a lane
+/// whose texels lie in a black block ([`crate::Image::black_at`]) is zero without a fetch:
+/// its RGB is what the blend of four black texels gives, its alpha is not read.
+fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [Vec4; 4] {
     let imgs = level.map(|l| t.image.level(l));
     let w = Vec4::from_array(imgs.map(|i| i.width() as f32));
     let h = Vec4::from_array(imgs.map(|i| i.height() as f32));
@@ -96,6 +98,10 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
                 let img = imgs[i];
                 let ix = wrap_index(xf[i] as i64, img.width(), t.sampler.wrap_u);
                 let iy = wrap_index(yf[i] as i64, img.height(), t.sampler.wrap_v);
+                if rgb_only && ix + 1 < img.width() && iy + 1 < img.height() && img.black_at(ix, iy)
+                {
+                    continue;
+                }
                 out[i] = img.texel(ix, iy);
             }
         }
@@ -109,6 +115,14 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4]) -> [Vec4; 4] {
                 let img = imgs[i];
                 let (iw, ih) = (img.width(), img.height());
                 let (xi, yi) = (x0[i] as i64, y0[i] as i64);
+                // Inside the image the four texels are the block's (no wrapping).
+                if rgb_only
+                    && (0..iw as i64 - 1).contains(&xi)
+                    && (0..ih as i64 - 1).contains(&yi)
+                    && img.black_at(xi as u32, yi as u32)
+                {
+                    continue;
+                }
                 let xa = wrap_index(xi, iw, t.sampler.wrap_u);
                 let xb = wrap_index(xi + 1, iw, t.sampler.wrap_u);
                 let ya = wrap_index(yi, ih, t.sampler.wrap_v);
@@ -344,7 +358,7 @@ pub(crate) fn surfaces4(
         };
         if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
             let level = levels_for(tex, &footprint);
-            let s = sample4(tex, tu, tv, level);
+            let s = sample4(tex, tu, tv, level, false);
             for i in 0..4 {
                 albedo[i] *= s[i];
             }
@@ -352,7 +366,7 @@ pub(crate) fn surfaces4(
         if mat.emissive != Vec3::ZERO {
             if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
                 let level = levels_for(tex, &footprint);
-                let s = sample4(tex, tu, tv, level);
+                let s = sample4(tex, tu, tv, level, true);
                 for i in 0..4 {
                     emissive[i] *= s[i].truncate();
                 }
@@ -514,5 +528,64 @@ pub(crate) fn light_pass4(
             shadow.tmax[k] = tmax[i];
             cast.push(((base + i) as u32, Vec3::new(cr[i], cg[i], cb[i])));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Filter, Sampler, Wrap};
+
+    /// Skipping black blocks changes no RGB a read would give, at any level, wrap mode,
+    /// filter or coordinate (outside [0, 1], on edges, NaN).
+    #[test]
+    fn black_block_skips_read_what_the_texels_hold() {
+        let image = std::sync::Arc::new(crate::texture::tests::sparse_image(37, 29));
+        let mut seed = 0x9e37_79b9_u32;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        };
+        let mut skipped_some = false;
+        for filter in [Filter::Linear, Filter::Nearest] {
+            for wrap in [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge] {
+                let t = Texture {
+                    image: image.clone(),
+                    sampler: Sampler {
+                        wrap_u: wrap,
+                        wrap_v: wrap,
+                        filter,
+                    },
+                };
+                for k in 0..2000 {
+                    let coord = |r: f32| match k % 7 {
+                        0 => r * 3.0 - 1.0,
+                        1 if r < 0.1 => f32::NAN,
+                        // Near the edges, where a bilinear read wraps.
+                        2 | 3 => [0.001, 0.01, 0.99, 0.999, 0.0][(r * 5.0) as usize % 5],
+                        _ => r,
+                    };
+                    let u = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
+                    let v = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
+                    let level = std::array::from_fn(|_| (rnd() * 7.0) as u32 % 4);
+                    let full = sample4(&t, u, v, level, false);
+                    let rgb = sample4(&t, u, v, level, true);
+                    for i in 0..4 {
+                        assert_eq!(
+                            full[i].truncate().to_array().map(f32::to_bits),
+                            rgb[i].truncate().to_array().map(f32::to_bits),
+                            "{filter:?} {wrap:?} lane {i}: u {} v {} level {}",
+                            u[i],
+                            v[i],
+                            level[i]
+                        );
+                        skipped_some |= full[i].w != 0.0 && rgb[i].w == 0.0;
+                    }
+                }
+            }
+        }
+        assert!(skipped_some, "no read was answered by the black blocks");
     }
 }

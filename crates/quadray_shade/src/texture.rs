@@ -64,7 +64,15 @@ pub struct Image {
     /// Levels 1, 2, ... down to 1x1 (empty on the levels themselves), side by side so
     /// that reading level `l` is one index.
     smaller: Vec<Image>,
+    /// Per block of `BLACK_BLOCK` x `BLACK_BLOCK` texels, rows first: true when every
+    /// texel a bilinear read starting in the block can touch (the block and the row and
+    /// column after it) has zero RGB, so such a read is black without fetching (the dark
+    /// expanse of an emissive map).
+    black: Vec<bool>,
 }
+
+/// Side of the blocks of [`Image::black_at`], in texels.
+const BLACK_BLOCK: u32 = 8;
 
 #[derive(Clone, Debug, PartialEq)]
 enum Texels {
@@ -248,7 +256,9 @@ impl Image {
             height,
             texels,
             smaller: Vec::new(),
-        };
+            black: Vec::new(),
+        }
+        .with_black_blocks();
         let mut cur = top.half();
         while let Some(level) = cur {
             cur = level.half();
@@ -291,12 +301,61 @@ impl Image {
             ),
             Texels::Linear(_) => Texels::Linear(avg.collect()),
         };
-        Some(Image {
-            width: w,
-            height: h,
-            texels,
-            smaller: Vec::new(),
-        })
+        Some(
+            Image {
+                width: w,
+                height: h,
+                texels,
+                smaller: Vec::new(),
+                black: Vec::new(),
+            }
+            .with_black_blocks(),
+        )
+    }
+
+    /// Fills [`Image::black`]: a texel with some RGB clears its own block and, on a
+    /// block's first row or column, the block before it (whose reads reach one texel on).
+    fn with_black_blocks(mut self) -> Image {
+        let (bw, bh) = (
+            self.width.div_ceil(BLACK_BLOCK),
+            self.height.div_ceil(BLACK_BLOCK),
+        );
+        let mut black = vec![true; (bw * bh) as usize];
+        let reach = |c: u32| {
+            let b = c / BLACK_BLOCK;
+            (
+                b,
+                if c % BLACK_BLOCK == 0 && b > 0 {
+                    b - 1
+                } else {
+                    b
+                },
+            )
+        };
+        for y in 0..self.height {
+            let (by0, by1) = reach(y);
+            for x in 0..self.width {
+                if self.texel(x, y).truncate() == Vec3::ZERO {
+                    continue;
+                }
+                let (bx0, bx1) = reach(x);
+                for by in [by0, by1] {
+                    black[(by * bw + bx0) as usize] = false;
+                    black[(by * bw + bx1) as usize] = false;
+                }
+            }
+        }
+        self.black = black;
+        self
+    }
+
+    /// True when the texels `(x, y)`, `(x + 1, y)`, `(x, y + 1)` and `(x + 1, y + 1)` all
+    /// have zero RGB, read off the block flags (`x + 1` and `y + 1` in range).
+    #[inline]
+    pub fn black_at(&self, x: u32, y: u32) -> bool {
+        debug_assert!(x + 1 < self.width && y + 1 < self.height);
+        let bw = self.width.div_ceil(BLACK_BLOCK);
+        self.black[((y / BLACK_BLOCK) * bw + x / BLACK_BLOCK) as usize]
     }
 
     /// Mip level `level` (0 is this image), clamped to the smallest.
@@ -465,7 +524,7 @@ impl Texture {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -502,5 +561,51 @@ mod tests {
         let mut two = [[7u8; 4]; 2];
         lut.encode_rgb_run(&colors, &mut two);
         assert_eq!(two, [lut.encode_rgb(colors[0]), lut.encode_rgb(colors[1])]);
+    }
+
+    /// A sparse image: black but for a few texels, some on block borders and edges.
+    pub(crate) fn sparse_image(w: u32, h: u32) -> Image {
+        // Opaque: alpha alone does not make a texel lit.
+        let mut rgba: Vec<u8> = (0..w * h * 4)
+            .map(|i| if i % 4 == 3 { 255 } else { 0 })
+            .collect();
+        for (x, y, c) in [
+            (16, 20, 0),
+            (0, 0, 1),
+            (w - 1, h - 1, 2),
+            (17, 16, 0),
+            (5, h - 1, 1),
+        ] {
+            rgba[((y * w + x) * 4 + c) as usize] = 200;
+        }
+        Image::from_srgb8(w, h, &rgba).unwrap()
+    }
+
+    #[test]
+    fn a_black_block_holds_only_black_texels() {
+        let top = sparse_image(37, 29);
+        let (mut black, mut reads) = (0, 0);
+        for l in 0..top.levels() {
+            let img = top.level(l);
+            let lit = |x: u32, y: u32| img.texel(x, y).truncate() != Vec3::ZERO;
+            for y in 0..img.height().saturating_sub(1) {
+                for x in 0..img.width().saturating_sub(1) {
+                    reads += 1;
+                    if img.black_at(x, y) {
+                        black += 1;
+                        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                            assert!(!lit(x + dx, y + dy), "level {l}: ({x},{y}) + ({dx},{dy})");
+                        }
+                    }
+                }
+            }
+        }
+        // The flags are of use: most reads of the sparse image are answered by them.
+        assert!(black * 2 > reads, "{black} of {reads} reads black");
+        // A read from the block before a lit texel on a block's first column or row reaches
+        // it; the blocks around it are black.
+        let img = top.level(0);
+        assert!(!img.black_at(15, 20) && !img.black_at(16, 20) && !img.black_at(17, 15));
+        assert!(img.black_at(8, 8) && img.black_at(24, 8));
     }
 }

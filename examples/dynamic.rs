@@ -174,11 +174,14 @@ fn main() {
         let st = app.world().resource::<RenderStatus>();
         if f % args.report_every.max(1) == 0 || f + 1 == args.frames {
             println!(
-                "frame {f}: total {total_ms:.1} ms = rebuild {rebuild_ms:.1} ms ({} triangles) + top level {:.2} ms + trace and shade {:.1} ms ({}); rebuilds {}; resident {} KiB",
+                "frame {f}: total {total_ms:.1} ms = rebuild {rebuild_ms:.1} ms ({} triangles) + top level {:.2} ms + trace and shade {:.1} ms ({}; worker time: tracing {:.1} ms, shading {:.1} ms, ray generation and encode {:.1} ms); rebuilds {}; resident {} KiB",
                 args.deform_triangles,
                 st.top_level_ms,
                 st.render_ms,
                 kernel.name(),
+                st.worker_time.trace * 1e3,
+                st.worker_time.shade * 1e3,
+                st.worker_time.other * 1e3,
                 app.world().resource::<TreeCache>().rebuilds - base_rebuilds,
                 resident_kib()
             );

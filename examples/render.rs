@@ -160,6 +160,8 @@ fn run(args: Args) -> Result<(), String> {
         f
     })
     .map_err(|e| e.to_string())?;
+    // Where the workers' time went: in the first frame, or the median one of --repeat.
+    let mut breakdown = ("the first frame", frame.worker_time);
     if args.repeat > 0 {
         let mut times = Vec::new();
         for _ in 0..args.repeat {
@@ -173,10 +175,11 @@ fn run(args: Args) -> Result<(), String> {
                 &AtomicUsize::new(0),
             )
             .map_err(|e| e.to_string())?;
-            times.push(f.seconds);
+            times.push((f.seconds, f.worker_time));
         }
-        times.sort_by(|a, b| a.total_cmp(b));
-        let med = times[times.len() / 2];
+        times.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (med, med_time) = times[times.len() / 2];
+        breakdown = ("the median frame", med_time);
         println!(
             "{{\"scene\":\"{}\",\"kernel\":\"{}\",\"threads\":{},\"width\":{},\"height\":{},\"frames\":{},\"frame_ms\":{:.2},\"fps\":{:.2}}}",
             path.file_stem()
@@ -222,6 +225,13 @@ fn run(args: Args) -> Result<(), String> {
         100.0 * frame.simd_slots as f64 / (primary + frame.secondary_rays).max(1) as f64,
         frame.background_tiles,
         tile_count(frame.width, frame.height, settings.tile),
+    );
+    let (which, w) = breakdown;
+    eprintln!(
+        "worker time of {which}, summed over workers: tracing {:.1} ms, shading {:.1} ms, ray generation, culling and encode {:.1} ms",
+        w.trace * 1e3,
+        w.shade * 1e3,
+        w.other * 1e3
     );
     Ok(())
 }

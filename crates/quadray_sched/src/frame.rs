@@ -420,8 +420,30 @@ pub struct Frame {
     /// Tiles whose rays' frustum held no geometry, filled with the background without
     /// tracing their rays (not counted in `stats`).
     pub background_tiles: u64,
+    /// Where the workers' time went, summed over tiles and workers (so up to the worker
+    /// count times `seconds`).
+    pub worker_time: WorkerTime,
     /// Wall time, seconds.
     pub seconds: f64,
+}
+
+/// A frame's worker time by kind of work, seconds summed over tiles and workers.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WorkerTime {
+    /// Inside the ray kernels: primary, shadow and secondary traces.
+    pub trace: f64,
+    /// Shading, outside the kernels.
+    pub shade: f64,
+    /// The rest of each tile: primary-ray generation, the culling test, the sRGB encode.
+    pub other: f64,
+}
+
+impl std::ops::AddAssign for WorkerTime {
+    fn add_assign(&mut self, o: WorkerTime) {
+        self.trace += o.trace;
+        self.shade += o.shade;
+        self.other += o.other;
+    }
 }
 
 /// Settings of a shaded render.
@@ -527,9 +549,16 @@ thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, its counts, and
-/// whether it was filled with the background untraced.
-type TileOut = (Tile, Vec<u8>, Vec<f32>, quadray_shade::ShadeStats, bool);
+/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, its counts,
+/// whether it was filled with the background untraced, and where its time went.
+type TileOut = (
+    Tile,
+    Vec<u8>,
+    Vec<f32>,
+    quadray_shade::ShadeStats,
+    bool,
+    WorkerTime,
+);
 
 /// A tile no ray of which can meet the scene: the background, in the colour the shading
 /// path would make (the same sums and scale), and an infinite depth.
@@ -560,6 +589,7 @@ fn background_tile(
         depth,
         quadray_shade::ShadeStats::default(),
         true,
+        WorkerTime::default(),
     )
 }
 
@@ -576,14 +606,18 @@ fn render_tile(
     scratch: &mut ShadeScratch,
     tiles_done: &AtomicUsize,
 ) -> TileOut {
+    let started = Instant::now();
     if settings.cull_empty_tiles {
         let frustum = camera.tile_frustum(tile.x0, tile.y0, tile.x0 + tile.w, tile.y0 + tile.h);
         if !scene.may_hit_frustum(&frustum) {
             tiles_done.fetch_add(1, Ordering::Relaxed);
-            return background_tile(tile, shading, settings, spp);
+            let mut out = background_tile(tile, shading, settings, spp);
+            out.5.other = started.elapsed().as_secs_f64();
+            return out;
         }
     }
     {
+        let mut shade_seconds = 0.0;
         let footprint = sel.footprint();
         let slots = packet_slots(&tile, footprint);
         let mut color = vec![Vec3::ZERO; slots.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
@@ -613,6 +647,7 @@ fn render_tile(
                     }
                 }
                 let first = sx == 0 && sy == 0 && settings.depth;
+                let shading_started = Instant::now();
                 let st = shade_batch(
                     sel,
                     scene,
@@ -623,6 +658,7 @@ fn render_tile(
                     if first { Some(&mut hits) } else { None },
                     scratch,
                 );
+                shade_seconds += shading_started.elapsed().as_secs_f64();
                 if first {
                     depth = hits.t.clone();
                 }
@@ -630,6 +666,7 @@ fn render_tile(
                 stats.shadow_rays += st.shadow_rays;
                 stats.secondary_rays += st.secondary_rays;
                 stats.simd_slots += st.simd_slots;
+                stats.trace_ns += st.trace_ns;
             }
         }
         if spp > 1 {
@@ -661,7 +698,13 @@ fn render_tile(
         }
         let rgba = rgba.into_flattened();
         tiles_done.fetch_add(1, Ordering::Relaxed);
-        (tile, rgba, depth_rows, stats, false)
+        let trace = stats.trace_ns as f64 * 1e-9;
+        let time = WorkerTime {
+            trace,
+            shade: (shade_seconds - trace).max(0.0),
+            other: (started.elapsed().as_secs_f64() - shade_seconds).max(0.0),
+        };
+        (tile, rgba, depth_rows, stats, false, time)
     }
 }
 
@@ -683,7 +726,7 @@ fn assemble(
     } else {
         None
     };
-    for (tile, rgba, d, st, background) in out {
+    for (tile, rgba, d, st, background, time) in out {
         let tw = tile.w as usize;
         for r in 0..tile.h as usize {
             let at = (tile.y0 as usize + r) * w as usize + tile.x0 as usize;
@@ -697,6 +740,7 @@ fn assemble(
         frame.secondary_rays += st.secondary_rays;
         frame.simd_slots += st.simd_slots;
         frame.background_tiles += u64::from(background);
+        frame.worker_time += time;
     }
     frame.depth = depth;
     frame.seconds = start.elapsed().as_secs_f64();

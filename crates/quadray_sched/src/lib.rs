@@ -15,9 +15,9 @@ mod pool;
 mod tiles;
 
 pub use frame::{
-    Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits, render_frame,
-    render_frame_with_progress, shadow_ray, tile_count, trace_primary, trace_primary_into,
-    trace_shadows, trace_shadows_into,
+    Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits, WorkerTime,
+    render_frame, render_frame_with_progress, shadow_ray, tile_count, trace_primary,
+    trace_primary_into, trace_shadows, trace_shadows_into,
 };
 pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};

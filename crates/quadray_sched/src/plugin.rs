@@ -13,7 +13,7 @@ use quadray_kernel::{Camera, Instance, KernelSelection, Scene};
 use quadray_shade::plugin::{ShadeEnvironment, TraceLight, TraceMaterials};
 use quadray_shade::{Light, LightKind, ShadingScene};
 
-use crate::{RenderSettings, WorkerPool, render_frame};
+use crate::{RenderSettings, WorkerPool, WorkerTime, render_frame};
 
 /// A camera: looks down its `GlobalTransform`'s -Z with +Y up.
 #[derive(Component, Clone, Copy, Debug)]
@@ -80,6 +80,8 @@ pub struct RenderStatus {
     pub top_level_ms: f64,
     /// Time tracing and shading every camera last frame, ms.
     pub render_ms: f64,
+    /// How the workers spent `render_ms`, seconds summed over workers and cameras.
+    pub worker_time: WorkerTime,
 }
 
 /// Restarts the pool when the worker count changed.
@@ -179,6 +181,7 @@ pub fn trace_frames(
     status.error = None;
     status.top_level_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
+    status.worker_time = WorkerTime::default();
     for (cam, xf, kernel, mut image) in &mut cameras {
         let eye = xf.translation();
         let camera = Camera {
@@ -198,6 +201,7 @@ pub fn trace_frames(
         let sel = KernelSelection::new(k).unwrap_or_else(|| KernelSelection::portable(k));
         match render_frame(&pool.0, sel, &scene, &shading, &rays, &render) {
             Ok(f) => {
+                status.worker_time += f.worker_time;
                 *image = RenderedImage {
                     width: f.width,
                     height: f.height,

@@ -491,6 +491,9 @@ pub struct ShadeStats {
     pub secondary_rays: u64,
     /// Slots whose surface was rebuilt four at a time in SIMD.
     pub simd_slots: u64,
+    /// Time inside the ray kernels (primary, shadow and secondary traces), nanoseconds of
+    /// the calling thread: the rest of the call is shading.
+    pub trace_ns: u64,
 }
 
 struct Level<'a> {
@@ -586,7 +589,9 @@ pub fn shade_batch(
     }];
     let mut first = true;
     while let Some(level) = pending.pop() {
+        let traced = std::time::Instant::now();
         stats.trace += intersect_batch(sel, scene, &level.rays, &mut scratch.hits);
+        stats.trace_ns += traced.elapsed().as_nanos() as u64;
         if first {
             if let Some(h) = hits_out.as_deref_mut() {
                 *h = scratch.hits.clone();
@@ -736,6 +741,7 @@ pub fn shade_batch(
                 for k in cast..padded {
                     scratch.shadow.clear_slot(k);
                 }
+                let traced = std::time::Instant::now();
                 let st = occluded_batch_first(
                     sel,
                     scene,
@@ -743,6 +749,7 @@ pub fn shade_batch(
                     padded,
                     &mut scratch.occluded,
                 );
+                stats.trace_ns += traced.elapsed().as_nanos() as u64;
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
                 let masks = shading.has_cutouts();

@@ -115,20 +115,24 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
                 let img = imgs[i];
                 let (iw, ih) = (img.width(), img.height());
                 let (xi, yi) = (x0[i] as i64, y0[i] as i64);
-                // Inside the image the four texels are the block's (no wrapping).
-                if rgb_only
-                    && (0..iw as i64 - 1).contains(&xi)
-                    && (0..ih as i64 - 1).contains(&yi)
-                    && img.black_at(xi as u32, yi as u32)
-                {
+                // Inside the image every wrap mode reads the four texels themselves, which
+                // are also those of the block of `black_at`.
+                let interior = (0..iw as i64 - 1).contains(&xi) && (0..ih as i64 - 1).contains(&yi);
+                if rgb_only && interior && img.black_at(xi as u32, yi as u32) {
                     continue;
                 }
-                let xa = wrap_index(xi, iw, t.sampler.wrap_u);
-                let xb = wrap_index(xi + 1, iw, t.sampler.wrap_u);
-                let ya = wrap_index(yi, ih, t.sampler.wrap_v);
-                let yb = wrap_index(yi + 1, ih, t.sampler.wrap_v);
-                let (c0, c1) = (img.texel(xa, ya), img.texel(xb, ya));
-                let (c2, c3) = (img.texel(xa, yb), img.texel(xb, yb));
+                let (xa, ya) = (xi as u32, yi as u32);
+                let (xa, xb, ya, yb) = if interior {
+                    (xa, xa + 1, ya, ya + 1)
+                } else {
+                    (
+                        wrap_index(xi, iw, t.sampler.wrap_u),
+                        wrap_index(xi + 1, iw, t.sampler.wrap_u),
+                        wrap_index(yi, ih, t.sampler.wrap_v),
+                        wrap_index(yi + 1, ih, t.sampler.wrap_v),
+                    )
+                };
+                let [c0, c1, c2, c3] = img.texel_quad(xa, xb, ya, yb);
                 let (sx, sy) = (Vec4::splat(tx[i]), Vec4::splat(ty[i]));
                 let top = c0 + (c1 - c0) * sx;
                 let bottom = c2 + (c3 - c2) * sx;

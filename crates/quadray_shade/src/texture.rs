@@ -407,6 +407,34 @@ impl Image {
             Texels::Linear(t) => t[i],
         }
     }
+
+    /// The texels `(xa, ya)`, `(xb, ya)`, `(xa, yb)` and `(xb, yb)` of a bilinear read, all
+    /// in range: [`Image::texel`] of each, with the storage matched once.
+    #[inline]
+    pub fn texel_quad(&self, xa: u32, xb: u32, ya: u32, yb: u32) -> [Vec4; 4] {
+        let (ra, rb) = ((ya * self.width) as usize, (yb * self.width) as usize);
+        let idx = [
+            ra + xa as usize,
+            ra + xb as usize,
+            rb + xa as usize,
+            rb + xb as usize,
+        ];
+        match &self.texels {
+            Texels::Srgb8(t) => {
+                let lut = srgb_decode_table();
+                idx.map(|i| {
+                    let p = t[i];
+                    Vec4::new(
+                        lut[p[0] as usize],
+                        lut[p[1] as usize],
+                        lut[p[2] as usize],
+                        p[3] as f32 * (1.0 / 255.0),
+                    )
+                })
+            }
+            Texels::Linear(t) => idx.map(|i| t[i]),
+        }
+    }
 }
 
 /// How coordinates outside [0, 1] map back in (glTF sampler wrap modes).
@@ -515,9 +543,8 @@ impl Texture {
                 let xb = wrap_index(x0 + 1, img.width, self.sampler.wrap_u);
                 let ya = wrap_index(y0, img.height, self.sampler.wrap_v);
                 let yb = wrap_index(y0 + 1, img.height, self.sampler.wrap_v);
-                let top = img.texel(xa, ya).lerp(img.texel(xb, ya), tx);
-                let bottom = img.texel(xa, yb).lerp(img.texel(xb, yb), tx);
-                top.lerp(bottom, ty)
+                let [c0, c1, c2, c3] = img.texel_quad(xa, xb, ya, yb);
+                c0.lerp(c1, tx).lerp(c2.lerp(c3, tx), ty)
             }
         }
     }
@@ -579,6 +606,39 @@ pub(crate) mod tests {
             rgba[((y * w + x) * 4 + c) as usize] = 200;
         }
         Image::from_srgb8(w, h, &rgba).unwrap()
+    }
+
+    #[test]
+    fn a_quad_reads_the_texels_one_by_one() {
+        let srgb = sparse_image(37, 29);
+        let linear = Image::from_linear(
+            5,
+            3,
+            (0..15)
+                .map(|i| Vec4::new(i as f32, -0.5, 1e-3 * i as f32, 0.25))
+                .collect(),
+        )
+        .unwrap();
+        for top in [&srgb, &linear] {
+            for l in 0..top.levels() {
+                let img = top.level(l);
+                let (w, h) = (img.width(), img.height());
+                for (xa, ya) in [(0, 0), (w - 1, h - 1), (w / 2, h / 3), (1 % w, h - 1)] {
+                    // Wrapped neighbours too: `xb` and `yb` need not follow `xa` and `ya`.
+                    let (xb, yb) = ((xa + 1) % w, (ya + 1) % h);
+                    assert_eq!(
+                        img.texel_quad(xa, xb, ya, yb),
+                        [
+                            img.texel(xa, ya),
+                            img.texel(xb, ya),
+                            img.texel(xa, yb),
+                            img.texel(xb, yb)
+                        ],
+                        "level {l} ({xa},{ya})"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -313,39 +313,17 @@ impl Image {
         )
     }
 
-    /// Fills [`Image::black`]: a texel with some RGB clears its own block and, on a
-    /// block's first row or column, the block before it (whose reads reach one texel on).
+    /// This level with [`Image::black`] filled in.
     fn with_black_blocks(mut self) -> Image {
-        let (bw, bh) = (
-            self.width.div_ceil(BLACK_BLOCK),
-            self.height.div_ceil(BLACK_BLOCK),
-        );
-        let mut black = vec![true; (bw * bh) as usize];
-        let reach = |c: u32| {
-            let b = c / BLACK_BLOCK;
-            (
-                b,
-                if c % BLACK_BLOCK == 0 && b > 0 {
-                    b - 1
-                } else {
-                    b
-                },
-            )
-        };
-        for y in 0..self.height {
-            let (by0, by1) = reach(y);
-            for x in 0..self.width {
-                if self.texel(x, y).truncate() == Vec3::ZERO {
-                    continue;
-                }
-                let (bx0, bx1) = reach(x);
-                for by in [by0, by1] {
-                    black[(by * bw + bx0) as usize] = false;
-                    black[(by * bw + bx1) as usize] = false;
-                }
+        // Zero RGB, read off the stored texel (an sRGB byte decodes to zero only when zero).
+        self.black = match &self.texels {
+            Texels::Srgb8(t) => black_blocks(self.width, self.height, |i| {
+                t[i][0] | t[i][1] | t[i][2] != 0
+            }),
+            Texels::Linear(t) => {
+                black_blocks(self.width, self.height, |i| t[i].truncate() != Vec3::ZERO)
             }
-        }
-        self.black = black;
+        };
         self
     }
 
@@ -435,6 +413,39 @@ impl Image {
             Texels::Linear(t) => idx.map(|i| t[i]),
         }
     }
+}
+
+/// [`Image::black`] of a `width x height` level whose texel `i` (rows first) has some
+/// RGB when `lit(i)`: a lit texel clears its own block and, on a block's first row or
+/// column, the block before it (whose reads reach one texel on).
+fn black_blocks(width: u32, height: u32, lit: impl Fn(usize) -> bool) -> Vec<bool> {
+    let bw = width.div_ceil(BLACK_BLOCK);
+    let mut black = vec![true; (bw * height.div_ceil(BLACK_BLOCK)) as usize];
+    let reach = |c: u32| {
+        let b = c / BLACK_BLOCK;
+        (
+            b,
+            if c % BLACK_BLOCK == 0 && b > 0 {
+                b - 1
+            } else {
+                b
+            },
+        )
+    };
+    for y in 0..height {
+        let (by0, by1) = reach(y);
+        for x in 0..width {
+            if !lit((y * width + x) as usize) {
+                continue;
+            }
+            let (bx0, bx1) = reach(x);
+            for by in [by0, by1] {
+                black[(by * bw + bx0) as usize] = false;
+                black[(by * bw + bx1) as usize] = false;
+            }
+        }
+    }
+    black
 }
 
 /// How coordinates outside [0, 1] map back in (glTF sampler wrap modes).
@@ -643,7 +654,26 @@ pub(crate) mod tests {
 
     #[test]
     fn a_black_block_holds_only_black_texels() {
-        let top = sparse_image(37, 29);
+        let srgb = sparse_image(37, 29);
+        // The same texels stored linear (a lit channel 0.5, the rest 0 or -0).
+        let linear = Image::from_linear(
+            37,
+            29,
+            (0..37 * 29)
+                .map(|i| {
+                    let t = srgb.texel(i % 37, i / 37);
+                    let c = |v: f32| if v > 0.0 { 0.5 } else { -0.0 };
+                    Vec4::new(c(t.x), c(t.y), c(t.z), 1.0)
+                })
+                .collect(),
+        )
+        .unwrap();
+        for top in [&srgb, &linear] {
+            check_black_blocks(top);
+        }
+    }
+
+    fn check_black_blocks(top: &Image) {
         let (mut black, mut reads) = (0, 0);
         for l in 0..top.levels() {
             let img = top.level(l);

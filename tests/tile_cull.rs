@@ -129,6 +129,17 @@ fn culling_leaves_every_frame_unchanged() {
                 s.cull_empty_tiles = false;
                 let off = render_frame(&pool, sel, &p.scene, &p.shading, &rays, &s).unwrap();
                 assert_eq!(off.background_tiles, 0);
+                for f in [&on, &off] {
+                    // The split of the workers' time: the kernels ran when rays were
+                    // traced, and the parts add up to no more than the two workers had.
+                    let t = f.worker_time;
+                    assert!(t.shade >= 0.0 && t.other >= 0.0, "{t:?}");
+                    assert_eq!(t.trace > 0.0, f.stats.rays > 0, "{t:?}");
+                    assert!(
+                        t.trace + t.shade + t.other <= 2.0 * f.seconds + 1e-3,
+                        "{t:?}"
+                    );
+                }
                 assert!(
                     on.rgba8 == off.rgba8,
                     "{name} {cam:?} spp {spp}: images differ"
@@ -175,4 +186,5 @@ fn a_view_away_from_the_scene_is_all_background_tiles() {
         f.stats.rays, 0,
         "no ray of an all-background frame is traced"
     );
+    assert_eq!(f.worker_time.trace, 0.0);
 }

@@ -372,16 +372,7 @@ impl Image {
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
         let i = (y * self.width + x) as usize;
         match &self.texels {
-            Texels::Srgb8(t) => {
-                let p = t[i];
-                let lut = srgb_decode_table();
-                Vec4::new(
-                    lut[p[0] as usize],
-                    lut[p[1] as usize],
-                    lut[p[2] as usize],
-                    p[3] as f32 * (1.0 / 255.0),
-                )
-            }
+            Texels::Srgb8(t) => decode_srgb8(t[i]),
             Texels::Linear(t) => t[i],
         }
     }
@@ -398,21 +389,22 @@ impl Image {
             rb + xb as usize,
         ];
         match &self.texels {
-            Texels::Srgb8(t) => {
-                let lut = srgb_decode_table();
-                idx.map(|i| {
-                    let p = t[i];
-                    Vec4::new(
-                        lut[p[0] as usize],
-                        lut[p[1] as usize],
-                        lut[p[2] as usize],
-                        p[3] as f32 * (1.0 / 255.0),
-                    )
-                })
-            }
+            Texels::Srgb8(t) => idx.map(|i| decode_srgb8(t[i])),
             Texels::Linear(t) => idx.map(|i| t[i]),
         }
     }
+}
+
+/// An sRGB8 texel in linear light (alpha is linear already).
+#[inline(always)]
+fn decode_srgb8(p: [u8; 4]) -> Vec4 {
+    let lut = srgb_decode_table();
+    Vec4::new(
+        lut[p[0] as usize],
+        lut[p[1] as usize],
+        lut[p[2] as usize],
+        p[3] as f32 * (1.0 / 255.0),
+    )
 }
 
 /// [`Image::black`] of a `width x height` level whose texel `i` (rows first) has some

@@ -549,16 +549,18 @@ thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-/// A finished tile: its RGBA8 pixels and depth (when asked for) in rows, its counts,
-/// whether it was filled with the background untraced, and where its time went.
-type TileOut = (
-    Tile,
-    Vec<u8>,
-    Vec<f32>,
-    quadray_shade::ShadeStats,
-    bool,
-    WorkerTime,
-);
+/// A finished tile, made by a worker and put into the frame by the main thread.
+struct TileOut {
+    tile: Tile,
+    /// RGBA8 pixels in rows.
+    rgba: Vec<u8>,
+    /// Primary depth in rows, when asked for; else empty.
+    depth: Vec<f32>,
+    stats: quadray_shade::ShadeStats,
+    /// Filled with the background untraced.
+    background: bool,
+    time: WorkerTime,
+}
 
 /// A tile no ray of which can meet the scene: the background, in the colour the shading
 /// path would make (the same sums and scale), and an infinite depth.
@@ -583,14 +585,14 @@ fn background_tile(
     } else {
         Vec::new()
     };
-    (
+    TileOut {
         tile,
         rgba,
         depth,
-        quadray_shade::ShadeStats::default(),
-        true,
-        WorkerTime::default(),
-    )
+        stats: quadray_shade::ShadeStats::default(),
+        background: true,
+        time: WorkerTime::default(),
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -612,7 +614,7 @@ fn render_tile(
         if !scene.may_hit_frustum(&frustum) {
             tiles_done.fetch_add(1, Ordering::Relaxed);
             let mut out = background_tile(tile, shading, settings, spp);
-            out.5.other = started.elapsed().as_secs_f64();
+            out.time.other = started.elapsed().as_secs_f64();
             return out;
         }
     }
@@ -704,7 +706,14 @@ fn render_tile(
             shade: (shade_seconds - trace).max(0.0),
             other: (started.elapsed().as_secs_f64() - shade_seconds).max(0.0),
         };
-        (tile, rgba, depth_rows, stats, false, time)
+        TileOut {
+            tile,
+            rgba,
+            depth: depth_rows,
+            stats,
+            background: false,
+            time,
+        }
     }
 }
 
@@ -726,7 +735,15 @@ fn assemble(
     } else {
         None
     };
-    for (tile, rgba, d, st, background, time) in out {
+    for TileOut {
+        tile,
+        rgba,
+        depth: d,
+        stats: st,
+        background,
+        time,
+    } in out
+    {
         let tw = tile.w as usize;
         for r in 0..tile.h as usize {
             let at = (tile.y0 as usize + r) * w as usize + tile.x0 as usize;

@@ -417,7 +417,7 @@ fn black_blocks(width: u32, height: u32, lit: impl Fn(usize) -> bool) -> Vec<boo
         let b = c / BLACK_BLOCK;
         (
             b,
-            if c % BLACK_BLOCK == 0 && b > 0 {
+            if c.is_multiple_of(BLACK_BLOCK) && b > 0 {
                 b - 1
             } else {
                 b

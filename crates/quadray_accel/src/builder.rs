@@ -420,27 +420,13 @@ impl Builder<'_> {
             left.resize(n, Ref::ZERO);
             strad.resize(n, Ref::ZERO);
         }
-        // Branch-free first pass: every reference is written to the left buffer, the
-        // straddler buffer and its right slot, and kept where it belongs by moving that
-        // side's count (the straddle test mispredicted on a tenth of the references).
-        let (mut lw, mut sw, mut w) = (0usize, 0usize, start);
-        for i in start..start + n {
-            let r = stack[i];
-            let (lo, hi) = (r.lo[a], r.hi[a]);
-            let straddles = lo < pos && hi > pos;
-            // Tried: sending references that only touch the plane to both sides too. It
-            // closed a rare corner leak but raised legocar from 6.5 to 42 references per
-            // triangle, so it is not done; see the packet test for how leaks are counted.
-            // A reference that does not straddle lies within its side already, so it is
-            // copied unchanged (no narrowing to do).
-            let planar = lo == pos && hi == pos;
-            left[lw] = r;
-            lw += (!straddles && (lo < pos || planar)) as usize;
-            strad[sw] = r;
-            sw += straddles as usize;
-            stack[w] = r;
-            w += (!straddles && (hi > pos || planar)) as usize;
-        }
+        let part = match a {
+            0 => partition::<0>,
+            1 => partition::<1>,
+            _ => partition::<2>,
+        };
+        let (mut lw, sw, mut w) = part(&mut stack[start..start + n], pos, &mut left, &mut strad);
+        w += start;
         // Straddlers: clip the triangle itself to each side ("perfect splits", Havran;
         // Wald and Havran 2006), which keeps far fewer references than clamping its box.
         // Each side still gets at most one reference per original one.
@@ -796,11 +782,81 @@ impl Builder<'_> {
     }
 }
 
+/// The first pass of a partition across `AXIS` at `pos`: each reference of `refs` is
+/// written to the left buffer, the straddler buffer and its own right slot in `refs`, and
+/// kept where it belongs by moving that side's count; returns the left, straddler and
+/// right counts. Branch-free: the straddle test mispredicted on a tenth of the references.
+/// The axis is a constant so that its bounds load at fixed offsets.
+fn partition<const AXIS: usize>(
+    refs: &mut [Ref],
+    pos: f32,
+    left: &mut [Ref],
+    strad: &mut [Ref],
+) -> (usize, usize, usize) {
+    let n = refs.len();
+    assert!(left.len() >= n && strad.len() >= n);
+    let (mut lw, mut sw, mut w) = (0usize, 0usize, 0usize);
+    let (rp, lp, sp) = (refs.as_mut_ptr(), left.as_mut_ptr(), strad.as_mut_ptr());
+    for i in 0..n {
+        // SAFETY: `i < n = refs.len()`. Each count grows by at most one per reference, so
+        // before reference `i` all three are at most `i < n`, within `refs`, `left` and
+        // `strad` (asserted); the right slot `w <= i` is written after `i` is read.
+        unsafe {
+            let r = rp.add(i);
+            let (lo, hi) = ((*r).lo[AXIS], (*r).hi[AXIS]);
+            let straddles = lo < pos && hi > pos;
+            // Tried: sending references that only touch the plane to both sides too. It
+            // closed a rare corner leak but raised legocar from 6.5 to 42 references per
+            // triangle, so it is not done; see the packet test for how leaks are counted.
+            // A reference that does not straddle lies within its side already, so it is
+            // copied unchanged (no narrowing to do).
+            let planar = lo == pos && hi == pos;
+            copy_ref(r, [lp.add(lw), sp.add(sw), rp.add(w)]);
+            lw += (!straddles && (lo < pos || planar)) as usize;
+            sw += straddles as usize;
+            w += (!straddles && (hi > pos || planar)) as usize;
+        }
+    }
+    (lw, sw, w)
+}
+
+/// Copies `*src` to each of `dst`, as two 16-byte vectors: a plain struct copy was
+/// compiled to six scalar moves per destination, reloading the source after each store
+/// (the right slot may alias it).
+///
+/// # Safety
+/// `src` and every `dst` must be valid, aligned `Ref`s.
+#[inline(always)]
+unsafe fn copy_ref(src: *const Ref, dst: [*mut Ref; 3]) {
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        use std::arch::x86_64::*;
+        let (a, b) = (
+            _mm_load_ps(src as *const f32),
+            _mm_load_ps((src as *const f32).add(4)),
+        );
+        for d in dst {
+            _mm_store_ps(d as *mut f32, a);
+            _mm_store_ps((d as *mut f32).add(4), b);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    unsafe {
+        let r = *src;
+        for d in dst {
+            *d = r;
+        }
+    }
+}
+
 /// The bin of coordinate `x` on an axis starting at `min`, `scale` bins per unit, bins
 /// `0..=top`; the float clamp maps NaN to 0 (`max` ignores a NaN operand).
 #[inline(always)]
 fn bin_of(x: f32, min: f32, scale: f32, top: f32) -> usize {
-    ((x - min) * scale).max(0.0).min(top) as usize
+    let f = ((x - min) * scale).max(0.0).min(top);
+    // SAFETY: `f` is finite and in `0..=top` (NaN became 0 above), so it fits a u32; the
+    // saturating `as` conversion cost five more instructions per bin.
+    unsafe { f.to_int_unchecked::<u32>() as usize }
 }
 
 /// [`bin_refs`] for one axis: its counters go where `bin_refs` puts that axis'.
@@ -816,14 +872,21 @@ fn bin_refs_on_axis(
     let top = (bins - 1) as f32;
     let (start, start2) = start[axis * bins..].split_at_mut(3 * bins);
     let (end, end2) = end[axis * bins..].split_at_mut(3 * bins);
+    assert!(start.len() >= bins && end.len() >= bins && start2.len() >= bins);
+    assert!(end2.len() >= bins);
     let bin = |x: f32| bin_of(x, min, scale, top);
-    // Two copies of the counters, as in `bin_refs`.
+    // Two copies of the counters, as in `bin_refs`. SAFETY: `bin_of` returns at most
+    // `top = bins - 1`, and each of the four tables holds at least `bins` counters
+    // (asserted above). The bounds checks and the saturating float conversion (see
+    // `bin_of`) were about half the loop's instructions.
     let mut pairs = refs.chunks_exact(2);
-    for p in &mut pairs {
-        start[bin(p[0].lo[axis])] += 1;
-        end[bin(p[0].hi[axis])] += 1;
-        start2[bin(p[1].lo[axis])] += 1;
-        end2[bin(p[1].hi[axis])] += 1;
+    unsafe {
+        for p in &mut pairs {
+            *start.get_unchecked_mut(bin(p[0].lo[axis])) += 1;
+            *end.get_unchecked_mut(bin(p[0].hi[axis])) += 1;
+            *start2.get_unchecked_mut(bin(p[1].lo[axis])) += 1;
+            *end2.get_unchecked_mut(bin(p[1].hi[axis])) += 1;
+        }
     }
     for r in pairs.remainder() {
         start[bin(r.lo[axis])] += 1;

@@ -134,6 +134,39 @@ impl Ref {
     };
 }
 
+/// The builder's reference buffers, kept between builds on each thread up to
+/// [`WorkBuffers::KEEP_BYTES`]: a mesh rebuilt every frame then writes into memory it has
+/// touched before instead of faulting in fresh pages each time.
+#[derive(Default)]
+struct WorkBuffers {
+    stack: Vec<Ref>,
+    left: Vec<Ref>,
+    strad: Vec<Ref>,
+}
+
+thread_local! {
+    static WORK_BUFFERS: std::cell::Cell<Option<WorkBuffers>> = const { std::cell::Cell::new(None) };
+}
+
+impl WorkBuffers {
+    /// Buffers larger than this together are freed after the build (a large static scene
+    /// is built once; its buffers would only hold memory).
+    const KEEP_BYTES: usize = 32 << 20;
+
+    fn take() -> WorkBuffers {
+        WORK_BUFFERS.with(|w| w.take()).unwrap_or_default()
+    }
+
+    fn keep(mut self) {
+        let bytes = (self.stack.capacity() + self.left.capacity() + self.strad.capacity())
+            * std::mem::size_of::<Ref>();
+        if bytes <= Self::KEEP_BYTES {
+            self.stack.clear();
+            WORK_BUFFERS.with(|w| w.set(Some(self)));
+        }
+    }
+}
+
 struct Split {
     axis: usize,
     pos: f32,
@@ -215,6 +248,9 @@ struct Builder<'a> {
     straddlers: Vec<Ref>,
     /// Scale of the whole mesh, for the thinnest cell allowed.
     scale: f32,
+    /// The tree's SAH cost so far, times the root's surface area: summed as nodes are
+    /// made, which saved a walk over the finished tree.
+    sah: f64,
 }
 
 /// Cells thinner than this, relative to the coordinate and mesh size, are never made: rays
@@ -260,7 +296,9 @@ impl KdTree {
         // Step 1: precompute the Wald records; keep the triangles that can be hit.
         let n = mesh.triangle_count();
         let mut tris = Vec::with_capacity(n);
-        let mut refs = Vec::with_capacity(n);
+        let mut work = WorkBuffers::take();
+        let mut refs = std::mem::take(&mut work.stack);
+        refs.reserve(n);
         let mut bounds = Aabb::EMPTY;
         let mut non_finite = 0;
         for i in 0..n {
@@ -306,9 +344,10 @@ impl KdTree {
             costs: Vec::new(),
             fractions: (0..s.bins).map(|i| i as f32 / s.bins as f32).collect(),
             stack: refs,
-            scratch: Vec::new(),
-            straddlers: Vec::new(),
+            scratch: std::mem::take(&mut work.left),
+            straddlers: std::mem::take(&mut work.strad),
             scale: bounds.diagonal(),
+            sah: 0.0,
         };
         if kept == 0 {
             bld.leaves = 1;
@@ -323,8 +362,19 @@ impl KdTree {
             max_depth_seen,
             leaves,
             empty_leaves,
+            sah,
+            stack,
+            scratch,
+            straddlers,
             ..
         } = bld;
+        WorkBuffers {
+            stack,
+            left: scratch,
+            strad: straddlers,
+        }
+        .keep();
+        let root_sa = bounds.surface_area();
         let bytes = nodes.len() * 8
             + leaf_tris.len() * 4
             + tris.len() * std::mem::size_of::<WaldTriangle>();
@@ -342,7 +392,11 @@ impl KdTree {
                 } else {
                     leaf_tris.len() as f32 / kept as f32
                 },
-                sah_cost: 0.0,
+                sah_cost: if kept > 0 && root_sa > 0.0 {
+                    (sah / root_sa as f64) as f32
+                } else {
+                    s.intersection_cost * leaf_tris.len() as f32
+                },
                 bytes,
                 build_ms: 0.0,
             },
@@ -363,7 +417,6 @@ impl KdTree {
             settings: s,
         };
         tree.stats.build_ms = start.elapsed().as_secs_f64() * 1e3;
-        tree.stats.sah_cost = tree.compute_sah();
         tree
     }
 }
@@ -371,9 +424,10 @@ impl KdTree {
 impl Builder<'_> {
     /// Makes `node` a leaf of the references from `start` to the top of the stack, and pops
     /// them.
-    fn make_leaf(&mut self, node: usize, start: usize, depth: u32) {
+    fn make_leaf(&mut self, node: usize, bounds: &Aabb, start: usize, depth: u32) {
         let off = self.leaf_tris.len() as u32;
         let refs = &self.stack[start..];
+        self.sah += (bounds.surface_area() * self.s.intersection_cost) as f64 * refs.len() as f64;
         self.leaf_tris.extend(refs.iter().map(|r| r.tri));
         self.nodes[node] = KdNode::leaf(off, refs.len() as u32);
         self.leaves += 1;
@@ -388,7 +442,7 @@ impl Builder<'_> {
     fn subdivide(&mut self, node: usize, bounds: Aabb, start: usize, depth: u32) {
         let n = self.stack.len() - start;
         if n <= self.s.leaf_size as usize || depth >= self.depth_limit {
-            self.make_leaf(node, start, depth);
+            self.make_leaf(node, &bounds, start, depth);
             return;
         }
         let stack = std::mem::take(&mut self.stack);
@@ -403,7 +457,7 @@ impl Builder<'_> {
         self.stack = stack;
         let leaf_cost = self.s.intersection_cost * n as f32;
         let Some(split) = split.filter(|sp| sp.cost < leaf_cost) else {
-            self.make_leaf(node, start, depth);
+            self.make_leaf(node, &bounds, start, depth);
             return;
         };
 
@@ -451,6 +505,7 @@ impl Builder<'_> {
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes[node] = KdNode::inner(a, pos, child as u32);
+        self.sah += (bounds.surface_area() * self.s.traversal_cost) as f64;
         // The left side is on top: it goes first, then the right side is the top.
         self.subdivide(child, lb, w, depth + 1);
         self.subdivide(child + 1, rb, start, depth + 1);
@@ -969,6 +1024,88 @@ fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32]
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A grid of `n x n` quads, each as two triangles, lifted by `lift` along a wave.
+    fn wavy_grid(n: u32, lift: f32) -> Mesh {
+        let mut pos = Vec::new();
+        for j in 0..=n {
+            for i in 0..=n {
+                let (x, y) = (i as f32 / n as f32, j as f32 / n as f32);
+                pos.push(Vec3::new(x, y, lift * (9.0 * x).sin() * (7.0 * y).cos()));
+            }
+        }
+        let mut idx = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let a = j * (n + 1) + i;
+                idx.push([a, a + 1, a + n + 1]);
+                idx.push([a + 1, a + n + 2, a + n + 1]);
+            }
+        }
+        Mesh::try_new(pos, idx, None, None, vec![]).expect("valid grid")
+    }
+
+    #[test]
+    fn buffers_kept_from_an_earlier_build_do_not_change_the_next_tree() {
+        let (big, small) = (wavy_grid(120, 0.3), wavy_grid(40, 0.1));
+        for s in [KdSettings::REBUILD, KdSettings::BALANCED] {
+            // A thread of its own has no kept buffers: the reference tree.
+            let fresh = std::thread::spawn(move || {
+                let t = KdTree::build_with(&wavy_grid(40, 0.1), &s);
+                (t.nodes().to_vec(), t.leaf_tris.to_vec())
+            })
+            .join()
+            .expect("build thread");
+            KdTree::build_with(&big, &s);
+            let reused = KdTree::build_with(&small, &s);
+            assert_eq!(reused.nodes(), &fresh.0[..]);
+            assert_eq!(&reused.leaf_tris[..], &fresh.1[..]);
+            reused.validate(&small).expect("valid tree");
+        }
+    }
+
+    #[test]
+    fn the_cost_summed_during_the_build_is_the_cost_of_the_finished_tree() {
+        let mut seed = 7u32;
+        let mut f = || {
+            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32
+        };
+        // Small scattered triangles, some long thin ones, and a planar cluster.
+        let mut pos = Vec::new();
+        let mut idx = Vec::new();
+        for i in 0..3000u32 {
+            let c = Vec3::new(f(), f(), f()) * 10.0;
+            let s = if i % 10 == 0 { 4.0 } else { 0.2 };
+            let mut p = [
+                c,
+                c + Vec3::new(f(), f(), f()) * s,
+                c + Vec3::new(f(), f(), f()) * s,
+            ];
+            if i % 7 == 0 {
+                p.iter_mut().for_each(|q| q.z = 5.0);
+            }
+            pos.extend(p);
+            idx.push([3 * i, 3 * i + 1, 3 * i + 2]);
+        }
+        let mesh = Mesh::try_new(pos, idx, None, None, vec![]).expect("valid mesh");
+        for s in [
+            KdSettings::BALANCED,
+            KdSettings::FAST,
+            KdSettings::REBUILD,
+            KdSettings::QUALITY,
+        ] {
+            let t = KdTree::build_with(&mesh, &s);
+            let (summed, walked) = (t.stats().sah_cost, t.compute_sah());
+            assert!(summed > 0.0 && t.stats().leaves > 100);
+            assert!(
+                (summed - walked).abs() <= 1e-5 * walked,
+                "{s:?}: {summed} against {walked}"
+            );
+        }
+        let empty = KdTree::build(&Mesh::default());
+        assert_eq!(empty.stats().sah_cost, empty.compute_sah());
+    }
 
     #[test]
     fn one_axis_binning_counts_what_three_axis_binning_counts_on_that_axis() {

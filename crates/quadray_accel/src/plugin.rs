@@ -99,22 +99,25 @@ pub fn rebuild_dirty_trees(
     }
     let start = Instant::now();
     let threads = settings.threads.max(1).min(dirty.len());
+    let build_all = |c: &[(Entity, Arc<Mesh>, KdSettings)]| {
+        c.iter()
+            .map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b))))
+            .collect::<Vec<_>>()
+    };
     let built: Vec<(Entity, Arc<KdTree>)> = std::thread::scope(|s| {
-        let chunks: Vec<_> = dirty.chunks(dirty.len().div_ceil(threads)).collect();
-        let handles: Vec<_> = chunks
-            .into_iter()
-            .map(|c| {
-                s.spawn(move || {
-                    c.iter()
-                        .map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b))))
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_default())
-            .collect()
+        let mut chunks = dirty.chunks(dirty.len().div_ceil(threads));
+        let first = chunks.next().unwrap_or_default();
+        let handles: Vec<_> = chunks.map(|c| s.spawn(move || build_all(c))).collect();
+        // The first share is built on this thread, which keeps the builder's buffers from
+        // frame to frame (a thread spawned per frame would fault in fresh ones each time).
+        let mut out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| build_all(first)))
+            .unwrap_or_default();
+        out.extend(
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap_or_default()),
+        );
+        out
     });
     cache.rebuilds += built.len() as u64;
     for (e, t) in built {

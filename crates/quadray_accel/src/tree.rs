@@ -185,6 +185,8 @@ impl KdTree {
         }
     }
 
+    /// The SAH cost by a walk over the finished tree; the builder sums the same as it goes.
+    #[cfg(test)]
     pub(crate) fn compute_sah(&self) -> f32 {
         let root_sa = self.bounds.surface_area();
         if self.nodes.is_empty() || root_sa <= 0.0 {

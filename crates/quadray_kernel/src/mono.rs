@@ -32,6 +32,26 @@ pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], i: usize) {
         let _ = p;
     }
 }
+/// Asks for the records of a leaf's triangles before the first is tested, so that their
+/// cache misses overlap instead of following one another.
+#[inline(always)]
+pub(crate) fn prefetch_tris(tris: &[WaldTriangle], ids: &[u32]) {
+    if ids.len() < 2 {
+        return;
+    }
+    for &i in &ids[1..] {
+        let p = tris.as_ptr().wrapping_add(i as usize) as *const i8;
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
+        unsafe {
+            use core::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            _mm_prefetch::<_MM_HINT_T0>(p);
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(39));
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = p;
+    }
+}
 #[inline(always)]
 pub(crate) fn leaf_ids(ids: &[u32], off: usize, cnt: usize) -> &[u32] {
     debug_assert!(off + cnt <= ids.len());

@@ -11,7 +11,9 @@ use std::mem::MaybeUninit;
 
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
-use crate::mono::{Shear, corner_at, leaf_ids, node_at, prefetch_children, tri_at, woop_test};
+use crate::mono::{
+    Shear, corner_at, leaf_ids, node_at, prefetch_children, prefetch_tris, tri_at, woop_test,
+};
 
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
@@ -408,6 +410,9 @@ fn intersect_tree<L: Lanes>(
         }
         // Leaf: masked updates of t, u, v and ids.
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
+        if shear.is_none() {
+            prefetch_tris(tris, leaf_ids(leaf_tris, off, cnt));
+        }
         for &ti in leaf_ids(leaf_tris, off, cnt) {
             if !tested.first_time(ti) {
                 continue;
@@ -538,6 +543,9 @@ fn occluded_tree<L: Lanes>(
             n = node_at(nodes, node);
         }
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
+        if shear.is_none() {
+            prefetch_tris(tris, leaf_ids(leaf_tris, off, cnt));
+        }
         for &ti in leaf_ids(leaf_tris, off, cnt) {
             if !tested.first_time(ti) {
                 continue;

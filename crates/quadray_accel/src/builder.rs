@@ -273,6 +273,10 @@ impl KdTree {
     /// Triangles with zero area or a NaN or infinite corner are dropped and counted in
     /// [`BuildStats::dropped_triangles`]; they are never traversed. An empty mesh gives a tree
     /// of one empty leaf. Invalid settings are clamped into range.
+    ///
+    /// The thread keeps the build's work buffers for its next build when they total at most
+    /// 32 MB (a mesh of up to about 200k triangles), so that rebuilding a mesh every frame
+    /// does not fault in fresh memory each time.
     pub fn build_with(mesh: &Mesh, settings: &KdSettings) -> KdTree {
         let start = Instant::now();
         let mut s = *settings;

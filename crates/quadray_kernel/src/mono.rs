@@ -17,20 +17,23 @@ pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_acce
     unsafe { *nodes.get_unchecked(i) }
 }
 /// Asks for the cache line of node `i`'s children ahead of use (for a far child pushed on
-/// the stack: its subtree is visited after the near one, by when the line has arrived).
+/// the stack: its subtree is visited after the near one, by when the line has arrived);
+/// for a leaf, the line of its triangle ids.
 #[inline(always)]
-pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], i: usize) {
+pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], ids: &[u32], i: usize) {
     let n = node_at(nodes, i);
-    if !n.is_leaf() {
-        let p = nodes.as_ptr().wrapping_add(n.first_child());
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
-        unsafe {
-            core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(p as *const i8);
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = p;
+    let p = if n.is_leaf() {
+        ids.as_ptr().wrapping_add(n.leaf_offset()) as *const i8
+    } else {
+        nodes.as_ptr().wrapping_add(n.first_child()) as *const i8
+    };
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint; it never faults, whatever the address.
+    unsafe {
+        core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(p);
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 /// Asks for the records of a leaf's triangles before the first is tested, so that their
 /// cache misses overlap instead of following one another.

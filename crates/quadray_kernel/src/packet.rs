@@ -401,7 +401,7 @@ fn intersect_tree<L: Lanes>(
                 let tn_far = L::max(d, tn);
                 stack[sp].write((far as u32, tn_far, tf, L::and(active, L::le(tn_far, tf))));
                 sp += 1;
-                prefetch_children(nodes, far);
+                prefetch_children(nodes, leaf_tris, far);
                 tf = L::min(d, tf);
                 active = L::and(active, L::le(tn, tf));
                 node = near;
@@ -535,7 +535,7 @@ fn occluded_tree<L: Lanes>(
                 let tf_near = L::min(d, tf);
                 stack[sp].write((near as u32, tn, tf_near, L::and(active, L::le(tn, tf_near))));
                 sp += 1;
-                prefetch_children(nodes, near);
+                prefetch_children(nodes, leaf_tris, near);
                 tn = L::max(d, tn);
                 active = L::and(active, L::le(tn, tf));
                 node = far;

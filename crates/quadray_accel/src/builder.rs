@@ -1029,6 +1029,14 @@ fn bin_refs(refs: &[Ref], min: Vec3, scale: Vec3, bins: usize, start: &mut [u32]
 mod tests {
     use super::*;
 
+    /// Seeded uniform numbers in `0..1` (a linear congruential generator).
+    fn uniform(mut seed: u32) -> impl FnMut() -> f32 {
+        move || {
+            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32
+        }
+    }
+
     /// A grid of `n x n` quads, each as two triangles, lifted by `lift` along a wave.
     fn wavy_grid(n: u32, lift: f32) -> Mesh {
         let mut pos = Vec::new();
@@ -1054,27 +1062,22 @@ mod tests {
         let (big, small) = (wavy_grid(120, 0.3), wavy_grid(40, 0.1));
         for s in [KdSettings::REBUILD, KdSettings::BALANCED] {
             // A thread of its own has no kept buffers: the reference tree.
-            let fresh = std::thread::spawn(move || {
-                let t = KdTree::build_with(&wavy_grid(40, 0.1), &s);
-                (t.nodes().to_vec(), t.leaf_tris.to_vec())
-            })
-            .join()
-            .expect("build thread");
+            let fresh = std::thread::scope(|sc| {
+                sc.spawn(|| KdTree::build_with(&small, &s))
+                    .join()
+                    .expect("build thread")
+            });
             KdTree::build_with(&big, &s);
             let reused = KdTree::build_with(&small, &s);
-            assert_eq!(reused.nodes(), &fresh.0[..]);
-            assert_eq!(&reused.leaf_tris[..], &fresh.1[..]);
+            assert_eq!(reused.nodes(), fresh.nodes());
+            assert_eq!(reused.leaf_tris, fresh.leaf_tris);
             reused.validate(&small).expect("valid tree");
         }
     }
 
     #[test]
     fn the_cost_summed_during_the_build_is_the_cost_of_the_finished_tree() {
-        let mut seed = 7u32;
-        let mut f = || {
-            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32
-        };
+        let mut f = uniform(7);
         // Small scattered triangles, some long thin ones, and a planar cluster.
         let mut pos = Vec::new();
         let mut idx = Vec::new();
@@ -1113,11 +1116,8 @@ mod tests {
 
     #[test]
     fn one_axis_binning_counts_what_three_axis_binning_counts_on_that_axis() {
-        let mut seed = 1u32;
-        let mut f = || {
-            seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 * 3.0 - 1.0
-        };
+        let mut u = uniform(1);
+        let mut f = || u() * 3.0 - 1.0;
         // Bounds inside, outside and on the edges of the node, and NaN.
         let mut refs: Vec<Ref> = (0..101)
             .map(|i| {

@@ -16,17 +16,9 @@ pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_acce
     // SAFETY: see above; i is a child index written by the builder.
     unsafe { *nodes.get_unchecked(i) }
 }
-/// Asks for the cache line of node `i`'s children ahead of use (for a far child pushed on
-/// the stack: its subtree is visited after the near one, by when the line has arrived);
-/// for a leaf, the line of its triangle ids.
+/// Asks for the cache line at `p` ahead of use.
 #[inline(always)]
-pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], ids: &[u32], i: usize) {
-    let n = node_at(nodes, i);
-    let p = if n.is_leaf() {
-        ids.as_ptr().wrapping_add(n.leaf_offset()) as *const i8
-    } else {
-        nodes.as_ptr().wrapping_add(n.first_child()) as *const i8
-    };
+fn prefetch_line(p: *const i8) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: a prefetch is a hint; it never faults, whatever the address.
     unsafe {
@@ -35,24 +27,27 @@ pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], ids: &[u32], i:
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
 }
+/// Asks for the cache line of node `i`'s children ahead of use (for a far child pushed on
+/// the stack: its subtree is visited after the near one, by when the line has arrived);
+/// for a leaf, the line of its triangle ids.
+#[inline(always)]
+pub(crate) fn prefetch_children(nodes: &[quadray_accel::KdNode], ids: &[u32], i: usize) {
+    let n = node_at(nodes, i);
+    prefetch_line(if n.is_leaf() {
+        ids.as_ptr().wrapping_add(n.leaf_offset()) as *const i8
+    } else {
+        nodes.as_ptr().wrapping_add(n.first_child()) as *const i8
+    });
+}
 /// Asks for the records of a leaf's triangles before the first is tested, so that their
 /// cache misses overlap instead of following one another.
 #[inline(always)]
 pub(crate) fn prefetch_tris(tris: &[WaldTriangle], ids: &[u32]) {
-    if ids.len() < 2 {
-        return;
-    }
-    for &i in &ids[1..] {
+    for &i in ids.iter().skip(1) {
+        // Both lines a 40-byte record may span.
         let p = tris.as_ptr().wrapping_add(i as usize) as *const i8;
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: a prefetch is a hint; it never faults, whatever the address.
-        unsafe {
-            use core::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            _mm_prefetch::<_MM_HINT_T0>(p);
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(39));
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = p;
+        prefetch_line(p);
+        prefetch_line(p.wrapping_add(std::mem::size_of::<WaldTriangle>() - 1));
     }
 }
 #[inline(always)]

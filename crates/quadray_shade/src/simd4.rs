@@ -22,8 +22,7 @@ struct V3x4 {
 
 impl V3x4 {
     #[inline(always)]
-    fn gather(f: impl Fn(usize) -> Vec3) -> V3x4 {
-        let v = [f(0), f(1), f(2), f(3)];
+    fn gather(v: [Vec3; 4]) -> V3x4 {
         V3x4 {
             x: Vec4::new(v[0].x, v[1].x, v[2].x, v[3].x),
             y: Vec4::new(v[0].y, v[1].y, v[2].y, v[3].y),
@@ -31,8 +30,42 @@ impl V3x4 {
         }
     }
     #[inline(always)]
+    fn splat(v: Vec3) -> V3x4 {
+        V3x4 {
+            x: Vec4::splat(v.x),
+            y: Vec4::splat(v.y),
+            z: Vec4::splat(v.z),
+        }
+    }
+    /// Corner `k` of each lane's triangle, read from `values`; with `one_tri` (the four
+    /// lanes hit one triangle) read once and broadcast, which gives the same lanes.
+    #[inline(always)]
+    fn corners(values: &[Vec3], tris: &[[u32; 3]; 4], k: usize, one_tri: bool) -> V3x4 {
+        if one_tri {
+            V3x4::splat(values[tris[0][k] as usize])
+        } else {
+            // Indexed in place: a closure here stayed an out-of-line call per corner.
+            V3x4::gather([
+                values[tris[0][k] as usize],
+                values[tris[1][k] as usize],
+                values[tris[2][k] as usize],
+                values[tris[3][k] as usize],
+            ])
+        }
+    }
+    #[inline(always)]
     fn lane(&self, i: usize) -> Vec3 {
-        Vec3::new(self.x[i], self.y[i], self.z[i])
+        // Arrays, not `Vec4` indexing: glam's `Index` is a `match` that compiles to a jump
+        // table, and a lane index that varies mispredicts it.
+        Vec3::new(
+            self.x.to_array()[i],
+            self.y.to_array()[i],
+            self.z.to_array()[i],
+        )
+    }
+    #[inline(always)]
+    fn arrays(&self) -> [[f32; 4]; 3] {
+        [self.x.to_array(), self.y.to_array(), self.z.to_array()]
     }
     #[inline(always)]
     fn dot(&self, o: &V3x4) -> Vec4 {
@@ -93,7 +126,7 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
     let mut out = [Vec4::ZERO; 4];
     match t.sampler.filter {
         Filter::Nearest => {
-            let (xf, yf) = (x.floor(), y.floor());
+            let (xf, yf) = (x.floor().to_array(), y.floor().to_array());
             for i in 0..4 {
                 let img = imgs[i];
                 let ix = wrap_index(xf[i] as i64, img.width(), t.sampler.wrap_u);
@@ -108,7 +141,9 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
         Filter::Linear => {
             let (fx, fy) = (x - Vec4::splat(0.5), y - Vec4::splat(0.5));
             let (x0, y0) = (fx.floor(), fy.floor());
-            let (tx, ty) = (fx - x0, fy - y0);
+            let (tx, ty) = ((fx - x0).to_array(), (fy - y0).to_array());
+            // Lanes read from arrays (see `V3x4::lane`).
+            let (x0, y0) = (x0.to_array(), y0.to_array());
             // Each lane's four texels blend as RGBA vectors: the same per-channel arithmetic
             // as a channel-major blend, without transposing sixteen texels.
             for i in 0..4 {
@@ -209,7 +244,7 @@ impl Surface4 {
             n: self.n.lane(i),
             ng: self.ng.lane(i),
             front: self.front & (1 << i) != 0,
-            uv: Vec2::new(self.tu[i], self.tv[i]),
+            uv: Vec2::new(self.tu.to_array()[i], self.tv.to_array()[i]),
             material: self.material,
             albedo: self.albedo[i],
             emissive: self.emissive[i],
@@ -258,13 +293,18 @@ pub(crate) fn surfaces4(
         hits.prim[base + 2],
         hits.prim[base + 3],
     ];
-    let mut tris = [[0u32; 3]; 4];
-    for k in 0..4 {
-        tris[k] = *mesh.indices.get(prims[k] as usize)?;
-    }
+    // Half the groups of the shared scenes' frames hit a single triangle: its indices,
+    // material and corners are then read once.
+    let one_tri = prims[1] == prims[0] && prims[2] == prims[0] && prims[3] == prims[0];
+    let mut tris = [*mesh.indices.get(prims[0] as usize)?; 4];
     let material = mesh.material_of(prims[0] as usize);
-    if (1..4).any(|k| mesh.material_of(prims[k] as usize) != material) {
-        return None;
+    if !one_tri {
+        for k in 1..4 {
+            tris[k] = *mesh.indices.get(prims[k] as usize)?;
+            if mesh.material_of(prims[k] as usize) != material {
+                return None;
+            }
+        }
     }
     let mat = shading.material(material);
     if mat.alpha_mode != AlphaMode::Opaque {
@@ -272,7 +312,7 @@ pub(crate) fn surfaces4(
     }
     // Every lane hit something, so every ray was traceable: no check needed.
     // Vertex positions, hit points, barycentrics.
-    let corner = |k: usize| V3x4::gather(|i| mesh.positions[tris[i][k] as usize]);
+    let corner = |k: usize| V3x4::corners(&mesh.positions, &tris, k, one_tri);
     let (a, b, c) = (corner(0), corner(1), corner(2));
     let ld = |s: &[f32]| Vec4::from_slice(&s[base..base + 4]);
     let (u, v, t) = (ld(&hits.u), ld(&hits.v), ld(&hits.t));
@@ -321,7 +361,7 @@ pub(crate) fn surfaces4(
     // Shading normal: interpolated vertex normals where the mesh has them.
     let mut n = ng;
     if let Some(ns) = &mesh.normals {
-        let nc = |k: usize| V3x4::gather(|i| ns[tris[i][k] as usize]);
+        let nc = |k: usize| V3x4::corners(ns, &tris, k, one_tri);
         let (interp, len2) = xf(&V3x4::lerp3(&nc(0), &nc(1), &nc(2), wa, u, v)).normalized();
         n = V3x4::select(len2.cmpgt(Vec4::ZERO) & len2.is_finite_mask(), &interp, &ng);
     }
@@ -330,6 +370,10 @@ pub(crate) fn surfaces4(
     let mut uv_area2 = None;
     if let Some(uvs) = &mesh.uvs {
         let g = |k: usize| -> (Vec4, Vec4) {
+            if one_tri {
+                let q = uvs[tris[0][k] as usize];
+                return (Vec4::splat(q.x), Vec4::splat(q.y));
+            }
             let q = [
                 uvs[tris[0][k] as usize],
                 uvs[tris[1][k] as usize],
@@ -518,16 +562,19 @@ pub(crate) fn light_pass4(
             cast.extend((0..4).map(|i| ((base + i) as u32, Vec3::new(cr[i], cg[i], cb[i]))));
             continue;
         }
+        // Lanes read from arrays (see `V3x4::lane`).
+        let (p, l, tmax) = (p.arrays(), l.arrays(), tmax.to_array());
+        let (cr, cg, cb) = (cr.to_array(), cg.to_array(), cb.to_array());
         while mask != 0 {
             let i = mask.trailing_zeros() as usize;
             mask &= mask - 1;
             let k = cast.len();
-            shadow.ox[k] = p.x[i];
-            shadow.oy[k] = p.y[i];
-            shadow.oz[k] = p.z[i];
-            shadow.dx[k] = l.x[i];
-            shadow.dy[k] = l.y[i];
-            shadow.dz[k] = l.z[i];
+            shadow.ox[k] = p[0][i];
+            shadow.oy[k] = p[1][i];
+            shadow.oz[k] = p[2][i];
+            shadow.dx[k] = l[0][i];
+            shadow.dy[k] = l[1][i];
+            shadow.dz[k] = l[2][i];
             shadow.tmin[k] = eps;
             shadow.tmax[k] = tmax[i];
             cast.push(((base + i) as u32, Vec3::new(cr[i], cg[i], cb[i])));

@@ -388,9 +388,19 @@ impl Image {
             rb + xa as usize,
             rb + xb as usize,
         ];
+        // Written out, not `idx.map`: the map stayed an out-of-line call per read, and
+        // each decode would look the table up again.
         match &self.texels {
-            Texels::Srgb8(t) => idx.map(|i| decode_srgb8(t[i])),
-            Texels::Linear(t) => idx.map(|i| t[i]),
+            Texels::Srgb8(t) => {
+                let lut = srgb_decode_table();
+                [
+                    decode_with(lut, t[idx[0]]),
+                    decode_with(lut, t[idx[1]]),
+                    decode_with(lut, t[idx[2]]),
+                    decode_with(lut, t[idx[3]]),
+                ]
+            }
+            Texels::Linear(t) => [t[idx[0]], t[idx[1]], t[idx[2]], t[idx[3]]],
         }
     }
 }
@@ -398,7 +408,12 @@ impl Image {
 /// An sRGB8 texel in linear light (alpha is linear already).
 #[inline(always)]
 fn decode_srgb8(p: [u8; 4]) -> Vec4 {
-    let lut = srgb_decode_table();
+    decode_with(srgb_decode_table(), p)
+}
+
+/// [`decode_srgb8`] with the table at hand.
+#[inline(always)]
+fn decode_with(lut: &[f32; 256], p: [u8; 4]) -> Vec4 {
     Vec4::new(
         lut[p[0] as usize],
         lut[p[1] as usize],

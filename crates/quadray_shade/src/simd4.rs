@@ -116,7 +116,12 @@ impl V3x4 {
 /// whose texels lie in a black block ([`crate::Image::black_at`]) is zero without a fetch:
 /// its RGB is what the blend of four black texels gives, its alpha is not read.
 fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [Vec4; 4] {
-    let imgs = level.map(|l| t.image.level(l));
+    // Most groups read one level: looked up once.
+    let imgs = if level[1] == level[0] && level[2] == level[0] && level[3] == level[0] {
+        [t.image.level(level[0]); 4]
+    } else {
+        level.map(|l| t.image.level(l))
+    };
     let w = Vec4::from_array(imgs.map(|i| i.width() as f32));
     let h = Vec4::from_array(imgs.map(|i| i.height() as f32));
     let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
@@ -142,24 +147,30 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
             let (fx, fy) = (x - Vec4::splat(0.5), y - Vec4::splat(0.5));
             let (x0, y0) = (fx.floor(), fy.floor());
             let (tx, ty) = ((fx - x0).to_array(), (fy - y0).to_array());
+            // Lanes whose four texels lie inside their image, where every wrap mode reads
+            // the texels themselves (also those of the block of `black_at`). Tested on the
+            // floats: `x0` is integral (or infinite, and then outside as its `i64` would be).
+            let one = Vec4::ONE;
+            let interior = (x0.cmpge(Vec4::ZERO)
+                & x0.cmplt(w - one)
+                & y0.cmpge(Vec4::ZERO)
+                & y0.cmplt(h - one))
+            .bitmask();
             // Lanes read from arrays (see `V3x4::lane`).
             let (x0, y0) = (x0.to_array(), y0.to_array());
             // Each lane's four texels blend as RGBA vectors: the same per-channel arithmetic
             // as a channel-major blend, without transposing sixteen texels.
             for i in 0..4 {
                 let img = imgs[i];
-                let (iw, ih) = (img.width(), img.height());
-                let (xi, yi) = (x0[i] as i64, y0[i] as i64);
-                // Inside the image every wrap mode reads the four texels themselves, which
-                // are also those of the block of `black_at`.
-                let interior = (0..iw as i64 - 1).contains(&xi) && (0..ih as i64 - 1).contains(&yi);
-                if rgb_only && interior && img.black_at(xi as u32, yi as u32) {
-                    continue;
-                }
-                let (xa, ya) = (xi as u32, yi as u32);
-                let (xa, xb, ya, yb) = if interior {
+                let (xa, xb, ya, yb) = if interior & (1 << i) != 0 {
+                    let (xa, ya) = (x0[i] as u32, y0[i] as u32);
+                    if rgb_only && img.black_at(xa, ya) {
+                        continue;
+                    }
                     (xa, xa + 1, ya, ya + 1)
                 } else {
+                    let (iw, ih) = (img.width(), img.height());
+                    let (xi, yi) = (x0[i] as i64, y0[i] as i64);
                     (
                         wrap_index(xi, iw, t.sampler.wrap_u),
                         wrap_index(xi + 1, iw, t.sampler.wrap_u),

@@ -598,6 +598,84 @@ mod tests {
     use super::*;
     use crate::{Filter, Sampler, Wrap};
 
+    /// Each lane of a four-lane fetch reads what the one-by-one `Texture::sample_level`
+    /// reads, at its own level or all at one, for every filter and wrap mode, inside the
+    /// image, on its edge texels and tiles away from it. Coordinates stay clear of the texel
+    /// boundaries, where the one-by-one path's f64 and the lanes' f32 may round apart.
+    #[test]
+    fn four_lanes_read_what_one_by_one_reads() {
+        let (w, h) = (37u32, 29u32);
+        let mut seed = 0x2545_f491_u32;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        let rgba: Vec<u8> = (0..w * h * 4).map(|_| rnd() as u8).collect();
+        let image = std::sync::Arc::new(crate::Image::from_srgb8(w, h, &rgba).unwrap());
+        let mut unit = move || rnd() as f32 / u32::MAX as f32;
+        let mut edge_lanes = 0;
+        for filter in [Filter::Linear, Filter::Nearest] {
+            for wrap in [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge] {
+                let t = Texture {
+                    image: image.clone(),
+                    sampler: Sampler {
+                        wrap_u: wrap,
+                        wrap_v: wrap,
+                        filter,
+                    },
+                };
+                for k in 0..3000 {
+                    let shared = (unit() * 4.0) as u32;
+                    let level: [u32; 4] = std::array::from_fn(|_| {
+                        if k % 2 == 0 {
+                            shared
+                        } else {
+                            (unit() * 6.0) as u32
+                        }
+                    });
+                    // A texel index from a tile before the image to one after it, and a
+                    // fraction away from where either filter changes texels.
+                    let mut coord = |side: u32| {
+                        let side = side as i64;
+                        let i = match k % 3 {
+                            0 => (unit() * side as f32) as i64,
+                            1 => [-1, 0, side - 2, side - 1][(unit() * 4.0) as usize % 4],
+                            _ => (unit() * 3.0 * side as f32) as i64 - side,
+                        };
+                        let f = 0.05 + 0.4 * unit() + if unit() < 0.5 { 0.0 } else { 0.5 };
+                        let shift = if filter == Filter::Linear { 0.5 } else { 0.0 };
+                        (i as f32 + shift + f) / side as f32
+                    };
+                    let mut u = [0.0f32; 4];
+                    let mut v = [0.0f32; 4];
+                    for i in 0..4 {
+                        let img = t.image.level(level[i]);
+                        u[i] = coord(img.width());
+                        v[i] = coord(img.height());
+                        let x = u[i] * img.width() as f32;
+                        edge_lanes += (x < 1.0 || x > img.width() as f32 - 1.0) as u32;
+                    }
+                    let lanes = sample4(&t, Vec4::from_array(u), Vec4::from_array(v), level, false);
+                    for i in 0..4 {
+                        let one = t.sample_level(Vec2::new(u[i], v[i]), level[i]);
+                        assert!(
+                            (lanes[i] - one).abs().max_element() < 1e-4,
+                            "{filter:?} {wrap:?} lane {i}: uv ({}, {}) level {}: {} against {}",
+                            u[i],
+                            v[i],
+                            level[i],
+                            lanes[i],
+                            one
+                        );
+                    }
+                }
+            }
+        }
+        assert!(edge_lanes > 1000, "only {edge_lanes} lanes read at an edge");
+    }
+
     /// Skipping black blocks changes no RGB a read would give, at any level, wrap mode,
     /// filter or coordinate (outside [0, 1], on edges, NaN).
     #[test]

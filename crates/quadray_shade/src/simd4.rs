@@ -163,7 +163,15 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
             for i in 0..4 {
                 let img = imgs[i];
                 let (xa, xb, ya, yb) = if interior & (1 << i) != 0 {
-                    let (xa, ya) = (x0[i] as u32, y0[i] as u32);
+                    // SAFETY: an interior lane's `x0` and `y0` are integral and inside
+                    // `0..width - 1` and `0..height - 1`, so they convert exactly. (The
+                    // saturating `as` took seven instructions per lane.)
+                    let (xa, ya) = unsafe {
+                        (
+                            x0[i].to_int_unchecked::<u32>(),
+                            y0[i].to_int_unchecked::<u32>(),
+                        )
+                    };
                     if rgb_only && img.black_at(xa, ya) {
                         continue;
                     }

@@ -604,7 +604,36 @@ pub(crate) fn light_pass4(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Filter, Sampler, Wrap};
+    use crate::{Filter, Image, Sampler, Wrap};
+    use std::sync::Arc;
+
+    /// Seeded numbers in `0..=1` (xorshift).
+    fn uniform(mut seed: u32) -> impl FnMut() -> f32 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        }
+    }
+
+    /// `image` under every filter and wrap mode.
+    fn every_sampler(image: &Arc<Image>) -> impl Iterator<Item = Texture> + '_ {
+        [Filter::Linear, Filter::Nearest]
+            .into_iter()
+            .flat_map(move |filter| {
+                [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge]
+                    .into_iter()
+                    .map(move |wrap| Texture {
+                        image: image.clone(),
+                        sampler: Sampler {
+                            wrap_u: wrap,
+                            wrap_v: wrap,
+                            filter,
+                        },
+                    })
+            })
+    }
 
     /// Each lane of a four-lane fetch reads what the one-by-one `Texture::sample_level`
     /// reads, at its own level or all at one, for every filter and wrap mode, inside the
@@ -613,71 +642,55 @@ mod tests {
     #[test]
     fn four_lanes_read_what_one_by_one_reads() {
         let (w, h) = (37u32, 29u32);
-        let mut seed = 0x2545_f491_u32;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed
-        };
-        let rgba: Vec<u8> = (0..w * h * 4).map(|_| rnd() as u8).collect();
-        let image = std::sync::Arc::new(crate::Image::from_srgb8(w, h, &rgba).unwrap());
-        let mut unit = move || rnd() as f32 / u32::MAX as f32;
+        let mut unit = uniform(0x2545_f491);
+        let rgba: Vec<u8> = (0..w * h * 4).map(|_| (unit() * 255.0) as u8).collect();
+        let image = Arc::new(Image::from_srgb8(w, h, &rgba).unwrap());
         let mut edge_lanes = 0;
-        for filter in [Filter::Linear, Filter::Nearest] {
-            for wrap in [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge] {
-                let t = Texture {
-                    image: image.clone(),
-                    sampler: Sampler {
-                        wrap_u: wrap,
-                        wrap_v: wrap,
-                        filter,
-                    },
-                };
-                for k in 0..3000 {
-                    let shared = (unit() * 4.0) as u32;
-                    let level: [u32; 4] = std::array::from_fn(|_| {
-                        if k % 2 == 0 {
-                            shared
-                        } else {
-                            (unit() * 6.0) as u32
-                        }
-                    });
-                    // A texel index from a tile before the image to one after it, and a
-                    // fraction away from where either filter changes texels.
-                    let mut coord = |side: u32| {
-                        let side = side as i64;
-                        let i = match k % 3 {
-                            0 => (unit() * side as f32) as i64,
-                            1 => [-1, 0, side - 2, side - 1][(unit() * 4.0) as usize % 4],
-                            _ => (unit() * 3.0 * side as f32) as i64 - side,
-                        };
-                        let f = 0.05 + 0.4 * unit() + if unit() < 0.5 { 0.0 } else { 0.5 };
-                        let shift = if filter == Filter::Linear { 0.5 } else { 0.0 };
-                        (i as f32 + shift + f) / side as f32
+        for t in every_sampler(&image) {
+            let (filter, wrap) = (t.sampler.filter, t.sampler.wrap_u);
+            for k in 0..3000 {
+                let shared = (unit() * 4.0) as u32;
+                let level: [u32; 4] = std::array::from_fn(|_| {
+                    if k % 2 == 0 {
+                        shared
+                    } else {
+                        (unit() * 6.0) as u32
+                    }
+                });
+                // A texel index from a tile before the image to one after it, and a
+                // fraction away from where either filter changes texels.
+                let mut coord = |side: u32| {
+                    let side = side as i64;
+                    let i = match k % 3 {
+                        0 => (unit() * side as f32) as i64,
+                        1 => [-1, 0, side - 2, side - 1][(unit() * 4.0) as usize % 4],
+                        _ => (unit() * 3.0 * side as f32) as i64 - side,
                     };
-                    let mut u = [0.0f32; 4];
-                    let mut v = [0.0f32; 4];
-                    for i in 0..4 {
-                        let img = t.image.level(level[i]);
-                        u[i] = coord(img.width());
-                        v[i] = coord(img.height());
-                        let x = u[i] * img.width() as f32;
-                        edge_lanes += (x < 1.0 || x > img.width() as f32 - 1.0) as u32;
-                    }
-                    let lanes = sample4(&t, Vec4::from_array(u), Vec4::from_array(v), level, false);
-                    for i in 0..4 {
-                        let one = t.sample_level(Vec2::new(u[i], v[i]), level[i]);
-                        assert!(
-                            (lanes[i] - one).abs().max_element() < 1e-4,
-                            "{filter:?} {wrap:?} lane {i}: uv ({}, {}) level {}: {} against {}",
-                            u[i],
-                            v[i],
-                            level[i],
-                            lanes[i],
-                            one
-                        );
-                    }
+                    let f = 0.05 + 0.4 * unit() + if unit() < 0.5 { 0.0 } else { 0.5 };
+                    let shift = if filter == Filter::Linear { 0.5 } else { 0.0 };
+                    (i as f32 + shift + f) / side as f32
+                };
+                let mut u = [0.0f32; 4];
+                let mut v = [0.0f32; 4];
+                for i in 0..4 {
+                    let img = t.image.level(level[i]);
+                    u[i] = coord(img.width());
+                    v[i] = coord(img.height());
+                    let x = u[i] * img.width() as f32;
+                    edge_lanes += (x < 1.0 || x > img.width() as f32 - 1.0) as u32;
+                }
+                let lanes = sample4(&t, Vec4::from_array(u), Vec4::from_array(v), level, false);
+                for i in 0..4 {
+                    let one = t.sample_level(Vec2::new(u[i], v[i]), level[i]);
+                    assert!(
+                        (lanes[i] - one).abs().max_element() < 1e-4,
+                        "{filter:?} {wrap:?} lane {i}: uv ({}, {}) level {}: {} against {}",
+                        u[i],
+                        v[i],
+                        level[i],
+                        lanes[i],
+                        one
+                    );
                 }
             }
         }
@@ -688,49 +701,34 @@ mod tests {
     /// filter or coordinate (outside [0, 1], on edges, NaN).
     #[test]
     fn black_block_skips_read_what_the_texels_hold() {
-        let image = std::sync::Arc::new(crate::texture::tests::sparse_image(37, 29));
-        let mut seed = 0x9e37_79b9_u32;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed as f32 / u32::MAX as f32
-        };
+        let image = Arc::new(crate::texture::tests::sparse_image(37, 29));
+        let mut rnd = uniform(0x9e37_79b9);
         let mut skipped_some = false;
-        for filter in [Filter::Linear, Filter::Nearest] {
-            for wrap in [Wrap::Repeat, Wrap::MirroredRepeat, Wrap::ClampToEdge] {
-                let t = Texture {
-                    image: image.clone(),
-                    sampler: Sampler {
-                        wrap_u: wrap,
-                        wrap_v: wrap,
-                        filter,
-                    },
+        for t in every_sampler(&image) {
+            let (filter, wrap) = (t.sampler.filter, t.sampler.wrap_u);
+            for k in 0..2000 {
+                let coord = |r: f32| match k % 7 {
+                    0 => r * 3.0 - 1.0,
+                    1 if r < 0.1 => f32::NAN,
+                    // Near the edges, where a bilinear read wraps.
+                    2 | 3 => [0.001, 0.01, 0.99, 0.999, 0.0][(r * 5.0) as usize % 5],
+                    _ => r,
                 };
-                for k in 0..2000 {
-                    let coord = |r: f32| match k % 7 {
-                        0 => r * 3.0 - 1.0,
-                        1 if r < 0.1 => f32::NAN,
-                        // Near the edges, where a bilinear read wraps.
-                        2 | 3 => [0.001, 0.01, 0.99, 0.999, 0.0][(r * 5.0) as usize % 5],
-                        _ => r,
-                    };
-                    let u = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
-                    let v = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
-                    let level = std::array::from_fn(|_| (rnd() * 7.0) as u32 % 4);
-                    let full = sample4(&t, u, v, level, false);
-                    let rgb = sample4(&t, u, v, level, true);
-                    for i in 0..4 {
-                        assert_eq!(
-                            full[i].truncate().to_array().map(f32::to_bits),
-                            rgb[i].truncate().to_array().map(f32::to_bits),
-                            "{filter:?} {wrap:?} lane {i}: u {} v {} level {}",
-                            u[i],
-                            v[i],
-                            level[i]
-                        );
-                        skipped_some |= full[i].w != 0.0 && rgb[i].w == 0.0;
-                    }
+                let u = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
+                let v = Vec4::from_array(std::array::from_fn(|_| coord(rnd())));
+                let level = std::array::from_fn(|_| (rnd() * 7.0) as u32 % 4);
+                let full = sample4(&t, u, v, level, false);
+                let rgb = sample4(&t, u, v, level, true);
+                for i in 0..4 {
+                    assert_eq!(
+                        full[i].truncate().to_array().map(f32::to_bits),
+                        rgb[i].truncate().to_array().map(f32::to_bits),
+                        "{filter:?} {wrap:?} lane {i}: u {} v {} level {}",
+                        u[i],
+                        v[i],
+                        level[i]
+                    );
+                    skipped_some |= full[i].w != 0.0 && rgb[i].w == 0.0;
                 }
             }
         }

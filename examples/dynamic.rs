@@ -4,7 +4,7 @@
 //! print a frame-time breakdown and resident memory, so it doubles as the soak test.
 //!
 //! `cargo run --release --example dynamic -- [--scene FILE] [--deform-triangles 10000] [--frames N]
-//!  [--out DIR | --no-output] [--size 800x600] [--report-every 100]`
+//!  [--out DIR | --no-output] [--size 800x600] [--report-every 100] [--rebuild-threads 1]`
 
 mod common;
 
@@ -41,6 +41,10 @@ struct Args {
     /// Print timings and memory every K frames
     #[arg(long, default_value_t = 20)]
     report_every: u32,
+    /// Threads that rebuild the deforming mesh's tree (default: AccelSettings', 2); 1
+    /// times the rebuild on one core
+    #[arg(long)]
+    rebuild_threads: Option<usize>,
 }
 
 /// A sphere of about `n` triangles, displaced by a travelling wave at time `t`.
@@ -86,6 +90,11 @@ fn main() {
     let common::SceneApp {
         mut app, bounds, ..
     } = common::scene_app(args.scene.as_deref(), w, h, None);
+    if let Some(n) = args.rebuild_threads {
+        app.world_mut()
+            .resource_mut::<quadray::plugin::AccelSettings>()
+            .threads = n.max(1);
+    }
     let c = bounds.center();
     let r = bounds.diagonal() * 0.12;
     let blob_center = c + Vec3::new(0.0, r * 1.5, 0.0);

@@ -37,7 +37,7 @@ pub struct PreparedScene {
     pub camera: Option<Camera>,
 }
 
-/// Builds the trees of `data` and gathers its shading data.
+/// Builds the trees of `data`, on every core, and gathers its shading data.
 ///
 /// # Errors
 /// [`SceneError`] if an instance has a transform that is not invertible.
@@ -68,9 +68,11 @@ pub fn prepare(
                 .collect(),
         ),
     };
+    // Loading is a one-off wait: every core builds (the trees do not depend on it).
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let trees: Vec<Arc<KdTree>> = meshes
         .iter()
-        .map(|m| Arc::new(KdTree::build_with(m, settings)))
+        .map(|m| Arc::new(KdTree::build_parallel(m, settings, threads)))
         .collect();
     let build_stats = trees.iter().map(|t| t.stats().clone()).collect();
     let build_ms = start.elapsed().as_secs_f64() * 1e3;

@@ -10,7 +10,12 @@
 //!
 //! References of the nodes on the current path live on one stack, each node's on top, so
 //! a build allocates no vector per node.
+//!
+//! [`KdTree::build_parallel`] hands the right subtree of a node to a second thread when a
+//! core is free and both sides are large, and splices the subtree's nodes in where the
+//! one-thread build would have put them: the tree is the same whatever the thread count.
 
+use std::sync::atomic::{AtomicIsize, Ordering};
 use std::time::Instant;
 
 use glam::Vec3;
@@ -251,12 +256,21 @@ struct Builder<'a> {
     /// The tree's SAH cost so far, times the root's surface area: summed as nodes are
     /// made, which saved a walk over the finished tree.
     sah: f64,
+    /// Cores of a parallel build not running a subtree now (may dip below zero while a
+    /// thread that waited on a subtree resumes); `None` for a one-thread build.
+    idle_cores: Option<&'a AtomicIsize>,
+    /// Subtrees this builder and its helpers handed to other threads.
+    parallel_subtrees: usize,
 }
 
 /// Cells thinner than this, relative to the coordinate and mesh size, are never made: rays
 /// crossing a sliver cell get entry and exit distances that rounding can swap, and the
 /// traversal would skip it (measured: one leaking pixel per legocar frame without this).
 const MIN_CELL: f32 = 1e-6;
+
+/// A node's right subtree goes to another thread only when both of its children hold at
+/// least this many references: smaller subtrees build in well under the cost of a thread.
+const PARALLEL_MIN_REFS: usize = 4096;
 
 /// Nodes of at most this many references take the exact split by direct counting
 /// ([`Builder::small_split`]) whatever the preset.
@@ -278,6 +292,15 @@ impl KdTree {
     /// 32 MB (a mesh of up to about 200k triangles), so that rebuilding a mesh every frame
     /// does not fault in fresh memory each time.
     pub fn build_with(mesh: &Mesh, settings: &KdSettings) -> KdTree {
+        Self::build_parallel(mesh, settings, 1)
+    }
+
+    /// [`KdTree::build_with`] on up to `threads` threads (0 counts as 1): a node whose two
+    /// children are both large has its right subtree built on another thread while a
+    /// core is free. The tree is identical to the one-thread build's, node for node; only
+    /// [`BuildStats::sah_cost`] may differ in its last bits (the cost is summed in another
+    /// order). Threads are started per build (scoped), so nothing outlives the call.
+    pub fn build_parallel(mesh: &Mesh, settings: &KdSettings, threads: usize) -> KdTree {
         let start = Instant::now();
         let mut s = *settings;
         s.bins = s.bins.clamp(2, 256);
@@ -352,7 +375,13 @@ impl KdTree {
             straddlers: std::mem::take(&mut work.strad),
             scale: bounds.diagonal(),
             sah: 0.0,
+            idle_cores: None,
+            parallel_subtrees: 0,
         };
+        let idle = AtomicIsize::new(threads.saturating_sub(1).min(isize::MAX as usize) as isize);
+        if threads > 1 {
+            bld.idle_cores = Some(&idle);
+        }
         if kept == 0 {
             bld.leaves = 1;
             bld.empty_leaves = 1;
@@ -370,6 +399,7 @@ impl KdTree {
             stack,
             scratch,
             straddlers,
+            parallel_subtrees,
             ..
         } = bld;
         WorkBuffers {
@@ -403,6 +433,7 @@ impl KdTree {
                 },
                 bytes,
                 build_ms: 0.0,
+                parallel_subtrees,
             },
             nodes: huge_page_copy(nodes),
             leaf_tris: huge_page_copy(leaf_tris),
@@ -511,8 +542,85 @@ impl Builder<'_> {
         self.nodes[node] = KdNode::inner(a, pos, child as u32);
         self.sah += (bounds.surface_area() * self.s.traversal_cost) as f64;
         // The left side is on top: it goes first, then the right side is the top.
+        let (right_n, left_n) = (w - start, self.stack.len() - w);
+        if let Some(idle) = self.idle_cores {
+            if right_n.min(left_n) >= PARALLEL_MIN_REFS && take_core(idle) {
+                self.subdivide_beside(child, lb, rb, start, w, depth, idle);
+                return;
+            }
+        }
         self.subdivide(child, lb, w, depth + 1);
         self.subdivide(child + 1, rb, start, depth + 1);
+    }
+
+    /// The two children of a split, the left on this thread and the right on another
+    /// (whose core the caller has taken), then the right subtree spliced in after the
+    /// left one: the nodes and leaf lists come out as [`Self::subdivide`] makes them.
+    #[allow(clippy::too_many_arguments)]
+    fn subdivide_beside(
+        &mut self,
+        child: usize,
+        lb: Aabb,
+        rb: Aabb,
+        start: usize,
+        w: usize,
+        depth: u32,
+        idle: &AtomicIsize,
+    ) {
+        let mut right = Builder {
+            s: self.s,
+            mesh: self.mesh,
+            // The subtree's root, then its pairs from index 1 (spliced to even indices).
+            nodes: vec![KdNode::leaf(0, 0)],
+            leaf_tris: Vec::new(),
+            max_depth_seen: 0,
+            leaves: 0,
+            empty_leaves: 0,
+            depth_limit: self.depth_limit,
+            events: Vec::new(),
+            counts: Vec::new(),
+            costs: Vec::new(),
+            fractions: self.fractions.clone(),
+            stack: self.stack[start..w].to_vec(),
+            scratch: Vec::new(),
+            straddlers: Vec::new(),
+            scale: self.scale,
+            sah: 0.0,
+            idle_cores: self.idle_cores,
+            parallel_subtrees: 0,
+        };
+        let right = std::thread::scope(|scope| {
+            let job = scope.spawn(move || {
+                right.subdivide(0, rb, 0, depth + 1);
+                idle.fetch_add(1, Ordering::AcqRel);
+                right
+            });
+            self.subdivide(child, lb, w, depth + 1);
+            // Waiting here frees this core for another subtree of the right side.
+            idle.fetch_add(1, Ordering::AcqRel);
+            let right = job.join();
+            idle.fetch_sub(1, Ordering::AcqRel);
+            right.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+        });
+        // The right refs were left under the left side's on the stack, as the one-thread
+        // build leaves them; it pops them when its right subtree is done.
+        self.stack.truncate(start);
+        let (base, leaf_base) = (self.nodes.len(), self.leaf_tris.len());
+        let place = |n: &KdNode| {
+            if n.is_leaf() {
+                KdNode::leaf((n.leaf_offset() + leaf_base) as u32, n.leaf_count() as u32)
+            } else {
+                KdNode::inner(n.axis(), n.split(), (n.first_child() - 1 + base) as u32)
+            }
+        };
+        self.nodes[child + 1] = place(&right.nodes[0]);
+        self.nodes.extend(right.nodes[1..].iter().map(place));
+        self.leaf_tris.extend_from_slice(&right.leaf_tris);
+        self.leaves += right.leaves;
+        self.empty_leaves += right.empty_leaves;
+        self.max_depth_seen = self.max_depth_seen.max(right.max_depth_seen);
+        self.sah += right.sah;
+        self.parallel_subtrees += 1 + right.parallel_subtrees;
     }
 
     /// The bounds of the parts of triangle `r` in the children `lb` and `rb` of a cut on
@@ -908,6 +1016,12 @@ unsafe fn copy_ref(src: *const Ref, dst: [*mut Ref; 3]) {
     }
 }
 
+/// Takes one idle core of a parallel build, if there is one.
+fn take_core(idle: &AtomicIsize) -> bool {
+    idle.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n > 0).then_some(n - 1))
+        .is_ok()
+}
+
 /// The bin of coordinate `x` on an axis starting at `min`, `scale` bins per unit, bins
 /// `0..=top`; the float clamp maps NaN to 0 (`max` ignores a NaN operand).
 #[inline(always)]
@@ -1072,6 +1186,39 @@ mod tests {
             assert_eq!(reused.nodes(), fresh.nodes());
             assert_eq!(reused.leaf_tris, fresh.leaf_tris);
             reused.validate(&small).expect("valid tree");
+        }
+    }
+
+    #[test]
+    fn a_parallel_build_makes_the_one_thread_tree() {
+        // 2 x 150^2 = 45k triangles: several nodes with both sides past the threshold.
+        let grid = wavy_grid(150, 0.3);
+        for s in [KdSettings::REBUILD, KdSettings::FAST, KdSettings::QUALITY] {
+            let one = KdTree::build_with(&grid, &s);
+            assert_eq!(one.stats().parallel_subtrees, 0);
+            for threads in [2, 3, 8] {
+                let par = KdTree::build_parallel(&grid, &s, threads);
+                assert!(
+                    par.stats().parallel_subtrees > 0,
+                    "{threads} threads: no subtree left this thread, nothing was compared"
+                );
+                assert_eq!(par.nodes(), one.nodes(), "{threads} threads");
+                assert_eq!(par.leaf_tris, one.leaf_tris, "{threads} threads");
+                assert_eq!(par.tris, one.tris);
+                let (a, b) = (one.stats(), par.stats());
+                assert_eq!(
+                    (a.leaves, a.empty_leaves, a.max_depth, a.refs_per_triangle, a.bytes),
+                    (b.leaves, b.empty_leaves, b.max_depth, b.refs_per_triangle, b.bytes)
+                );
+                // Summed in another order: equal up to rounding.
+                assert!((a.sah_cost - b.sah_cost).abs() <= 1e-5 * a.sah_cost);
+                par.validate(&grid).expect("valid tree");
+            }
+        }
+        // No thread to spare, and fewer than one: the one-thread build.
+        for threads in [0, 1] {
+            let t = KdTree::build_parallel(&grid, &KdSettings::REBUILD, threads);
+            assert_eq!(t.stats().parallel_subtrees, 0);
         }
     }
 

@@ -44,7 +44,9 @@ pub struct AccelSettings {
     pub build: KdSettings,
     /// Builder settings for [`Deforming`] meshes (REBUILD by default).
     pub rebuild: KdSettings,
-    /// Threads for rebuilding several changed meshes at once.
+    /// Threads for rebuilds: several changed meshes are built at once, and when fewer
+    /// meshes than threads changed, each is built on its share of them
+    /// ([`KdTree::build_parallel`]). 1 builds everything on the schedule's thread.
     pub threads: usize,
 }
 
@@ -99,9 +101,11 @@ pub fn rebuild_dirty_trees(
     }
     let start = Instant::now();
     let threads = settings.threads.max(1).min(dirty.len());
+    // One changed mesh (a deforming character) still gets every thread.
+    let per_mesh = (settings.threads.max(1) / dirty.len()).max(1);
     let build_all = |c: &[(Entity, Arc<Mesh>, KdSettings)]| {
         c.iter()
-            .map(|(e, m, b)| (*e, Arc::new(KdTree::build_with(m, b))))
+            .map(|(e, m, b)| (*e, Arc::new(KdTree::build_parallel(m, b, per_mesh))))
             .collect::<Vec<_>>()
     };
     let built: Vec<(Entity, Arc<KdTree>)> = std::thread::scope(|s| {

@@ -93,6 +93,8 @@ pub struct BuildStats {
     pub bytes: usize,
     /// Wall time of the build, in milliseconds.
     pub build_ms: f64,
+    /// Subtrees built on a thread of their own ([`KdTree::build_parallel`]; 0 on one).
+    pub parallel_subtrees: usize,
 }
 
 /// A broken tree invariant found by [`KdTree::validate`].

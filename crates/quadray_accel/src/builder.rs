@@ -543,11 +543,12 @@ impl Builder<'_> {
         self.sah += (bounds.surface_area() * self.s.traversal_cost) as f64;
         // The left side is on top: it goes first, then the right side is the top.
         let (right_n, left_n) = (w - start, self.stack.len() - w);
-        if let Some(idle) = self.idle_cores {
-            if right_n.min(left_n) >= PARALLEL_MIN_REFS && take_core(idle) {
-                self.subdivide_beside(child, lb, rb, start, w, depth, idle);
-                return;
-            }
+        if let Some(idle) = self.idle_cores
+            && right_n.min(left_n) >= PARALLEL_MIN_REFS
+            && take_core(idle)
+        {
+            self.subdivide_beside(child, lb, rb, start, w, depth, idle);
+            return;
         }
         self.subdivide(child, lb, w, depth + 1);
         self.subdivide(child + 1, rb, start, depth + 1);
@@ -606,15 +607,21 @@ impl Builder<'_> {
         // build leaves them; it pops them when its right subtree is done.
         self.stack.truncate(start);
         let (base, leaf_base) = (self.nodes.len(), self.leaf_tris.len());
-        let place = |n: &KdNode| {
+        let placed = right.nodes.iter().map(|n| {
             if n.is_leaf() {
                 KdNode::leaf((n.leaf_offset() + leaf_base) as u32, n.leaf_count() as u32)
             } else {
                 KdNode::inner(n.axis(), n.split(), (n.first_child() - 1 + base) as u32)
             }
-        };
-        self.nodes[child + 1] = place(&right.nodes[0]);
-        self.nodes.extend(right.nodes[1..].iter().map(place));
+        });
+        // The subtree's root is the child this node made; the rest goes on the end.
+        for (i, n) in placed.enumerate() {
+            if i == 0 {
+                self.nodes[child + 1] = n;
+            } else {
+                self.nodes.push(n);
+            }
+        }
         self.leaf_tris.extend_from_slice(&right.leaf_tris);
         self.leaves += right.leaves;
         self.empty_leaves += right.empty_leaves;
@@ -1018,8 +1025,10 @@ unsafe fn copy_ref(src: *const Ref, dst: [*mut Ref; 3]) {
 
 /// Takes one idle core of a parallel build, if there is one.
 fn take_core(idle: &AtomicIsize) -> bool {
-    idle.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n > 0).then_some(n - 1))
-        .is_ok()
+    idle.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+        (n > 0).then_some(n - 1)
+    })
+    .is_ok()
 }
 
 /// The bin of coordinate `x` on an axis starting at `min`, `scale` bins per unit, bins
@@ -1207,8 +1216,20 @@ mod tests {
                 assert_eq!(par.tris, one.tris);
                 let (a, b) = (one.stats(), par.stats());
                 assert_eq!(
-                    (a.leaves, a.empty_leaves, a.max_depth, a.refs_per_triangle, a.bytes),
-                    (b.leaves, b.empty_leaves, b.max_depth, b.refs_per_triangle, b.bytes)
+                    (
+                        a.leaves,
+                        a.empty_leaves,
+                        a.max_depth,
+                        a.refs_per_triangle,
+                        a.bytes
+                    ),
+                    (
+                        b.leaves,
+                        b.empty_leaves,
+                        b.max_depth,
+                        b.refs_per_triangle,
+                        b.bytes
+                    )
                 );
                 // Summed in another order: equal up to rounding.
                 assert!((a.sah_cost - b.sah_cost).abs() <= 1e-5 * a.sah_cost);

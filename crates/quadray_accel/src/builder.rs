@@ -153,6 +153,10 @@ thread_local! {
     static WORK_BUFFERS: std::cell::Cell<Option<WorkBuffers>> = const { std::cell::Cell::new(None) };
 }
 
+/// Buffers of the subtree threads of parallel builds, which are started per build and so
+/// keep nothing themselves: the next build's subtree threads take them from here.
+static SUBTREE_BUFFERS: std::sync::Mutex<Vec<WorkBuffers>> = std::sync::Mutex::new(Vec::new());
+
 impl WorkBuffers {
     /// Buffers larger than this together are freed after the build (a large static scene
     /// is built once; its buffers would only hold memory).
@@ -163,11 +167,30 @@ impl WorkBuffers {
     }
 
     fn keep(mut self) {
-        let bytes = (self.stack.capacity() + self.left.capacity() + self.strad.capacity())
-            * std::mem::size_of::<Ref>();
-        if bytes <= Self::KEEP_BYTES {
+        if self.bytes() <= Self::KEEP_BYTES {
             self.stack.clear();
             WORK_BUFFERS.with(|w| w.set(Some(self)));
+        }
+    }
+
+    fn bytes(&self) -> usize {
+        (self.stack.capacity() + self.left.capacity() + self.strad.capacity())
+            * std::mem::size_of::<Ref>()
+    }
+
+    /// [`Self::take`] for a subtree thread.
+    fn take_subtree() -> WorkBuffers {
+        let mut spare = SUBTREE_BUFFERS.lock().unwrap_or_else(|p| p.into_inner());
+        spare.pop().unwrap_or_default()
+    }
+
+    /// [`Self::keep`] for a subtree thread: up to [`Self::KEEP_BYTES`] in all are kept.
+    fn keep_subtree(mut self) {
+        let mut spare = SUBTREE_BUFFERS.lock().unwrap_or_else(|p| p.into_inner());
+        let held: usize = spare.iter().map(WorkBuffers::bytes).sum();
+        if held + self.bytes() <= Self::KEEP_BYTES {
+            self.stack.clear();
+            spare.push(self);
         }
     }
 }
@@ -568,6 +591,8 @@ impl Builder<'_> {
         depth: u32,
         idle: &AtomicIsize,
     ) {
+        let mut work = WorkBuffers::take_subtree();
+        work.stack.extend_from_slice(&self.stack[start..w]);
         let mut right = Builder {
             s: self.s,
             mesh: self.mesh,
@@ -582,9 +607,9 @@ impl Builder<'_> {
             counts: Vec::new(),
             costs: Vec::new(),
             fractions: self.fractions.clone(),
-            stack: self.stack[start..w].to_vec(),
-            scratch: Vec::new(),
-            straddlers: Vec::new(),
+            stack: work.stack,
+            scratch: work.left,
+            straddlers: work.strad,
             scale: self.scale,
             sah: 0.0,
             idle_cores: self.idle_cores,
@@ -628,6 +653,12 @@ impl Builder<'_> {
         self.max_depth_seen = self.max_depth_seen.max(right.max_depth_seen);
         self.sah += right.sah;
         self.parallel_subtrees += 1 + right.parallel_subtrees;
+        WorkBuffers {
+            stack: right.stack,
+            left: right.scratch,
+            strad: right.straddlers,
+        }
+        .keep_subtree();
     }
 
     /// The bounds of the parts of triangle `r` in the children `lb` and `rb` of a cut on
@@ -1236,6 +1267,16 @@ mod tests {
                 par.validate(&grid).expect("valid tree");
             }
         }
+        // Subtree threads reuse the buffers earlier builds' subtree threads left, larger and
+        // holding stale references: the tree of a smaller mesh must not change.
+        let small = wavy_grid(100, 0.2);
+        let (one, par) = (
+            KdTree::build_with(&small, &KdSettings::REBUILD),
+            KdTree::build_parallel(&small, &KdSettings::REBUILD, 2),
+        );
+        assert!(par.stats().parallel_subtrees > 0);
+        assert_eq!(par.nodes(), one.nodes());
+        assert_eq!(par.leaf_tris, one.leaf_tris);
         // No thread to spare, and fewer than one: the one-thread build.
         for threads in [0, 1] {
             let t = KdTree::build_parallel(&grid, &KdSettings::REBUILD, threads);

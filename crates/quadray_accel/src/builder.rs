@@ -322,7 +322,9 @@ impl KdTree {
     /// children are both large has its right subtree built on another thread while a
     /// core is free. The tree is identical to the one-thread build's, node for node; only
     /// [`BuildStats::sah_cost`] may differ in its last bits (the cost is summed in another
-    /// order). Threads are started per build (scoped), so nothing outlives the call.
+    /// order). Threads are started per build (scoped), so nothing outlives the call but
+    /// their work buffers, kept for the next parallel build (up to 32 MB in all, as a
+    /// thread keeps its own).
     pub fn build_parallel(mesh: &Mesh, settings: &KdSettings, threads: usize) -> KdTree {
         let start = Instant::now();
         let mut s = *settings;

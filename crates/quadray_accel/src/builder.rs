@@ -380,33 +380,20 @@ impl KdTree {
         let kept = refs.len();
 
         // Step 2: recursive SAH subdivision.
-        let mut bld = Builder {
-            s: &s,
+        let idle = AtomicIsize::new(threads.saturating_sub(1).min(isize::MAX as usize) as isize);
+        work.stack = refs;
+        let mut bld = Builder::start(
+            &s,
             mesh,
+            s.depth_limit(n),
+            bounds.diagonal(),
             // The root, then one padding node: child pairs then start at even indices, so
             // a pair (16 bytes) never straddles two cache lines.
-            nodes: vec![KdNode::leaf(0, 0), KdNode::leaf(0, 0)],
-            leaf_tris: Vec::with_capacity(kept * 2),
-            max_depth_seen: 0,
-            leaves: 0,
-            empty_leaves: 0,
-            depth_limit: s.depth_limit(n),
-            events: Vec::new(),
-            counts: Vec::new(),
-            costs: Vec::new(),
-            fractions: (0..s.bins).map(|i| i as f32 / s.bins as f32).collect(),
-            stack: refs,
-            scratch: std::mem::take(&mut work.left),
-            straddlers: std::mem::take(&mut work.strad),
-            scale: bounds.diagonal(),
-            sah: 0.0,
-            idle_cores: None,
-            parallel_subtrees: 0,
-        };
-        let idle = AtomicIsize::new(threads.saturating_sub(1).min(isize::MAX as usize) as isize);
-        if threads > 1 {
-            bld.idle_cores = Some(&idle);
-        }
+            vec![KdNode::leaf(0, 0), KdNode::leaf(0, 0)],
+            work,
+            (threads > 1).then_some(&idle),
+        );
+        bld.leaf_tris.reserve(kept * 2);
         if kept == 0 {
             bld.leaves = 1;
             bld.empty_leaves = 1;
@@ -481,7 +468,41 @@ impl KdTree {
     }
 }
 
-impl Builder<'_> {
+impl<'a> Builder<'a> {
+    /// A builder that has made no node yet: `nodes` holds its root (and any padding), and
+    /// `work.stack` the references it is to build over.
+    fn start(
+        s: &'a KdSettings,
+        mesh: &'a Mesh,
+        depth_limit: u32,
+        scale: f32,
+        nodes: Vec<KdNode>,
+        work: WorkBuffers,
+        idle_cores: Option<&'a AtomicIsize>,
+    ) -> Builder<'a> {
+        Builder {
+            s,
+            mesh,
+            nodes,
+            leaf_tris: Vec::new(),
+            max_depth_seen: 0,
+            leaves: 0,
+            empty_leaves: 0,
+            depth_limit,
+            events: Vec::new(),
+            counts: Vec::new(),
+            costs: Vec::new(),
+            fractions: (0..s.bins).map(|i| i as f32 / s.bins as f32).collect(),
+            stack: work.stack,
+            scratch: work.left,
+            straddlers: work.strad,
+            scale,
+            sah: 0.0,
+            idle_cores,
+            parallel_subtrees: 0,
+        }
+    }
+
     /// Makes `node` a leaf of the references from `start` to the top of the stack, and pops
     /// them.
     fn make_leaf(&mut self, node: usize, bounds: &Aabb, start: usize, depth: u32) {
@@ -595,28 +616,16 @@ impl Builder<'_> {
     ) {
         let mut work = WorkBuffers::take_subtree();
         work.stack.extend_from_slice(&self.stack[start..w]);
-        let mut right = Builder {
-            s: self.s,
-            mesh: self.mesh,
+        let mut right = Builder::start(
+            self.s,
+            self.mesh,
+            self.depth_limit,
+            self.scale,
             // The subtree's root, then its pairs from index 1 (spliced to even indices).
-            nodes: vec![KdNode::leaf(0, 0)],
-            leaf_tris: Vec::new(),
-            max_depth_seen: 0,
-            leaves: 0,
-            empty_leaves: 0,
-            depth_limit: self.depth_limit,
-            events: Vec::new(),
-            counts: Vec::new(),
-            costs: Vec::new(),
-            fractions: self.fractions.clone(),
-            stack: work.stack,
-            scratch: work.left,
-            straddlers: work.strad,
-            scale: self.scale,
-            sah: 0.0,
-            idle_cores: self.idle_cores,
-            parallel_subtrees: 0,
-        };
+            vec![KdNode::leaf(0, 0)],
+            work,
+            self.idle_cores,
+        );
         let right = std::thread::scope(|scope| {
             let job = scope.spawn(move || {
                 right.subdivide(0, rb, 0, depth + 1);
@@ -633,22 +642,12 @@ impl Builder<'_> {
         // The right refs were left under the left side's on the stack, as the one-thread
         // build leaves them; it pops them when its right subtree is done.
         self.stack.truncate(start);
-        let (base, leaf_base) = (self.nodes.len(), self.leaf_tris.len());
-        let placed = right.nodes.iter().map(|n| {
-            if n.is_leaf() {
-                KdNode::leaf((n.leaf_offset() + leaf_base) as u32, n.leaf_count() as u32)
-            } else {
-                KdNode::inner(n.axis(), n.split(), (n.first_child() - 1 + base) as u32)
-            }
-        });
-        // The subtree's root is the child this node made; the rest goes on the end.
-        for (i, n) in placed.enumerate() {
-            if i == 0 {
-                self.nodes[child + 1] = n;
-            } else {
-                self.nodes.push(n);
-            }
-        }
+        // The subtree's root is the child this node made; the rest, from its index 1, goes
+        // on the end (at index `self.nodes.len()`, even, as the pairs need).
+        let (nodes, leaf_ids) = (self.nodes.len() - 1, self.leaf_tris.len());
+        self.nodes[child + 1] = right.nodes[0].moved(nodes, leaf_ids);
+        self.nodes
+            .extend(right.nodes[1..].iter().map(|n| n.moved(nodes, leaf_ids)));
         self.leaf_tris.extend_from_slice(&right.leaf_tris);
         self.leaves += right.leaves;
         self.empty_leaves += right.empty_leaves;

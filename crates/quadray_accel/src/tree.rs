@@ -35,6 +35,23 @@ impl KdNode {
             b: (count << 2) | 3,
         }
     }
+    /// This node with its child index moved up by `nodes` (an inner node) or its id-list
+    /// offset by `leaf_ids` (a leaf): where it lands when its subtree's arrays are
+    /// appended to a larger tree's.
+    pub(crate) fn moved(&self, nodes: usize, leaf_ids: usize) -> Self {
+        if self.is_leaf() {
+            KdNode::leaf(
+                (self.leaf_offset() + leaf_ids) as u32,
+                self.leaf_count() as u32,
+            )
+        } else {
+            KdNode::inner(
+                self.axis(),
+                self.split(),
+                (self.first_child() + nodes) as u32,
+            )
+        }
+    }
     /// True for a leaf.
     #[inline(always)]
     pub fn is_leaf(&self) -> bool {

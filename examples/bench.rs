@@ -93,6 +93,10 @@ struct Args {
     /// or try all three (false)
     #[arg(long)]
     longest_axis_only: Option<bool>,
+    /// Override the preset's clipping threshold: nodes of at least this many references
+    /// clip straddling triangles, smaller ones clamp their bounds (0: clip everywhere)
+    #[arg(long)]
+    clip_from: Option<u32>,
     /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
     #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
     build_presets: String,
@@ -389,6 +393,9 @@ fn run(args: Args) -> Result<(), String> {
         kd.exact_below = v;
     }
     kd.watertight = args.watertight;
+    if let Some(v) = args.clip_from {
+        kd.clip_from = v;
+    }
     if let Some(v) = args.longest_axis_only {
         kd.longest_axis_only = v;
     }

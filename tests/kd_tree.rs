@@ -91,6 +91,61 @@ fn kd_tree_matches_brute_force_on_every_shared_scene_from_its_camera() {
     }
 }
 
+#[test]
+fn clamped_straddlers_find_what_clipped_ones_find() {
+    // REBUILD clips straddling triangles only in nodes of 256 references or more; the
+    // clamped bounds of smaller nodes are looser but must lose no hit.
+    let mut rng = common::Rng(29);
+    for s in common::shared_scenes()
+        .iter()
+        .filter(|s| s.triangles < 200_000)
+    {
+        let data = quadray::gltf::load(&s.file).unwrap();
+        let mesh = data.flatten();
+        let rays = s.camera.primary_rays(800, 600).unwrap();
+        let pixels: Vec<(u32, u32)> = (0..1500)
+            .map(|_| ((rng.f() * 800.0) as u32, (rng.f() * 600.0) as u32))
+            .collect();
+        let mut leaf_refs = Vec::new();
+        for clip_from in [0, 256, u32::MAX] {
+            let settings = KdSettings {
+                clip_from,
+                ..KdSettings::REBUILD
+            };
+            let tree = KdTree::build_with(&mesh, &settings);
+            tree.validate(&mesh).unwrap();
+            leaf_refs.push(tree.leaf_triangles().len());
+            let scene = Scene::from_tree(Arc::new(tree));
+            let mut hits = 0;
+            for &(x, y) in &pixels {
+                let r = rays.ray(x, y);
+                let (kd, bf) = (scene.intersect(&r), scene.intersect_brute(&r));
+                assert_eq!(
+                    kd.t, bf.t,
+                    "{} clip_from {clip_from} pixel ({x},{y})",
+                    s.name
+                );
+                hits += kd.is_hit() as usize;
+                if kd.is_hit() {
+                    let shadow = Ray::new(r.origin, r.dir, 0.0, kd.t * 1.0001);
+                    assert!(scene.occluded(&shadow), "{} pixel ({x},{y})", s.name);
+                }
+            }
+            assert!(hits > pixels.len() / 10, "{}: {hits} hits", s.name);
+        }
+        // The setting is in force: clamped bounds reach more leaves.
+        assert!(
+            leaf_refs[0] < leaf_refs[2],
+            "{}: leaf references {leaf_refs:?}",
+            s.name
+        );
+        println!(
+            "{}: leaf references clipping everywhere, from 256, nowhere: {leaf_refs:?}",
+            s.name
+        );
+    }
+}
+
 fn check(mesh: &Mesh, what: &str) -> Vec<KdTree> {
     PRESETS
         .iter()

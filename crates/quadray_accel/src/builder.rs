@@ -50,6 +50,10 @@ pub struct KdSettings {
     /// the same; those of architecture trace up to a third slower (see [`Self::REBUILD`]).
     /// Small nodes still try all three axes.
     pub longest_axis_only: bool,
+    /// Nodes of at least this many references clip a triangle that straddles their split
+    /// to each side ("perfect splits"); smaller nodes clamp its bounds to each side's box,
+    /// which costs nothing but leaves looser bounds deep in the tree. 0 clips everywhere.
+    pub clip_from: u32,
 }
 
 impl KdSettings {
@@ -66,6 +70,7 @@ impl KdSettings {
         exact_below: 0,
         watertight: false,
         longest_axis_only: false,
+        clip_from: 0,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
     /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s
@@ -86,11 +91,17 @@ impl KdSettings {
     /// 81-83 ms when all three axes are binned, and its frames trace as fast. Not for
     /// architecture: bathroom builds in 0.33 s against 0.45 s, but packet16 rays through its
     /// tree run about a third slower (zuk a fifth), so static meshes keep [`Self::FAST`].
+    ///
+    /// Nodes under 256 references clamp straddling triangles instead of clipping them
+    /// (see [`Self::clip_from`]): on a 2 GHz Xeon, one core, that mesh then builds in
+    /// 0.82-0.84x the time (two runs, medians of 12 alternated builds) and its 800x600
+    /// primary rays take 1.03-1.08x as long.
     pub const REBUILD: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 8,
         traversal_cost: 8.0,
         longest_axis_only: true,
+        clip_from: 256,
         ..Self::BALANCED
     };
     /// Slower builds: the exact event sweep for nodes of up to 256 references.
@@ -565,8 +576,17 @@ impl<'a> Builder<'a> {
         // Straddlers: clip the triangle itself to each side ("perfect splits", Havran;
         // Wald and Havran 2006), which keeps far fewer references than clamping its box.
         // Each side still gets at most one reference per original one.
+        let clip = n >= self.s.clip_from as usize;
         for r in &strad[..sw] {
-            let (l, rr) = self.clip_straddler(r, a, &lb, &rb);
+            let (l, rr) = if clip {
+                self.clip_straddler(r, a, &lb, &rb)
+            } else {
+                // The reference reaches both sides (it straddles), so neither half is empty.
+                let (mut l, mut rr) = (*r, *r);
+                l.hi[a] = pos;
+                rr.lo[a] = pos;
+                (Some(l), Some(rr))
+            };
             if let Some(l) = l {
                 left[lw] = l;
                 lw += 1;

@@ -52,25 +52,51 @@ fn frames_render_and_kernel_swaps_give_identical_images() {
     }
 }
 
+/// Pixels that shadow rays darken: the frame with shadows against the same frame without.
+fn shadowed(app: &mut App) -> Vec<bool> {
+    let frame = |app: &mut App, shadows: bool| {
+        let mut settings = app.world_mut().resource_mut::<QuadraySettings>();
+        settings.render.shade.shadows = shadows;
+        app.update();
+        image(app)
+    };
+    let (lit, with_shadows) = (frame(app, false), frame(app, true));
+    lit.chunks(4)
+        .zip(with_shadows.chunks(4))
+        .map(|(a, b)| {
+            let sum = |p: &[u8]| p[..3].iter().map(|&c| c as i32).sum::<i32>();
+            sum(a) - sum(b) > 24
+        })
+        .collect()
+}
+
 #[test]
 fn moving_the_light_moves_the_shadow() {
     let mut app = app();
-    app.update();
-    let before = image(&mut app);
+    let before = shadowed(&mut app);
     let mut q = app.world_mut().query::<&mut TraceLight>();
     for mut l in q.iter_mut(app.world_mut()) {
         if let quadray::shade::LightKind::Point { position } = &mut l.0.kind {
-            *position = glam::Vec3::new(-3.0, 4.0, -2.0);
+            // Mirrored from (2.5, 5, 3): the shadows swing to the other side.
+            *position = glam::Vec3::new(-2.5, 5.0, 3.0);
         }
     }
-    app.update();
-    let after = image(&mut app);
-    let changed = before
-        .chunks(4)
-        .zip(after.chunks(4))
-        .filter(|(a, b)| a != b)
-        .count();
-    assert!(changed > 160 * 120 / 10, "only {changed} pixels changed");
+    let after = shadowed(&mut app);
+    let count = |f: &dyn Fn(bool, bool) -> bool| {
+        before
+            .iter()
+            .zip(&after)
+            .filter(|&(&b, &a)| f(b, a))
+            .count()
+    };
+    let (left, entered) = (count(&|b, a| b && !a), count(&|b, a| !b && a));
+    // 160 x 120 = 19200 pixels: the shadow must leave some and fall on others.
+    assert!(
+        left > 100 && entered > 100,
+        "{left} pixels left the shadow and {entered} entered it"
+    );
+    println!("{left} pixels left the shadow and {entered} entered it");
+    assert_eq!(app.world().resource::<RenderStatus>().error, None);
 }
 
 #[test]

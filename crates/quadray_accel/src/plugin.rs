@@ -69,6 +69,9 @@ pub struct TreeCache {
     pub rebuilds: u64,
     /// Build time of the last frame's rebuilds, milliseconds.
     pub last_rebuild_ms: f64,
+    /// Meshes whose build panicked in the last frame's rebuilds, with the panic's message:
+    /// a bug in the builder. Each keeps its previous tree, or has none (and is not drawn).
+    pub failed_builds: Vec<(Entity, String)>,
 }
 
 /// Frees the trees of removed meshes. Runs before rebuilds, so re-adding in the same
@@ -95,6 +98,7 @@ pub fn rebuild_dirty_trees(
             )
         })
         .collect();
+    cache.failed_builds.clear();
     if dirty.is_empty() {
         cache.last_rebuild_ms = 0.0;
         return;
@@ -103,31 +107,48 @@ pub fn rebuild_dirty_trees(
     let threads = settings.threads.max(1).min(dirty.len());
     // One changed mesh (a deforming character) still gets every thread.
     let per_mesh = (settings.threads.max(1) / dirty.len()).max(1);
+    // A panic is caught per mesh, so that one bad build loses no other tree.
     let build_all = |c: &[(Entity, Arc<Mesh>, KdSettings)]| {
         c.iter()
-            .map(|(e, m, b)| (*e, Arc::new(KdTree::build_parallel(m, b, per_mesh))))
+            .map(|(e, m, b)| {
+                let tree = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    KdTree::build_parallel(m, b, per_mesh)
+                }));
+                (*e, tree.map(Arc::new).map_err(panic_message))
+            })
             .collect::<Vec<_>>()
     };
-    let built: Vec<(Entity, Arc<KdTree>)> = std::thread::scope(|s| {
+    let built = std::thread::scope(|s| {
         let mut chunks = dirty.chunks(dirty.len().div_ceil(threads));
         let first = chunks.next().unwrap_or_default();
         let handles: Vec<_> = chunks.map(|c| s.spawn(move || build_all(c))).collect();
         // The first share is built on this thread, which keeps the builder's buffers from
         // frame to frame (a thread spawned per frame would fault in fresh ones each time).
-        let mut out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| build_all(first)))
-            .unwrap_or_default();
-        out.extend(
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap_or_default()),
-        );
+        let mut out = build_all(first);
+        out.extend(handles.into_iter().flat_map(|h| {
+            h.join()
+                .unwrap_or_else(|p| vec![(Entity::PLACEHOLDER, Err(panic_message(p)))])
+        }));
         out
     });
-    cache.rebuilds += built.len() as u64;
-    for (e, t) in built {
-        cache.trees.insert(e, t);
+    for (e, tree) in built {
+        match tree {
+            Ok(t) => {
+                cache.rebuilds += 1;
+                cache.trees.insert(e, t);
+            }
+            Err(msg) => cache.failed_builds.push((e, msg)),
+        }
     }
     cache.last_rebuild_ms = start.elapsed().as_secs_f64() * 1e3;
+}
+
+/// The message of a caught panic.
+fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// Trees for meshes: [`TreeCache`], [`AccelSettings`] and the [`QuadraySystems::Rebuild`]

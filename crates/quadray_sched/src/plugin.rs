@@ -178,7 +178,12 @@ pub fn trace_frames(
     let mut render = settings.render;
     render.depth = settings.depth;
     render.shade.scene_diagonal = scene.bounds().diagonal().max(1e-3);
-    status.error = None;
+    status.error = cache.failed_builds.first().map(|(e, msg)| {
+        format!(
+            "the kd-tree build of {} mesh(es) panicked (mesh {e}: {msg}); they keep their previous trees",
+            cache.failed_builds.len()
+        )
+    });
     status.top_level_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     status.worker_time = WorkerTime::default();

@@ -306,6 +306,10 @@ const MIN_CELL: f32 = 1e-6;
 /// least this many references: smaller subtrees build in well under the cost of a thread.
 const PARALLEL_MIN_REFS: usize = 4096;
 
+/// Meshes of at least this many triangles prepare their Wald records and first
+/// references on every thread of a parallel build.
+const PARALLEL_PREPARE_MIN: usize = 32_768;
+
 /// Nodes of at most this many references take the exact split by direct counting
 /// ([`Builder::small_split`]) whatever the preset.
 const SMALL_NODE: usize = 12;
@@ -356,39 +360,59 @@ impl KdTree {
             0.0
         };
 
-        // Step 1: precompute the Wald records; keep the triangles that can be hit.
+        // Step 1: precompute the Wald records; keep the triangles that can be hit. Large
+        // meshes take this in one slice of triangles per thread.
         let n = mesh.triangle_count();
-        let mut tris = Vec::with_capacity(n);
         let mut work = WorkBuffers::take();
+        let mut tris = Vec::with_capacity(n);
         let mut refs = std::mem::take(&mut work.stack);
+        refs.clear();
         refs.reserve(n);
-        let mut bounds = Aabb::EMPTY;
-        let mut non_finite = 0;
-        for i in 0..n {
-            let [a, b, c] = mesh.triangle(i);
-            match WaldTriangle::new(a, b, c) {
-                Some(rec) => {
-                    tris.push(rec);
-                    let lo = a.min(b).min(c);
-                    let hi = a.max(b).max(c);
-                    bounds.grow(lo);
-                    bounds.grow(hi);
-                    refs.push(Ref {
-                        tri: i as u32,
-                        lo: lo.to_array(),
-                        hi: hi.to_array(),
-                        _pad: 0,
-                    });
-                }
-                None => {
-                    if !(a.is_finite() && b.is_finite() && c.is_finite()) {
-                        non_finite += 1;
-                    }
-                    tris.push(WaldTriangle::DEGENERATE);
-                }
-            }
+        let slices = if n >= PARALLEL_PREPARE_MIN {
+            threads.max(1)
+        } else {
+            1
+        };
+        let per_slice = n.div_ceil(slices).max(1);
+        let (tri_slots, ref_slots) = (
+            &mut tris.spare_capacity_mut()[..n],
+            &mut refs.spare_capacity_mut()[..n],
+        );
+        let parts: Vec<Prepared> = std::thread::scope(|scope| {
+            let mut slices = tri_slots
+                .chunks_mut(per_slice)
+                .zip(ref_slots.chunks_mut(per_slice))
+                .enumerate()
+                .map(|(i, (t, r))| (i * per_slice, t, r));
+            let first = slices.next();
+            let helpers: Vec<_> = slices
+                .map(|(at, t, r)| scope.spawn(move || prepare_triangles(mesh, at, t, r)))
+                .collect();
+            let mut parts: Vec<Prepared> = first
+                .map(|(at, t, r)| prepare_triangles(mesh, at, t, r))
+                .into_iter()
+                .collect();
+            parts.extend(helpers.into_iter().map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            }));
+            parts
+        });
+        // Each slice left its kept references at its front: close the gaps.
+        let (mut kept, mut bounds, mut non_finite) = (0, Aabb::EMPTY, 0);
+        for (i, part) in parts.iter().enumerate() {
+            let at = i * per_slice;
+            ref_slots.copy_within(at..at + part.kept, kept);
+            kept += part.kept;
+            bounds = bounds.union(&part.bounds);
+            non_finite += part.non_finite;
         }
-        let kept = refs.len();
+        // SAFETY: `prepare_triangles` wrote every record of its slice, and the slices
+        // cover `0..n`; the first `kept` reference slots hold the slices' kept references.
+        unsafe {
+            tris.set_len(n);
+            refs.set_len(kept);
+        }
 
         // Step 2: recursive SAH subdivision.
         let idle = AtomicIsize::new(threads.saturating_sub(1).min(isize::MAX as usize) as isize);
@@ -1075,6 +1099,56 @@ unsafe fn copy_ref(src: *const Ref, dst: [*mut Ref; 3]) {
     }
 }
 
+/// What [`prepare_triangles`] found in its slice of the mesh.
+struct Prepared {
+    kept: usize,
+    bounds: Aabb,
+    non_finite: usize,
+}
+
+/// Step 1 of a build for the triangles from `first` on: the Wald record of each into
+/// `tris` (every slot written; [`WaldTriangle::DEGENERATE`] for a triangle that cannot be
+/// hit) and a reference for each kept one at the front of `refs`, in triangle order.
+fn prepare_triangles(
+    mesh: &Mesh,
+    first: usize,
+    tris: &mut [std::mem::MaybeUninit<WaldTriangle>],
+    refs: &mut [std::mem::MaybeUninit<Ref>],
+) -> Prepared {
+    let mut p = Prepared {
+        kept: 0,
+        bounds: Aabb::EMPTY,
+        non_finite: 0,
+    };
+    for (k, slot) in tris.iter_mut().enumerate() {
+        let i = first + k;
+        let [a, b, c] = mesh.triangle(i);
+        match WaldTriangle::new(a, b, c) {
+            Some(rec) => {
+                slot.write(rec);
+                let lo = a.min(b).min(c);
+                let hi = a.max(b).max(c);
+                p.bounds.grow(lo);
+                p.bounds.grow(hi);
+                refs[p.kept].write(Ref {
+                    tri: i as u32,
+                    lo: lo.to_array(),
+                    hi: hi.to_array(),
+                    _pad: 0,
+                });
+                p.kept += 1;
+            }
+            None => {
+                if !(a.is_finite() && b.is_finite() && c.is_finite()) {
+                    p.non_finite += 1;
+                }
+                slot.write(WaldTriangle::DEGENERATE);
+            }
+        }
+    }
+    p
+}
+
 /// Takes one idle core of a parallel build, if there is one.
 fn take_core(idle: &AtomicIsize) -> bool {
     idle.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
@@ -1252,8 +1326,21 @@ mod tests {
 
     #[test]
     fn a_parallel_build_makes_the_one_thread_tree() {
-        // 2 x 150^2 = 45k triangles: several nodes with both sides past the threshold.
+        // 2 x 150^2 = 45k triangles: several nodes with both sides past the threshold, and
+        // enough to prepare the records in slices, whose dropped triangles leave gaps.
         let grid = wavy_grid(150, 0.3);
+        let mut soup: Vec<[Vec3; 3]> = (0..grid.triangle_count())
+            .map(|i| grid.triangle(i))
+            .collect();
+        for (i, t) in soup.iter_mut().enumerate() {
+            if i % 97 == 0 {
+                t[2] = t[0];
+            } else if i % 101 == 0 {
+                t[1].y = f32::NAN;
+            }
+        }
+        let grid = Mesh::from_soup(&soup);
+        assert!(grid.triangle_count() >= PARALLEL_PREPARE_MIN);
         for s in [KdSettings::REBUILD, KdSettings::FAST, KdSettings::QUALITY] {
             let one = KdTree::build_with(&grid, &s);
             assert_eq!(one.stats().parallel_subtrees, 0);
@@ -1266,9 +1353,13 @@ mod tests {
                 assert_eq!(par.nodes(), one.nodes(), "{threads} threads");
                 assert_eq!(par.leaf_tris, one.leaf_tris, "{threads} threads");
                 assert_eq!(par.tris, one.tris);
+                assert_eq!(par.bounds(), one.bounds());
                 let (a, b) = (one.stats(), par.stats());
+                assert!(a.dropped_triangles > 0 && a.non_finite_triangles > 0);
                 assert_eq!(
                     (
+                        a.dropped_triangles,
+                        a.non_finite_triangles,
                         a.leaves,
                         a.empty_leaves,
                         a.max_depth,
@@ -1276,6 +1367,8 @@ mod tests {
                         a.bytes
                     ),
                     (
+                        b.dropped_triangles,
+                        b.non_finite_triangles,
                         b.leaves,
                         b.empty_leaves,
                         b.max_depth,

@@ -8,7 +8,9 @@ use std::hint::black_box;
 use std::sync::Arc;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use quadray::accel::{KdSettings, KdTree};
+use glam::Vec3;
+use quadray::accel::{KdSettings, KdTree, Mesh};
+use quadray::default_scene::deforming_blob;
 use quadray::kernel::{
     HitBatch, Kernel, KernelSelection, RayBatch, Scene, intersect_batch, occluded_batch,
 };
@@ -99,6 +101,36 @@ fn bench_build(c: &mut Criterion) {
     }
 }
 
+/// The deforming mesh of `dynamic` rebuilt with REBUILD, as the ECS does every frame, on one
+/// thread (the target: 100k triangles in at most 100 ms) and on two (the ECS
+/// default). Each iteration builds the next of 8 phases, so no two builds in a row see the
+/// same vertices.
+fn bench_rebuild(c: &mut Criterion) {
+    let mut g = c.benchmark_group("rebuild");
+    g.sample_size(20);
+    for triangles in [10_000, 100_000] {
+        let phases: Vec<Mesh> = (0..8)
+            .map(|i| deforming_blob(triangles, i as f32 * 0.4, Vec3::ZERO, 1.0))
+            .collect();
+        for m in &phases {
+            let one = KdTree::build_with(m, &KdSettings::REBUILD);
+            one.validate(m).expect("valid tree");
+            let two = KdTree::build_parallel(m, &KdSettings::REBUILD, 2);
+            assert_eq!(one.nodes(), two.nodes(), "two threads built another tree");
+        }
+        for threads in [1, 2] {
+            let mut next = 0;
+            g.bench_function(format!("{triangles} triangles, {threads} thread(s)"), |b| {
+                b.iter(|| {
+                    next = (next + 1) % phases.len();
+                    KdTree::build_parallel(black_box(&phases[next]), &KdSettings::REBUILD, threads)
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
 /// 1,000 placed copies of one mesh of the default scene (a 10x10x10 grid of rotated,
 /// scaled instances), seen from a corner: the top-level structure over instances at work.
 fn bench_instances(c: &mut Criterion) {
@@ -156,5 +188,11 @@ fn bench_instances(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_kernels, bench_build, bench_instances);
+criterion_group!(
+    benches,
+    bench_kernels,
+    bench_build,
+    bench_rebuild,
+    bench_instances
+);
 criterion_main!(benches);

@@ -16,7 +16,7 @@ use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use clap::Parser;
 use glam::Vec3;
-use quadray::accel::Mesh;
+use quadray::default_scene::deforming_blob;
 use quadray::kernel::Kernel;
 use quadray::plugin::{MeshInstance, RenderStatus, TreeCache};
 use quadray::prelude::*;
@@ -45,31 +45,6 @@ struct Args {
     /// times the rebuild on one core
     #[arg(long)]
     rebuild_threads: Option<usize>,
-}
-
-/// A sphere of about `n` triangles, displaced by a travelling wave at time `t`.
-fn blob(n: u32, t: f32, center: Vec3, radius: f32) -> Mesh {
-    let rings = ((n as f32 / 2.0).sqrt() / 1.414).max(4.0) as u32;
-    let seg = (n / (2 * rings)).max(4);
-    let (mut pos, mut idx) = (Vec::new(), Vec::new());
-    for j in 0..=rings {
-        let th = j as f32 / rings as f32 * std::f32::consts::PI;
-        for i in 0..=seg {
-            let ph = i as f32 / seg as f32 * std::f32::consts::TAU;
-            let d = Vec3::new(th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin());
-            let wave = 1.0 + 0.15 * (4.0 * d.y + 3.0 * d.x + t).sin();
-            pos.push(center + d * radius * wave);
-        }
-    }
-    for j in 0..rings {
-        for i in 0..seg {
-            let a = j * (seg + 1) + i;
-            let b = a + seg + 1;
-            idx.push([a, a + 1, b]);
-            idx.push([a + 1, b + 1, b]);
-        }
-    }
-    Mesh::try_new(pos, idx, None, None, vec![]).unwrap_or_default()
 }
 
 fn resident_kib() -> u64 {
@@ -101,7 +76,12 @@ fn main() {
     let blob_mesh = app
         .world_mut()
         .spawn((
-            TraceMesh(Arc::new(blob(args.deform_triangles, 0.0, blob_center, r))),
+            TraceMesh(Arc::new(deforming_blob(
+                args.deform_triangles,
+                0.0,
+                blob_center,
+                r,
+            ))),
             quadray::plugin::Deforming,
         ))
         .id();
@@ -156,7 +136,12 @@ fn main() {
             }
             // Deform the blob: its geometry changes, so its tree is rebuilt.
             if let Some(mut m) = world.get_mut::<TraceMesh>(blob_mesh) {
-                m.0 = Arc::new(blob(args.deform_triangles, t * 4.0, blob_center, r));
+                m.0 = Arc::new(deforming_blob(
+                    args.deform_triangles,
+                    t * 4.0,
+                    blob_center,
+                    r,
+                ));
             }
             if let Some(mut lt) = world.get_mut::<Transform>(light) {
                 lt.translation = c + Vec3::new(r * 6.0 * t.cos(), r * 8.0, r * 6.0 * t.sin());

@@ -1,8 +1,39 @@
 //! The built-in default scene, generated in code and shipped as `assets/default.glb`, so a
 //! fresh clone renders a picture with no outside files: a checkered ground, a diffuse
-//! sphere, a box, a mirror sphere and a glass sphere under one point light.
+//! sphere, a box, a mirror sphere and a glass sphere under one point light. Also the
+//! deforming mesh that `dynamic` rebuilds every frame and the `kernels` bench times.
 
 use glam::{Vec2, Vec3};
+
+use crate::accel::Mesh;
+
+/// A sphere of about `triangles` triangles (at least 32), displaced by a wave travelling
+/// with `phase`: the mesh of the rebuild figures (`dynamic --deform-triangles`, the
+/// `rebuild` rows of `cargo bench --bench kernels`). A new phase gives the same topology
+/// with every vertex moved.
+pub fn deforming_blob(triangles: u32, phase: f32, center: Vec3, radius: f32) -> Mesh {
+    let rings = ((triangles as f32 / 2.0).sqrt() / 1.414).max(4.0) as u32;
+    let seg = (triangles / (2 * rings)).max(4);
+    let (mut pos, mut idx) = (Vec::new(), Vec::new());
+    for j in 0..=rings {
+        let th = j as f32 / rings as f32 * std::f32::consts::PI;
+        for i in 0..=seg {
+            let ph = i as f32 / seg as f32 * std::f32::consts::TAU;
+            let d = Vec3::new(th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin());
+            let wave = 1.0 + 0.15 * (4.0 * d.y + 3.0 * d.x + phase).sin();
+            pos.push(center + d * radius * wave);
+        }
+    }
+    for j in 0..rings {
+        for i in 0..seg {
+            let a = j * (seg + 1) + i;
+            let b = a + seg + 1;
+            idx.push([a, a + 1, b]);
+            idx.push([a + 1, b + 1, b]);
+        }
+    }
+    Mesh::try_new(pos, idx, None, None, vec![]).unwrap_or_default()
+}
 
 /// Path of the shipped scene, relative to the workspace root.
 pub const DEFAULT_SCENE_PATH: &str = "assets/default.glb";

@@ -52,7 +52,7 @@ pub struct KdSettings {
     pub longest_axis_only: bool,
     /// Nodes of at least this many references clip a triangle that straddles their split
     /// to each side ("perfect splits"); smaller nodes clamp its bounds to each side's box,
-    /// which costs nothing but leaves looser bounds deep in the tree. 0 clips everywhere.
+    /// which is far cheaper but leaves looser bounds deep in the tree. 0 clips everywhere.
     pub clip_from: u32,
 }
 

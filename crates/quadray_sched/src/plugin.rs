@@ -180,7 +180,7 @@ pub fn trace_frames(
     render.shade.scene_diagonal = scene.bounds().diagonal().max(1e-3);
     status.error = cache.failed_builds.first().map(|(e, msg)| {
         format!(
-            "the kd-tree build of {} mesh(es) panicked (mesh {e}: {msg}); they keep their previous trees",
+            "the kd-tree build of {} mesh(es) panicked (mesh {e}: {msg}); each keeps its previous tree, if it had one",
             cache.failed_builds.len()
         )
     });

@@ -14,7 +14,7 @@ use crate::accel::Mesh;
 pub fn deforming_blob(triangles: u32, phase: f32, center: Vec3, radius: f32) -> Mesh {
     let rings = ((triangles as f32 / 2.0).sqrt() / 1.414).max(4.0) as u32;
     let seg = (triangles / (2 * rings)).max(4);
-    let (mut pos, mut idx) = (Vec::new(), Vec::new());
+    let mut pos = Vec::new();
     for j in 0..=rings {
         let th = j as f32 / rings as f32 * std::f32::consts::PI;
         for i in 0..=seg {
@@ -24,6 +24,13 @@ pub fn deforming_blob(triangles: u32, phase: f32, center: Vec3, radius: f32) -> 
             pos.push(center + d * radius * wave);
         }
     }
+    Mesh::try_new(pos, sphere_triangles(rings, seg), None, None, vec![]).unwrap_or_default()
+}
+
+/// The triangles of a latitude-longitude sphere whose `(rings + 1) x (seg + 1)` vertices
+/// are stored ring by ring: two per grid cell.
+fn sphere_triangles(rings: u32, seg: u32) -> Vec<[u32; 3]> {
+    let mut idx = Vec::with_capacity((2 * rings * seg) as usize);
     for j in 0..rings {
         for i in 0..seg {
             let a = j * (seg + 1) + i;
@@ -32,7 +39,7 @@ pub fn deforming_blob(triangles: u32, phase: f32, center: Vec3, radius: f32) -> 
             idx.push([a + 1, b + 1, b]);
         }
     }
-    Mesh::try_new(pos, idx, None, None, vec![]).unwrap_or_default()
+    idx
 }
 
 /// Path of the shipped scene, relative to the workspace root.
@@ -64,13 +71,7 @@ fn sphere(r: f32, seg: u32, rings: u32) -> Geo {
             g.uv.push(Vec2::new(u, v));
         }
     }
-    for j in 0..rings {
-        for i in 0..seg {
-            let a = j * (seg + 1) + i;
-            let b = a + seg + 1;
-            g.idx.extend_from_slice(&[a, a + 1, b, a + 1, b + 1, b]);
-        }
-    }
+    g.idx = sphere_triangles(rings, seg).into_iter().flatten().collect();
     g
 }
 

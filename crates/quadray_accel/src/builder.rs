@@ -54,6 +54,11 @@ pub struct KdSettings {
     /// to each side ("perfect splits"); smaller nodes clamp its bounds to each side's box,
     /// which is far cheaper but leaves looser bounds deep in the tree. 0 clips everywhere.
     pub clip_from: u32,
+    /// Binned nodes of at least twice this many references bin an evenly strided sample
+    /// of about this many (every `n / bin_sample`-th) and scale its counts, which reads
+    /// a fraction of the large nodes' references; the partition still moves all of them.
+    /// 0 bins every reference.
+    pub bin_sample: u32,
 }
 
 impl KdSettings {
@@ -71,6 +76,7 @@ impl KdSettings {
         watertight: false,
         longest_axis_only: false,
         clip_from: 0,
+        bin_sample: 0,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
     /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s
@@ -95,13 +101,17 @@ impl KdSettings {
     /// Nodes under 256 references clamp straddling triangles instead of clipping them
     /// (see [`Self::clip_from`]): on a 2 GHz Xeon, one core, that mesh then builds in
     /// 0.82-0.84x the time (two runs, medians of 12 alternated builds) and its 800x600
-    /// primary rays take 1.03-1.08x as long.
+    /// primary rays take 1.03-1.08x as long. Nodes of 256 references and more bin a sample
+    /// of about 128 (see [`Self::bin_sample`]): 0.87-0.92x the build time again (medians of
+    /// 16 alternated builds, four runs), the same primary-ray time within 0.2%, and a SAH
+    /// cost 0.1% higher. 64 saved a little more (0.82-0.90x) but its rays took 1.01-1.03x.
     pub const REBUILD: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 8,
         traversal_cost: 8.0,
         longest_axis_only: true,
         clip_from: 256,
+        bin_sample: 128,
         ..Self::BALANCED
     };
     /// Slower builds: the exact event sweep for nodes of up to 256 references.
@@ -827,6 +837,13 @@ impl<'a> Builder<'a> {
             if e.y > 0.0 { bins as f32 / e.y } else { 0.0 },
             if e.z > 0.0 { bins as f32 / e.z } else { 0.0 },
         );
+        let n = refs.len();
+        let sample = self.s.bin_sample as usize;
+        let step = if sample > 0 && n >= 2 * sample {
+            n / sample
+        } else {
+            1
+        };
         let axes = if self.s.longest_axis_only {
             let longest = if e.x >= e.y && e.x >= e.z {
                 0
@@ -835,22 +852,21 @@ impl<'a> Builder<'a> {
             } else {
                 2
             };
-            bin_refs_on_axis(
-                refs,
-                longest,
-                b.min[longest],
-                scale[longest],
-                bins,
-                start,
-                end,
-            );
             longest..longest + 1
         } else {
-            bin_refs(refs, b.min, scale, bins, start, end);
             0..3
         };
+        if step > 1 {
+            bin_strided(refs, step, axes.clone(), b.min, scale, bins, start, end);
+        } else if self.s.longest_axis_only {
+            let a = axes.start;
+            bin_refs_on_axis(refs, a, b.min[a], scale[a], bins, start, end);
+        } else {
+            bin_refs(refs, b.min, scale, bins, start, end);
+        }
         let (start, end) = (&start[..3 * bins], &end[..3 * bins]);
-        let n = refs.len();
+        // A sample's counts, scaled to the node's references.
+        let weight = n as f32 / n.div_ceil(step) as f32;
         let mut best: Option<Split> = None;
         let mut cost_buf = std::mem::take(&mut self.costs);
         let costs = &mut cost_buf;
@@ -871,8 +887,13 @@ impl<'a> Builder<'a> {
             for i in 1..bins {
                 nl += start[a * bins + i - 1];
                 ne += end[a * bins + i - 1];
-                left[i] = nl as f32;
-                right[i] = (n as u32 - ne) as f32;
+                if step > 1 {
+                    left[i] = nl as f32 * weight;
+                    right[i] = (n as f32 - ne as f32 * weight).max(0.0);
+                } else {
+                    left[i] = nl as f32;
+                    right[i] = (n as u32 - ne) as f32;
+                }
             }
             let (ea, bmin) = (e[a], b.min[a]);
             for (((c, &l), &r), &f) in costs[1..bins]
@@ -1165,6 +1186,44 @@ fn bin_of(x: f32, min: f32, scale: f32, top: f32) -> usize {
     // SAFETY: `f` is finite and in `0..=top` (NaN became 0 above), so it fits a u32; the
     // saturating `as` conversion cost five more instructions per bin.
     unsafe { f.to_int_unchecked::<u32>() as usize }
+}
+
+/// [`bin_refs`] over every `step`-th reference, on the axes `axes` only: the sampled
+/// binning of large nodes (see [`KdSettings::bin_sample`]). Its loads are strided, so
+/// plain scalar code does as well as the SIMD of the dense passes.
+#[allow(clippy::too_many_arguments)]
+fn bin_strided(
+    refs: &[Ref],
+    step: usize,
+    axes: std::ops::Range<usize>,
+    min: Vec3,
+    scale: Vec3,
+    bins: usize,
+    start: &mut [u32],
+    end: &mut [u32],
+) {
+    let top = (bins - 1) as f32;
+    let (start, start2) = start.split_at_mut(3 * bins);
+    let (end, end2) = end.split_at_mut(3 * bins);
+    let mut count = |r: &Ref, copy: bool| {
+        let (s, e) = if copy {
+            (&mut *start2, &mut *end2)
+        } else {
+            (&mut *start, &mut *end)
+        };
+        for a in axes.clone() {
+            s[a * bins + bin_of(r.lo[a], min[a], scale[a], top)] += 1;
+            e[a * bins + bin_of(r.hi[a], min[a], scale[a], top)] += 1;
+        }
+    };
+    // Alternate references count into the two copies, as in `bin_refs`.
+    for (k, r) in refs.iter().step_by(step).enumerate() {
+        count(r, k & 1 == 1);
+    }
+    for i in 0..3 * bins {
+        start[i] += start2[i];
+        end[i] += end2[i];
+    }
 }
 
 /// [`bin_refs`] for one axis: its counters go where `bin_refs` puts that axis'.
@@ -1482,6 +1541,52 @@ mod tests {
                 // Every reference counted once, the NaN one included.
                 assert_eq!(s1[at].iter().sum::<u32>(), refs.len() as u32);
             }
+            // The strided sample counts exactly what dense binning counts over the sampled
+            // references, on all three axes and on one.
+            for step in [1, 2, 3, 10] {
+                let sampled: Vec<Ref> = refs.iter().step_by(step).copied().collect();
+                let mut s3 = vec![0; 6 * bins];
+                let mut e3 = vec![0; 6 * bins];
+                bin_refs(&sampled, min, scale, bins, &mut s3, &mut e3);
+                let mut s2 = vec![0; 6 * bins];
+                let mut e2 = vec![0; 6 * bins];
+                bin_strided(&refs, step, 0..3, min, scale, bins, &mut s2, &mut e2);
+                assert_eq!(s2[..3 * bins], s3[..3 * bins], "start, step {step}");
+                assert_eq!(e2[..3 * bins], e3[..3 * bins], "end, step {step}");
+                for axis in 0..3 {
+                    let mut s1 = vec![0; 6 * bins];
+                    let mut e1 = vec![0; 6 * bins];
+                    let axes = axis..axis + 1;
+                    bin_strided(&refs, step, axes, min, scale, bins, &mut s1, &mut e1);
+                    let at = axis * bins..(axis + 1) * bins;
+                    assert_eq!(s1[at.clone()], s3[at.clone()], "start, step {step}");
+                    assert_eq!(e1[at.clone()], e3[at], "end, step {step}");
+                }
+            }
         }
+    }
+
+    #[test]
+    fn sampled_binning_builds_a_tree_as_good_from_a_fraction_of_the_reads() {
+        // 20k triangles: the top nodes hold thousands of references.
+        let mesh = wavy_grid(100, 0.3);
+        let dense = KdTree::build_with(
+            &mesh,
+            &KdSettings {
+                bin_sample: 0,
+                ..KdSettings::REBUILD
+            },
+        );
+        let sampled = KdTree::build_with(
+            &mesh,
+            &KdSettings {
+                bin_sample: 64,
+                ..KdSettings::REBUILD
+            },
+        );
+        // The setting takes effect (the trees differ) without costing the tree its quality.
+        assert_ne!(dense.nodes(), sampled.nodes());
+        let (d, s) = (dense.stats().sah_cost, sampled.stats().sah_cost);
+        assert!(s < 1.05 * d, "sampled SAH {s} against dense {d}");
     }
 }

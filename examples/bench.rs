@@ -97,6 +97,10 @@ struct Args {
     /// clip straddling triangles, smaller ones clamp their bounds (0: clip everywhere)
     #[arg(long)]
     clip_from: Option<u32>,
+    /// Override the preset's binning sample: binned nodes of at least twice this many
+    /// references bin about this many of them (0: every reference)
+    #[arg(long)]
+    bin_sample: Option<u32>,
     /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
     #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
     build_presets: String,
@@ -395,6 +399,9 @@ fn run(args: Args) -> Result<(), String> {
     kd.watertight = args.watertight;
     if let Some(v) = args.clip_from {
         kd.clip_from = v;
+    }
+    if let Some(v) = args.bin_sample {
+        kd.bin_sample = v;
     }
     if let Some(v) = args.longest_axis_only {
         kd.longest_axis_only = v;

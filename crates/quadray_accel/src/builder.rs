@@ -103,8 +103,8 @@ impl KdSettings {
     /// 0.82-0.84x the time (two runs, medians of 12 alternated builds) and its 800x600
     /// primary rays take 1.03-1.08x as long. Nodes of 256 references and more bin a sample
     /// of about 128 (see [`Self::bin_sample`]): 0.87-0.92x the build time again (medians of
-    /// 16 alternated builds, four runs), the same primary-ray time within 0.2%, and a SAH
-    /// cost 0.1% higher. 64 saved a little more (0.82-0.90x) but its rays took 1.01-1.03x.
+    /// 16 alternated builds, five runs), primary rays 1.00-1.02x as long, and a SAH cost
+    /// 0.1% higher. 64 saved a little more (0.82-0.91x), but its rays took up to 1.03x.
     pub const REBUILD: KdSettings = KdSettings {
         bins: 16,
         leaf_size: 8,

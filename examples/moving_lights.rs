@@ -83,7 +83,7 @@ fn main() {
             .world_mut()
             .query::<&RenderedImage>()
             .single(app.world())
-            .map(|i| i.clone())
+            .cloned()
             .unwrap_or_default();
         if let Some(dir) = &args.out {
             common::write_frame(dir, f, &img);

@@ -154,7 +154,7 @@ pub fn default_scene_glb() -> Vec<u8> {
     let mut views = Vec::new();
     let mut accessors = Vec::new();
     let mut push_view = |bin: &mut Vec<u8>, bytes: &[u8], target: Option<u32>| -> usize {
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         let off = bin.len();
@@ -250,7 +250,7 @@ pub fn default_scene_glb() -> Vec<u8> {
         ));
     }
     let img_view = push_view(&mut bin, &checker_png(), None);
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let n_mesh_nodes = nodes.len();

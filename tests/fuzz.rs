@@ -152,7 +152,8 @@ proptest! {
                 for sel in KernelSelection::every_backend(k) {
                     intersect_batch(sel, &scene, &batch, &mut hits);
                     occluded_batch(sel, &scene, &batch, &mut occ);
-                    for i in 0..rays.len() {
+                    prop_assert!(occ.len() >= rays.len());
+                    for (i, &occluded) in occ.iter().enumerate().take(rays.len()) {
                         let r = batch.get(i);
                         let bf = scene.intersect_brute(&r);
                         let mono = scene.intersect(&r);
@@ -162,7 +163,7 @@ proptest! {
                         if bf.is_hit() {
                             prop_assert!(h.t == bf.t || h.t == mono.t, "{:?}: t {} brute {} mono {}", r, h.t, bf.t, mono.t);
                         }
-                        prop_assert_eq!(occ[i], scene.occluded_brute(&r), "occlusion of {:?}", r);
+                        prop_assert_eq!(occluded, scene.occluded_brute(&r), "occlusion of {:?}", r);
                     }
                 }
             }

@@ -90,6 +90,7 @@ fn compare(
     ties + leaks
 }
 
+#[allow(clippy::too_many_arguments)]
 fn check_camera(
     name: &str,
     scene: &Scene,

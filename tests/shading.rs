@@ -1,5 +1,7 @@
 //! Shading against analytic scenes whose answers are known.
 
+mod common;
+
 use std::sync::Arc;
 
 use glam::{Vec2, Vec3, Vec4};
@@ -440,8 +442,6 @@ fn packet_shading_matches_mono_shading_on_the_default_scene() {
 
 #[test]
 fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
-    #[path = "common/mod.rs"]
-    mod common;
     let pool = WorkerPool::new(2).unwrap();
     let mut scenes: Vec<(String, std::path::PathBuf, Option<Camera>, Option<Vec3>)> = vec![(
         "default".into(),
@@ -517,8 +517,6 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
 
 #[test]
 fn packet_shading_matches_mono_shading_on_every_shared_scene() {
-    #[path = "common/mod.rs"]
-    mod common;
     let pool = WorkerPool::new(2).unwrap();
     for s in common::shared_scenes() {
         let mut p = quadray::prepare(

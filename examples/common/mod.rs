@@ -117,10 +117,10 @@ pub fn load_or_exit(path: &Path) -> quadray::gltf::GltfScene {
 
 /// Creates the frame folder of a headless run, if one was given.
 pub fn create_out_dir(dir: Option<&Path>) {
-    if let Some(dir) = dir {
-        if let Err(e) = std::fs::create_dir_all(dir) {
-            die(format!("{}: {e}", dir.display()));
-        }
+    if let Some(dir) = dir
+        && let Err(e) = std::fs::create_dir_all(dir)
+    {
+        die(format!("{}: {e}", dir.display()));
     }
 }
 

@@ -155,23 +155,23 @@ impl Mesh {
                 }
             }
         }
-        if let Some(nr) = &self.normals {
-            if nr.len() != n {
-                return Err(MeshError::AttributeLength {
-                    attribute: "normals",
-                    len: nr.len(),
-                    vertices: n,
-                });
-            }
+        if let Some(nr) = &self.normals
+            && nr.len() != n
+        {
+            return Err(MeshError::AttributeLength {
+                attribute: "normals",
+                len: nr.len(),
+                vertices: n,
+            });
         }
-        if let Some(uv) = &self.uvs {
-            if uv.len() != n {
-                return Err(MeshError::AttributeLength {
-                    attribute: "uvs",
-                    len: uv.len(),
-                    vertices: n,
-                });
-            }
+        if let Some(uv) = &self.uvs
+            && uv.len() != n
+        {
+            return Err(MeshError::AttributeLength {
+                attribute: "uvs",
+                len: uv.len(),
+                vertices: n,
+            });
         }
         if !self.material_ids.is_empty() && self.material_ids.len() != self.indices.len() {
             return Err(MeshError::MaterialIdsLength {
@@ -242,9 +242,7 @@ impl Mesh {
                 .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
         );
         // Normals: use the inverse transpose so non-uniform scale keeps them perpendicular.
-        let normal_from_object = glam::Mat3A::from(world_from_object.matrix3)
-            .inverse()
-            .transpose();
+        let normal_from_object = world_from_object.matrix3.inverse().transpose();
         match (&mut self.normals, &other.normals) {
             (Some(dst), Some(src)) => dst.extend(
                 src.iter()

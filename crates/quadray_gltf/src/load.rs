@@ -429,12 +429,12 @@ impl Loader<'_> {
         let path = base.join(rel);
         if !self.opts.allow_outside_uris {
             // Symbolic links must not lead out either.
-            if let (Ok(b), Ok(p)) = (base.canonicalize(), path.canonicalize()) {
-                if !p.starts_with(&b) {
-                    return Err(K::RefusedUri(format!(
-                        "{uri}: resolves outside the scene's folder"
-                    )));
-                }
+            if let (Ok(b), Ok(p)) = (base.canonicalize(), path.canonicalize())
+                && !p.starts_with(&b)
+            {
+                return Err(K::RefusedUri(format!(
+                    "{uri}: resolves outside the scene's folder"
+                )));
             }
         }
         Ok(path)
@@ -550,12 +550,12 @@ impl Loader<'_> {
                 ("NORMAL", prim_normals.as_ref().map(Vec::len)),
                 ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len)),
             ] {
-                if let Some(len) = len {
-                    if len != nv {
-                        return Err(K::Malformed(format!(
-                            "mesh {mesh_name}: {attr} has {len} entries for {nv} positions"
-                        )));
-                    }
+                if let Some(len) = len
+                    && len != nv
+                {
+                    return Err(K::Malformed(format!(
+                        "mesh {mesh_name}: {attr} has {len} entries for {nv} positions"
+                    )));
                 }
             }
             let list: Vec<u32> = match p.indices() {

@@ -443,7 +443,7 @@ fn intersect_loop<L: Lanes>(
     hits: &mut HitBatch,
     stats: &mut TraceStats,
 ) {
-    debug_assert!(rays.len() % L::N == 0);
+    debug_assert!(rays.len().is_multiple_of(L::N));
     let mut base = 0;
     while base + L::N <= rays.len() {
         intersect_packet::<L>(scene, rays, base, hits, stats);
@@ -458,7 +458,7 @@ fn occluded_loop<L: Lanes>(
     out: &mut [bool],
     stats: &mut TraceStats,
 ) {
-    debug_assert!(out.len() % L::N == 0 && out.len() <= rays.len());
+    debug_assert!(out.len().is_multiple_of(L::N) && out.len() <= rays.len());
     let mut cache = ShadowCache::new();
     let mut base = 0;
     while base + L::N <= out.len() {

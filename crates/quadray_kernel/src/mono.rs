@@ -266,7 +266,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             let d = (n.split() - r.o[a]) * r.rcp[a];
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
-            if on_plane(&r, a, n.split()) {
+            if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp] = (far as u32, tn, tf);
                 sp += 1;
@@ -346,7 +346,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
             let d = (n.split() - r.o[a]) * r.rcp[a];
             let near = n.first_child() + neg[a];
             let far = n.first_child() + (1 - neg[a]);
-            if on_plane(&r, a, n.split()) {
+            if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp] = (near as u32, tn, tf);
                 sp += 1;

@@ -7,6 +7,10 @@
 //! Every step uses the mono kernel's operation order, so each lane's `t`, `u`, `v` and
 //! triangle id equal the mono kernel's (exact ties aside).
 
+// The lane tuples (mask, t, u, v; node, tnear, tfar, mask) read better spelled out than
+// behind aliases, and the lane loops index bit masks and arrays with one counter.
+#![allow(clippy::type_complexity, clippy::needless_range_loop)]
+
 use std::mem::MaybeUninit;
 
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};

@@ -102,7 +102,7 @@ pub fn resize_pool(
 }
 
 /// Builds the top level from instances and renders every camera.
-#[allow(clippy::type_complexity)]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 pub fn trace_frames(
     meshes: Query<&TraceMesh>,
     instances: Query<(&MeshInstance, &GlobalTransform)>,

@@ -155,11 +155,11 @@ impl WorkerPool {
                 message.into_inner().unwrap_or_default(),
             ));
         }
-        Ok(results
+        results
             .into_iter()
             .map(|m| m.into_inner().ok().flatten())
             .collect::<Option<Vec<R>>>()
-            .ok_or(PoolError::WorkerLost)?)
+            .ok_or(PoolError::WorkerLost)
     }
 }
 

@@ -185,10 +185,10 @@ impl ShadingScene {
             albedo *= t.sample_footprint(uv, footprint);
         }
         let mut emissive = mat.emissive;
-        if emissive != Vec3::ZERO {
-            if let Some(t) = mat.emissive_texture.and_then(|i| self.textures.get(i)) {
-                emissive *= t.sample_footprint(uv, footprint).truncate();
-            }
+        if emissive != Vec3::ZERO
+            && let Some(t) = mat.emissive_texture.and_then(|i| self.textures.get(i))
+        {
+            emissive *= t.sample_footprint(uv, footprint).truncate();
         }
         // Face both normals toward the viewer; remember which side was hit.
         let front = ng.dot(ray.dir) < 0.0;
@@ -553,6 +553,7 @@ const MAX_PASSES: u32 = 16;
 /// Traces `rays` (primary rays, in packet order) and adds their shaded radiance into
 /// `out` (one entry per slot). `hits_out`, when given, receives the first hits (for depth
 /// images and picking).
+#[allow(clippy::too_many_arguments)]
 pub fn shade_batch(
     sel: KernelSelection,
     scene: &Scene,

@@ -430,13 +430,13 @@ pub(crate) fn surfaces4(
                 albedo[i] *= s[i];
             }
         }
-        if mat.emissive != Vec3::ZERO {
-            if let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i)) {
-                let level = levels_for(tex, &footprint);
-                let s = sample4(tex, tu, tv, level, true);
-                for i in 0..4 {
-                    emissive[i] *= s[i].truncate();
-                }
+        if mat.emissive != Vec3::ZERO
+            && let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i))
+        {
+            let level = levels_for(tex, &footprint);
+            let s = sample4(tex, tu, tv, level, true);
+            for i in 0..4 {
+                emissive[i] *= s[i].truncate();
             }
         }
     }

@@ -135,7 +135,7 @@ mod tests {
             seed ^= seed << 13;
             seed ^= seed >> 17;
             seed ^= seed << 5;
-            if seed % 4 == 0 {
+            if seed.is_multiple_of(4) {
                 specials[(seed >> 8) as usize % specials.len()]
             } else {
                 (seed >> 8) as f32 / (1 << 20) as f32 - 8.0

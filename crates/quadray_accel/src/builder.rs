@@ -55,9 +55,9 @@ pub struct KdSettings {
     /// which is far cheaper but leaves looser bounds deep in the tree. 0 clips everywhere.
     pub clip_from: u32,
     /// Binned nodes of at least twice this many references bin an evenly strided sample
-    /// of about this many (every `n / bin_sample`-th) and scale its counts, which reads
-    /// a fraction of the large nodes' references; the partition still moves all of them.
-    /// 0 bins every reference.
+    /// (every `n / bin_sample`-th reference, rounded down: between this many and twice
+    /// as many) and scale its counts to the node's, which reads a fraction of the large
+    /// nodes' references; the partition still moves all of them. 0 bins every reference.
     pub bin_sample: u32,
 }
 

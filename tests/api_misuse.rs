@@ -78,6 +78,37 @@ fn zero_workers_and_bad_meshes_and_transforms_are_errors() {
         Mesh::from_triangles(vec![Vec3::ZERO], vec![[0, 0, 3]]),
         Err(MeshError::IndexOutOfRange { index: 3, .. })
     ));
+    // Normals and UVs must give one entry per vertex; each is named in its error.
+    let tri = || (vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 2]]);
+    let (pos, idx) = tri();
+    assert!(matches!(
+        Mesh::try_new(pos, idx, Some(vec![Vec3::Z; 2]), None, vec![]),
+        Err(MeshError::AttributeLength {
+            attribute: "normals",
+            len: 2,
+            vertices: 3
+        })
+    ));
+    let (pos, idx) = tri();
+    assert!(matches!(
+        Mesh::try_new(pos, idx, None, Some(vec![glam::Vec2::ZERO; 4]), vec![]),
+        Err(MeshError::AttributeLength {
+            attribute: "uvs",
+            len: 4,
+            vertices: 3
+        })
+    ));
+    let (pos, idx) = tri();
+    assert!(
+        Mesh::try_new(
+            pos,
+            idx,
+            Some(vec![Vec3::Z; 3]),
+            Some(vec![glam::Vec2::ZERO; 3]),
+            vec![]
+        )
+        .is_ok()
+    );
     let tree = Arc::new(KdTree::build(&Mesh::default()));
     let zero = glam::Affine3A::from_scale(Vec3::new(1.0, 0.0, 1.0));
     assert_eq!(

@@ -155,23 +155,19 @@ impl Mesh {
                 }
             }
         }
-        if let Some(nr) = &self.normals
-            && nr.len() != n
-        {
-            return Err(MeshError::AttributeLength {
-                attribute: "normals",
-                len: nr.len(),
-                vertices: n,
-            });
-        }
-        if let Some(uv) = &self.uvs
-            && uv.len() != n
-        {
-            return Err(MeshError::AttributeLength {
-                attribute: "uvs",
-                len: uv.len(),
-                vertices: n,
-            });
+        for (attribute, len) in [
+            ("normals", self.normals.as_ref().map(Vec::len)),
+            ("uvs", self.uvs.as_ref().map(Vec::len)),
+        ] {
+            if let Some(len) = len
+                && len != n
+            {
+                return Err(MeshError::AttributeLength {
+                    attribute,
+                    len,
+                    vertices: n,
+                });
+            }
         }
         if !self.material_ids.is_empty() && self.material_ids.len() != self.indices.len() {
             return Err(MeshError::MaterialIdsLength {

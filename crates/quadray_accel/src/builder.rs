@@ -1189,8 +1189,8 @@ fn bin_of(x: f32, min: f32, scale: f32, top: f32) -> usize {
 }
 
 /// [`bin_refs`] over every `step`-th reference, on the axes `axes` only: the sampled
-/// binning of large nodes (see [`KdSettings::bin_sample`]). Its loads are strided, so
-/// plain scalar code does as well as the SIMD of the dense passes.
+/// binning of large nodes (see [`KdSettings::bin_sample`]). Scalar: it reads a few
+/// hundred references a node, so the dense passes' SIMD was not written for it.
 #[allow(clippy::too_many_arguments)]
 fn bin_strided(
     refs: &[Ref],

@@ -7,7 +7,7 @@ mod common;
 use std::sync::Arc;
 
 use quadray::accel::KdTree;
-use quadray::kernel::{Camera, Kernel, KernelSelection, Scene};
+use quadray::kernel::{Backend, Camera, Kernel, KernelSelection, Scene};
 use quadray::sched::{PrimaryPass, WorkerPool, trace_primary, trace_shadows};
 use quadray::{Layout, prepare};
 
@@ -21,6 +21,19 @@ fn widths() -> Vec<(String, KernelSelection)> {
         // AVX2 pairs on AVX-512 machines too), then the portable one.
         for sel in KernelSelection::every_backend(k) {
             out.push((format!("{}/{}", k.name(), sel.backend().name()), sel));
+        }
+    }
+    // CI reruns this file with the run-time override: make sure it took hold, so that the
+    // rerun really checks the portable backend alone rather than the native ones again.
+    if std::env::var("QUADRAY_FORCE_SCALAR").is_ok_and(|v| v == "1") {
+        assert!(
+            quadray::kernel::scalar_forced(),
+            "QUADRAY_FORCE_SCALAR=1 was ignored"
+        );
+    }
+    if quadray::kernel::scalar_forced() {
+        for (name, sel) in &out {
+            assert_eq!(sel.backend(), Backend::Portable, "{name}: scalar forced");
         }
     }
     out

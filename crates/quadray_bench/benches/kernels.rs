@@ -1,7 +1,7 @@
 //! Criterion benches of the kernels and the builder on the built-in default scene (no outside
 //! files): each checks its answer against mono or brute force before timing.
 //!
-//! `cargo bench --bench kernels` (add `-- --save-baseline NAME` / `--baseline NAME` to
+//! `cargo bench -p quadray_bench` (add `-- --save-baseline NAME` / `--baseline NAME` to
 //! compare runs).
 
 use std::hint::black_box;
@@ -17,7 +17,7 @@ use quadray::kernel::{
 use quadray::sched::{fill_primary, packet_order, tiles};
 
 fn scene() -> (quadray::PreparedScene, quadray::kernel::PrimaryRays) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/default.glb");
     let p = quadray::prepare(
         quadray::gltf::load(path).expect("default scene"),
         quadray::Layout::Flatten,
@@ -134,7 +134,7 @@ fn bench_rebuild(c: &mut Criterion) {
 /// 1,000 placed copies of one mesh of the default scene (a 10x10x10 grid of rotated,
 /// scaled instances), seen from a corner: the top-level structure over instances at work.
 fn bench_instances(c: &mut Criterion) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/default.glb");
     let data = quadray::gltf::load(path).expect("default scene");
     let tree = Arc::new(KdTree::build(&data.meshes[1]));
     let size = tree.bounds().diagonal();

@@ -9,7 +9,7 @@ use crate::accel::Mesh;
 
 /// A sphere of about `triangles` triangles (at least 32), displaced by a wave travelling
 /// with `phase`: the mesh of the rebuild figures (`dynamic --deform-triangles`, the
-/// `rebuild` rows of `cargo bench --bench kernels`). A new phase gives the same topology
+/// `rebuild` rows of `cargo bench -p quadray_bench`). A new phase gives the same topology
 /// with every vertex moved.
 pub fn deforming_blob(triangles: u32, phase: f32, center: Vec3, radius: f32) -> Mesh {
     let rings = ((triangles as f32 / 2.0).sqrt() / 1.414).max(4.0) as u32;

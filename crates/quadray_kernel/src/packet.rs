@@ -371,8 +371,8 @@ fn intersect_tree<L: Lanes>(
     'walk: loop {
         // Descend: a child is visited when any active lane needs it. (The same descent is
         // written out in `occluded_tree`. Tried: one shared `#[inline(always)]` function
-        // with `&mut` state: packet4 primary +31%, occluded +40% in `cargo bench --bench
-        // kernels`; not kept.)
+        // with `&mut` state: packet4 primary +31%, occluded +40% in the criterion
+        // benches of `quadray_bench`; not kept.)
         let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();

@@ -17,7 +17,7 @@ use quadray::kernel::{
 use quadray::sched::{fill_primary, packet_order, tiles};
 
 fn scene() -> (quadray::PreparedScene, quadray::kernel::PrimaryRays) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/default.glb");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/default.glb");
     let p = quadray::prepare(
         quadray::gltf::load(path).expect("default scene"),
         quadray::Layout::Flatten,
@@ -134,7 +134,7 @@ fn bench_rebuild(c: &mut Criterion) {
 /// 1,000 placed copies of one mesh of the default scene (a 10x10x10 grid of rotated,
 /// scaled instances), seen from a corner: the top-level structure over instances at work.
 fn bench_instances(c: &mut Criterion) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/default.glb");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/default.glb");
     let data = quadray::gltf::load(path).expect("default scene");
     let tree = Arc::new(KdTree::build(&data.meshes[1]));
     let size = tree.bounds().diagonal();

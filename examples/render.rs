@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use quadray::kernel::{Kernel, KernelSelection};
 use quadray::sched::{
-    RenderSettings, WorkerPool, render_frame_with_progress, tile_count, write_pfm, write_png,
+    Frame, RenderSettings, WorkerPool, render_frame_into, render_frame_with_progress, tile_count,
+    write_pfm, write_png,
 };
 use quadray::{Layout, prepare};
 
@@ -164,15 +165,17 @@ fn run(args: Args) -> Result<(), String> {
     let mut breakdown = ("the first frame", frame.worker_time);
     if args.repeat > 0 {
         let mut times = Vec::new();
+        // One frame's buffers reused, as an app rendering every frame would.
+        let mut f = Frame::default();
         for _ in 0..args.repeat {
-            let f = render_frame_with_progress(
+            render_frame_into(
                 &pool,
                 sel,
                 &prepared.scene,
                 &prepared.shading,
                 &rays,
                 &settings,
-                &AtomicUsize::new(0),
+                &mut f,
             )
             .map_err(|e| e.to_string())?;
             times.push((f.seconds, f.worker_time));

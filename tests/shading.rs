@@ -7,7 +7,7 @@ use std::sync::Arc;
 use glam::{Vec2, Vec3, Vec4};
 use quadray::accel::{KdTree, Mesh};
 use quadray::kernel::{Camera, KernelSelection, Ray, Scene};
-use quadray::sched::{RenderSettings, WorkerPool, render_frame};
+use quadray::sched::{Frame, RenderSettings, WorkerPool, render_frame, render_frame_into};
 use quadray::shade::{
     AlphaMode, Filter, Image, Light, Material, Sampler, ShadingScene, Texture, Wrap,
     linear_to_srgb8, refract, srgb_to_linear,
@@ -438,6 +438,61 @@ fn packet_shading_matches_mono_shading_on_the_default_scene() {
         .max()
         .unwrap();
     assert!(worst <= 1, "largest channel difference {worst}");
+}
+
+#[test]
+fn a_reused_frame_renders_what_a_fresh_one_does_through_size_and_depth_changes() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let p = quadray::prepare(
+        quadray::gltf::load(path).unwrap(),
+        quadray::Layout::Flatten,
+        &Default::default(),
+    )
+    .unwrap();
+    let cam = p.camera.unwrap();
+    let pool = WorkerPool::new(2).unwrap();
+    // Buffers full of values no render writes, larger and smaller than needed.
+    let mut kept = Frame {
+        rgba8: vec![7; 1_000_000],
+        depth: Some(vec![-1.0; 10]),
+        ..Default::default()
+    };
+    for (w, h, depth) in [
+        (321, 241, true),
+        (160, 120, false),
+        (803, 601, true),
+        (17, 9, true),
+    ] {
+        let rays = cam.primary_rays(w, h).unwrap();
+        let mut settings = RenderSettings {
+            depth,
+            ..Default::default()
+        };
+        settings.shade.scene_diagonal = p.bounds.diagonal();
+        let sel = KernelSelection::auto();
+        let fresh = render_frame(&pool, sel, &p.scene, &p.shading, &rays, &settings).unwrap();
+        render_frame_into(
+            &pool, sel, &p.scene, &p.shading, &rays, &settings, &mut kept,
+        )
+        .unwrap();
+        assert_eq!((kept.width, kept.height), (w, h));
+        assert!(kept.rgba8 == fresh.rgba8, "{w}x{h}: the pixels differ");
+        let bits = |d: &Option<Vec<f32>>| {
+            d.as_ref()
+                .map(|d| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+        };
+        assert_eq!(
+            bits(&kept.depth),
+            bits(&fresh.depth),
+            "{w}x{h}: the depth differs"
+        );
+        assert_eq!(kept.depth.is_some(), depth);
+        assert_eq!(kept.stats, fresh.stats, "{w}x{h}");
+        assert_eq!(
+            (kept.shadow_rays, kept.background_tiles, kept.simd_slots),
+            (fresh.shadow_rays, fresh.background_tiles, fresh.simd_slots)
+        );
+    }
 }
 
 #[test]

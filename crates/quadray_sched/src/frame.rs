@@ -506,6 +506,33 @@ pub fn render_frame(
     )
 }
 
+/// [`render_frame`] into `frame`, reusing the memory of its pixel and depth buffers: a
+/// fresh 800x600 frame costs its page faults and the zeroing of 1.9 MB every frame.
+/// Everything in `frame` is replaced.
+///
+/// # Errors
+/// [`PoolError`] if a tile job failed; the pixels of `frame` are then unspecified.
+pub fn render_frame_into(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    camera: &PrimaryRays,
+    settings: &RenderSettings,
+    frame: &mut Frame,
+) -> Result<(), PoolError> {
+    render_into(
+        pool,
+        sel,
+        scene,
+        shading,
+        camera,
+        settings,
+        &AtomicUsize::new(0),
+        frame,
+    )
+}
+
 /// Number of tiles [`render_frame`] cuts a `width x height` image into.
 pub fn tile_count(width: u32, height: u32, tile_side: u32) -> usize {
     tiles(width, height, tile_side).len()
@@ -524,6 +551,24 @@ pub fn render_frame_with_progress(
     settings: &RenderSettings,
     tiles_done: &AtomicUsize,
 ) -> Result<Frame, PoolError> {
+    let mut frame = Frame::default();
+    render_into(
+        pool, sel, scene, shading, camera, settings, tiles_done, &mut frame,
+    )?;
+    Ok(frame)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_into(
+    pool: &WorkerPool,
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    camera: &PrimaryRays,
+    settings: &RenderSettings,
+    tiles_done: &AtomicUsize,
+    frame: &mut Frame,
+) -> Result<(), PoolError> {
     let start = Instant::now();
     let (w, h) = (camera.width(), camera.height());
     let list = tiles(w, h, settings.tile);
@@ -534,28 +579,110 @@ pub fn render_frame_with_progress(
         settings.shade.pixel_spread = camera.pixel_spread() / spp as f32;
     }
     let settings = &settings;
-    let out = pool.map(list.len(), |i| {
-        // Per-worker buffers, reused from tile to tile and frame to frame.
-        WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| {
-            render_tile(
-                list[i], sel, scene, shading, camera, settings, spp, rays, scratch, tiles_done,
-            )
-        })
-    })?;
-    assemble(out, w, h, settings, start)
+    // Every pixel is written by its tile, so the kept buffers need no clearing.
+    let pixels = w as usize * h as usize;
+    let mut rgba8 = std::mem::take(&mut frame.rgba8);
+    rgba8.resize(pixels * 4, 0);
+    let mut depth = frame.depth.take().filter(|_| settings.depth);
+    if settings.depth {
+        depth.get_or_insert_default().resize(pixels, f32::INFINITY);
+    }
+    let out = {
+        // Workers write their tiles straight into the frame: copying them in on the
+        // calling thread was serial time (1.2-1.6 ms of a 25 ms legocar frame), and
+        // handing each tile its rows as slices cost 0.3-0.4 ms a frame.
+        let rgba = SharedRows::new(&mut rgba8, w as usize * 4);
+        let depth_rows = depth.as_mut().map(|d| SharedRows::new(d, w as usize));
+        pool.map(list.len(), |i| {
+            let image = TileImage {
+                rgba: &rgba,
+                depth: depth_rows.as_ref(),
+            };
+            // Per-worker buffers, reused from tile to tile and frame to frame.
+            WORKER_SCRATCH.with_borrow_mut(|(rays, scratch)| {
+                render_tile(
+                    list[i], sel, scene, shading, camera, settings, spp, rays, scratch, tiles_done,
+                    image,
+                )
+            })
+        })?
+    };
+    *frame = Frame {
+        width: w,
+        height: h,
+        rgba8,
+        depth,
+        ..Default::default()
+    };
+    for t in out {
+        frame.stats += t.stats.trace;
+        frame.shadow_rays += t.stats.shadow_rays;
+        frame.secondary_rays += t.stats.secondary_rays;
+        frame.simd_slots += t.stats.simd_slots;
+        frame.background_tiles += u64::from(t.background);
+        frame.worker_time += t.time;
+    }
+    frame.seconds = start.elapsed().as_secs_f64();
+    Ok(())
+}
+
+/// An image buffer that the tile jobs of one frame write at once, each its own tile.
+struct SharedRows<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    /// Values per image row.
+    row_len: usize,
+    _buf: std::marker::PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: shared, it only hands out spans under `span`'s contract, which keeps the spans
+// alive at one time disjoint, so each thread has its values to itself (as with
+// `chunks_mut` sent to threads).
+unsafe impl<T: Send> Sync for SharedRows<'_, T> {}
+
+impl<'a, T> SharedRows<'a, T> {
+    fn new(buf: &'a mut [T], row_len: usize) -> Self {
+        SharedRows {
+            ptr: buf.as_mut_ptr(),
+            len: buf.len(),
+            row_len,
+            _buf: std::marker::PhantomData,
+        }
+    }
+
+    /// Values `x..x + len` of row `y`.
+    ///
+    /// # Safety
+    /// No other span that overlaps this one may be alive meanwhile, on any thread. Tile
+    /// jobs keep to it: [`tiles`] cuts the image into disjoint tiles, the pool runs each
+    /// job once, and a job holds one span of its tile at a time.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn span(&self, y: u32, x: u32, len: u32) -> &mut [T] {
+        let (x, len) = (x as usize, len as usize);
+        let start = y as usize * self.row_len + x;
+        assert!(
+            x + len <= self.row_len && start + len <= self.len,
+            "a tile span outside the image"
+        );
+        // SAFETY: in the buffer (asserted just above), which outlives `'a`; no other live
+        // span overlaps it (the caller's contract).
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
 }
 
 thread_local! {
     static WORKER_SCRATCH: std::cell::RefCell<(RayBatch, ShadeScratch)> = std::cell::RefCell::new((RayBatch::default(), ShadeScratch::default()));
 }
 
-/// A finished tile, made by a worker and put into the frame by the main thread.
+/// The frame's buffers a tile job writes its tile into: RGBA8 and, when asked for, depth.
+#[derive(Clone, Copy)]
+struct TileImage<'a, 'b> {
+    rgba: &'a SharedRows<'b, u8>,
+    depth: Option<&'a SharedRows<'b, f32>>,
+}
+
+/// What a finished tile reports to the frame (its pixels are already in it).
 struct TileOut {
-    tile: Tile,
-    /// RGBA8 pixels in rows.
-    rgba: Vec<u8>,
-    /// Primary depth in rows, when asked for; else empty.
-    depth: Vec<f32>,
     stats: quadray_shade::ShadeStats,
     /// Filled with the background untraced.
     background: bool,
@@ -564,12 +691,7 @@ struct TileOut {
 
 /// A tile no ray of which can meet the scene: the background, in the colour the shading
 /// path would make (the same sums and scale), and an infinite depth.
-fn background_tile(
-    tile: Tile,
-    shading: &ShadingScene,
-    settings: &RenderSettings,
-    spp: u32,
-) -> TileOut {
+fn background_tile(tile: Tile, shading: &ShadingScene, spp: u32, image: TileImage) -> TileOut {
     let mut c = Vec3::ZERO;
     for _ in 0..spp * spp {
         c += Vec3::ONE * shading.background;
@@ -578,17 +700,16 @@ fn background_tile(
         c *= 1.0 / (spp * spp) as f32;
     }
     let px = srgb8_table().encode_rgb(c);
-    let n = (tile.w * tile.h) as usize;
-    let rgba = vec![px; n].into_flattened();
-    let depth = if settings.depth {
-        vec![f32::INFINITY; n]
-    } else {
-        Vec::new()
-    };
+    for y in tile.y0..tile.y0 + tile.h {
+        // SAFETY: a row of this job's own tile, dropped before the next (`SharedRows::span`).
+        let row = unsafe { image.rgba.span(y, 4 * tile.x0, 4 * tile.w) };
+        row.as_chunks_mut::<4>().0.fill(px);
+        if let Some(d) = image.depth {
+            // SAFETY: as above.
+            unsafe { d.span(y, tile.x0, tile.w) }.fill(f32::INFINITY);
+        }
+    }
     TileOut {
-        tile,
-        rgba,
-        depth,
         stats: quadray_shade::ShadeStats::default(),
         background: true,
         time: WorkerTime::default(),
@@ -607,13 +728,14 @@ fn render_tile(
     rays: &mut RayBatch,
     scratch: &mut ShadeScratch,
     tiles_done: &AtomicUsize,
+    image: TileImage,
 ) -> TileOut {
     let started = Instant::now();
     if settings.cull_empty_tiles {
         let frustum = camera.tile_frustum(tile.x0, tile.y0, tile.x0 + tile.w, tile.y0 + tile.h);
         if !scene.may_hit_frustum(&frustum) {
             tiles_done.fetch_add(1, Ordering::Relaxed);
-            let mut out = background_tile(tile, shading, settings, spp);
+            let mut out = background_tile(tile, shading, spp, image);
             out.time.other = started.elapsed().as_secs_f64();
             return out;
         }
@@ -677,28 +799,21 @@ fn render_tile(
                 *c *= inv;
             }
         }
-        // Encode and put in rows in the worker: the main thread only copies rows (scattering
-        // the frame's pixels from packet order on the main thread was serial time).
+        // Encode straight into the frame. A packet row's pixels are contiguous in both
+        // the slots and the image row, so they are encoded as one run.
         let lut = srgb8_table();
-        // A packet row's pixels are contiguous in both the slots and the image row, so
-        // they are encoded as one run.
-        let mut rgba = vec![[255u8; 4]; (tile.w * tile.h) as usize];
         for_each_packet_row(&tile, footprint, |s, x, y, len| {
-            let at = (y * tile.w + x) as usize;
-            lut.encode_rgb_run(
-                &color[s..s + len as usize],
-                &mut rgba[at..at + len as usize],
-            );
+            let (x, y) = (tile.x0 + x, tile.y0 + y);
+            // SAFETY: a packet row of this job's own tile, dropped before the next
+            // (`SharedRows::span`).
+            let row = unsafe { image.rgba.span(y, 4 * x, 4 * len) };
+            lut.encode_rgb_run(&color[s..s + len as usize], row.as_chunks_mut::<4>().0);
+            if let Some(d) = image.depth {
+                // SAFETY: as above.
+                let row = unsafe { d.span(y, x, len) };
+                row.copy_from_slice(&depth[s..s + len as usize]);
+            }
         });
-        let mut depth_rows = Vec::new();
-        if !depth.is_empty() {
-            depth_rows = vec![f32::INFINITY; (tile.w * tile.h) as usize];
-            for_each_packet_row(&tile, footprint, |s, x, y, len| {
-                let at = (y * tile.w + x) as usize;
-                depth_rows[at..at + len as usize].copy_from_slice(&depth[s..s + len as usize]);
-            });
-        }
-        let rgba = rgba.into_flattened();
         tiles_done.fetch_add(1, Ordering::Relaxed);
         let trace = stats.trace_ns as f64 * 1e-9;
         let time = WorkerTime {
@@ -707,61 +822,11 @@ fn render_tile(
             other: (started.elapsed().as_secs_f64() - shade_seconds).max(0.0),
         };
         TileOut {
-            tile,
-            rgba,
-            depth: depth_rows,
             stats,
             background: false,
             time,
         }
     }
-}
-
-fn assemble(
-    out: Vec<TileOut>,
-    w: u32,
-    h: u32,
-    settings: &RenderSettings,
-    start: Instant,
-) -> Result<Frame, PoolError> {
-    let mut frame = Frame {
-        width: w,
-        height: h,
-        rgba8: vec![0; (w * h * 4) as usize],
-        ..Default::default()
-    };
-    let mut depth = if settings.depth {
-        Some(vec![f32::INFINITY; (w * h) as usize])
-    } else {
-        None
-    };
-    for TileOut {
-        tile,
-        rgba,
-        depth: d,
-        stats: st,
-        background,
-        time,
-    } in out
-    {
-        let tw = tile.w as usize;
-        for r in 0..tile.h as usize {
-            let at = (tile.y0 as usize + r) * w as usize + tile.x0 as usize;
-            frame.rgba8[at * 4..(at + tw) * 4].copy_from_slice(&rgba[r * tw * 4..(r + 1) * tw * 4]);
-            if let (Some(dd), false) = (depth.as_mut(), d.is_empty()) {
-                dd[at..at + tw].copy_from_slice(&d[r * tw..(r + 1) * tw]);
-            }
-        }
-        frame.stats += st.trace;
-        frame.shadow_rays += st.shadow_rays;
-        frame.secondary_rays += st.secondary_rays;
-        frame.simd_slots += st.simd_slots;
-        frame.background_tiles += u64::from(background);
-        frame.worker_time += time;
-    }
-    frame.depth = depth;
-    frame.seconds = start.elapsed().as_secs_f64();
-    Ok(frame)
 }
 
 #[cfg(test)]

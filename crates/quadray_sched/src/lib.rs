@@ -16,8 +16,8 @@ mod tiles;
 
 pub use frame::{
     Frame, PrimaryPass, RenderSettings, ShadowBuffers, ShadowPass, TileHits, WorkerTime,
-    render_frame, render_frame_with_progress, shadow_ray, tile_count, trace_primary,
-    trace_primary_into, trace_shadows, trace_shadows_into,
+    render_frame, render_frame_into, render_frame_with_progress, shadow_ray, tile_count,
+    trace_primary, trace_primary_into, trace_shadows, trace_shadows_into,
 };
 pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};

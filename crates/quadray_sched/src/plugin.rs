@@ -13,7 +13,7 @@ use quadray_kernel::{Camera, Instance, KernelSelection, Scene};
 use quadray_shade::plugin::{ShadeEnvironment, TraceLight, TraceMaterials};
 use quadray_shade::{Light, LightKind, ShadingScene};
 
-use crate::{RenderSettings, WorkerPool, WorkerTime, render_frame};
+use crate::{Frame, RenderSettings, WorkerPool, WorkerTime, render_frame_into};
 
 /// A camera: looks down its `GlobalTransform`'s -Z with +Y up.
 #[derive(Component, Clone, Copy, Debug)]
@@ -119,6 +119,9 @@ pub fn trace_frames(
     env: Res<ShadeEnvironment>,
     pool: Option<Res<RenderPool>>,
     mut status: ResMut<RenderStatus>,
+    // Frames whose buffers the next renders reuse: each camera's image and one spare,
+    // so a frame that fails leaves the last image as it was.
+    mut spares: Local<Vec<Frame>>,
 ) {
     let Some(pool) = pool else { return };
     let t0 = Instant::now();
@@ -204,20 +207,27 @@ pub fn trace_frames(
         };
         let k = kernel.map(|k| k.0).unwrap_or_default();
         let sel = KernelSelection::new(k).unwrap_or_else(|| KernelSelection::portable(k));
-        match render_frame(&pool.0, sel, &scene, &shading, &rays, &render) {
-            Ok(f) => {
+        let mut f = spares.pop().unwrap_or_default();
+        match render_frame_into(&pool.0, sel, &scene, &shading, &rays, &render, &mut f) {
+            Ok(()) => {
                 status.worker_time += f.worker_time;
-                *image = RenderedImage {
-                    width: f.width,
-                    height: f.height,
-                    rgba8: f.rgba8,
-                    depth: f.depth,
-                    seconds: f.seconds,
-                    rays_traced: f.stats.rays,
-                };
+                let last = std::mem::replace(
+                    &mut *image,
+                    RenderedImage {
+                        width: f.width,
+                        height: f.height,
+                        rgba8: std::mem::take(&mut f.rgba8),
+                        depth: f.depth.take(),
+                        seconds: f.seconds,
+                        rays_traced: f.stats.rays,
+                    },
+                );
+                f.rgba8 = last.rgba8;
+                f.depth = last.depth;
             }
             Err(e) => status.error = Some(e.to_string()),
         }
+        spares.push(f);
     }
     status.render_ms = t1.elapsed().as_secs_f64() * 1e3;
     status.frames += 1;

@@ -289,6 +289,33 @@ mod tests {
     use glam::Vec3;
     use quadray_kernel::Camera;
 
+    /// The frame's tile jobs write into one buffer at once, which is sound only because
+    /// the tiles are disjoint and inside the image.
+    #[test]
+    fn tiles_cover_every_pixel_exactly_once() {
+        for (w, h, side) in [
+            (803, 601, 32),
+            (800, 600, 32),
+            (5, 3, 4),
+            (1, 1, 32),
+            (97, 13, 6),
+        ] {
+            let mut owners = vec![0u32; (w * h) as usize];
+            for t in tiles(w, h, side) {
+                assert!(
+                    t.w > 0 && t.h > 0 && t.x0 + t.w <= w && t.y0 + t.h <= h,
+                    "{t:?}"
+                );
+                for y in t.y0..t.y0 + t.h {
+                    for x in t.x0..t.x0 + t.w {
+                        owners[(y * w + x) as usize] += 1;
+                    }
+                }
+            }
+            assert!(owners.iter().all(|&n| n == 1), "{w}x{h}, side {side}");
+        }
+    }
+
     #[test]
     fn packet_fill_and_slot_walk_match_the_order_list() {
         let cam = Camera {

@@ -358,7 +358,7 @@ fn whitted_lobes(mat: &Material) -> (f32, f32) {
 
 /// True when a material needs nothing but its surface, emission and diffuse light: opaque,
 /// no mirror, no transmission.
-fn plain(mat: &Material) -> bool {
+pub(crate) fn plain(mat: &Material) -> bool {
     mat.alpha_mode == AlphaMode::Opaque && whitted_lobes(mat) == (0.0, 0.0)
 }
 
@@ -625,7 +625,10 @@ pub fn shade_batch(
         for base in (0..n).step_by(4) {
             // Coherent groups of four: surfaces rebuilt in SIMD, plain materials shaded in
             // place without a per-slot surface.
-            if settings.simd && (0..4).all(|k| level.weight[base + k] != Vec3::ZERO) {
+            // One borrow of the level's weights per group: indexing the `Cow` tests which
+            // it is at every read.
+            let weights: &[Vec3; 4] = level.weight[base..base + 4].try_into().unwrap();
+            if settings.simd && weights.iter().all(|w| *w != Vec3::ZERO) {
                 let cones = std::array::from_fn(|k| {
                     settings.pixel_spread * (level.dist_at(base + k) + hits.t[base + k])
                 });
@@ -637,7 +640,7 @@ pub fn shade_batch(
                     if plain(mat) {
                         s4.store_geometry(sink.slots, base);
                         for k in 0..4 {
-                            let w = level.weight[base + k];
+                            let w = weights[k];
                             let albedo = s4.albedo[k].truncate();
                             out[base + k] += w * (s4.emissive[k] + albedo * shading.ambient);
                             sink.slots.set_diffuse(base + k, w * albedo);

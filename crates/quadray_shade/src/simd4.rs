@@ -384,10 +384,17 @@ pub(crate) fn surfaces4(
         let (interp, len2) = xf(&V3x4::lerp3(&nc(0), &nc(1), &nc(2), wa, u, v)).normalized();
         n = V3x4::select(len2.cmpgt(Vec4::ZERO) & len2.is_finite_mask(), &interp, &ng);
     }
-    // UVs and the texture fetch.
+    // UVs and the texture fetch. Only a texture or the one-by-one shading of a material
+    // the fast path does not cover (`Surface4::point`) reads UVs: sibenik's materials are
+    // all untextured over UV-mapped meshes, where interpolating them anyway cost 1.2% of
+    // its shaded batches' instructions (callgrind, kernels included).
     let (mut tu, mut tv) = (Vec4::ZERO, Vec4::ZERO);
     let mut uv_area2 = None;
-    if let Some(uvs) = &mesh.uvs {
+    let uvs = mesh
+        .uvs
+        .as_ref()
+        .filter(|_| mat.textured() || !crate::shade::plain(mat));
+    if let Some(uvs) = uvs {
         let g = |k: usize| -> (Vec4, Vec4) {
             if one_tri {
                 let q = uvs[tris[0][k] as usize];

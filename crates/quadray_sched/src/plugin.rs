@@ -229,6 +229,8 @@ pub fn trace_frames(
         }
         spares.push(f);
     }
+    // The spares of cameras that are gone are freed.
+    spares.truncate(cameras.iter().count());
     status.render_ms = t1.elapsed().as_secs_f64() * 1e3;
     status.frames += 1;
 }

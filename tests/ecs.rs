@@ -142,3 +142,55 @@ fn moving_an_instance_rebuilds_nothing_and_editing_a_mesh_rebuilds_only_it() {
     assert_eq!(app.world().resource::<TreeCache>().trees.len(), 4);
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
 }
+
+/// Cameras render into buffers the render system reuses frame to frame: each camera keeps
+/// its own image through frames, a second camera of another size changes nothing of the
+/// first's, and despawning it leaves the first's frames as they were.
+#[test]
+fn two_cameras_keep_their_own_images_across_frames_and_a_despawn() {
+    let mut app = app();
+    app.update();
+    let alone = image(&mut app);
+    let view = Transform::from_xyz(0.0, 3.0, 6.0).looking_at(glam::Vec3::ZERO, glam::Vec3::Y);
+    let second = app
+        .world_mut()
+        .spawn((
+            TraceCamera {
+                vfov_deg: 50.0,
+                width: 64,
+                height: 48,
+            },
+            TraceKernel::default(),
+            RenderedImage::default(),
+            view,
+        ))
+        .id();
+    let mut seen = Vec::new();
+    for _ in 0..3 {
+        app.update();
+        assert_eq!(app.world().resource::<RenderStatus>().error, None);
+        let img = app.world().get::<RenderedImage>(second).unwrap();
+        assert_eq!(
+            (img.width, img.height, img.rgba8.len()),
+            (64, 48, 64 * 48 * 4)
+        );
+        seen.push(img.rgba8.clone());
+        let mut q = app.world_mut().query::<(Entity, &RenderedImage)>();
+        let (_, first) = q.iter(app.world()).find(|(e, _)| *e != second).unwrap();
+        assert!(first.rgba8 == alone, "the first camera's image changed");
+    }
+    assert!(
+        seen.iter().all(|s| s == &seen[0]),
+        "a still scene rendered differently"
+    );
+    assert!(
+        seen[0].chunks(4).any(|p| p != &seen[0][..4]),
+        "image is flat"
+    );
+    app.world_mut().despawn(second);
+    for _ in 0..2 {
+        app.update();
+        assert_eq!(app.world().resource::<RenderStatus>().error, None);
+        assert!(image(&mut app) == alone);
+    }
+}

@@ -398,15 +398,20 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
     assert!(lit > 20 && dark > 20, "lit {lit} dark {dark}");
 }
 
-#[test]
-fn packet_shading_matches_mono_shading_on_the_default_scene() {
+/// The built-in scene, flattened, with the default tree settings.
+fn default_scene() -> quadray::PreparedScene {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
-    let p = quadray::prepare(
+    quadray::prepare(
         quadray::gltf::load(path).unwrap(),
         quadray::Layout::Flatten,
         &Default::default(),
     )
-    .unwrap();
+    .unwrap()
+}
+
+#[test]
+fn packet_shading_matches_mono_shading_on_the_default_scene() {
+    let p = default_scene();
     let cam = p.camera.unwrap();
     let rays = cam.primary_rays(321, 241).unwrap();
     let pool = WorkerPool::new(2).unwrap();
@@ -442,13 +447,7 @@ fn packet_shading_matches_mono_shading_on_the_default_scene() {
 
 #[test]
 fn a_reused_frame_renders_what_a_fresh_one_does_through_size_and_depth_changes() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
-    let p = quadray::prepare(
-        quadray::gltf::load(path).unwrap(),
-        quadray::Layout::Flatten,
-        &Default::default(),
-    )
-    .unwrap();
+    let p = default_scene();
     let cam = p.camera.unwrap();
     let pool = WorkerPool::new(2).unwrap();
     // Buffers full of values no render writes, larger and smaller than needed.

@@ -747,7 +747,6 @@ fn render_tile(
         let mut color = vec![Vec3::ZERO; slots.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN];
         let mut hits = HitBatch::default();
         let mut stats = quadray_shade::ShadeStats::default();
-        let mut depth = Vec::new();
         for sy in 0..spp {
             for sx in 0..spp {
                 if spp == 1 && settings.jitter == (0.0, 0.0) {
@@ -783,9 +782,6 @@ fn render_tile(
                     scratch,
                 );
                 shade_seconds += shading_started.elapsed().as_secs_f64();
-                if first {
-                    depth = hits.t.clone();
-                }
                 stats.trace += st.trace;
                 stats.shadow_rays += st.shadow_rays;
                 stats.secondary_rays += st.secondary_rays;
@@ -809,9 +805,10 @@ fn render_tile(
             let row = unsafe { image.rgba.span(y, 4 * x, 4 * len) };
             lut.encode_rgb_run(&color[s..s + len as usize], row.as_chunks_mut::<4>().0);
             if let Some(d) = image.depth {
+                // `hits` holds the first sample's primary hits whenever depth is asked for.
                 // SAFETY: as above.
                 let row = unsafe { d.span(y, x, len) };
-                row.copy_from_slice(&depth[s..s + len as usize]);
+                row.copy_from_slice(&hits.t[s..s + len as usize]);
             }
         });
         tiles_done.fetch_add(1, Ordering::Relaxed);

@@ -235,6 +235,19 @@ fn images_of_zero_size_and_decompression_bombs_are_refused_without_allocating() 
     }
 }
 
+/// The smallest GIF: 1x1, one colour (GIF89a header, screen descriptor, a two-entry
+/// palette, an image block and the trailer).
+const GIF_1X1: &[u8] = b"GIF89a\x01\x00\x01\x00\x80\x00\x00\xff\xff\xff\x00\x00\x00\
+    ,\x00\x00\x00\x00\x01\x00\x01\x00\x00\x02\x02D\x01\x00;";
+
+#[test]
+fn an_image_in_a_format_gltf_does_not_allow_is_a_typed_error() {
+    // glTF 2.0 allows PNG and JPEG; quadray decodes nothing else, whatever the mimeType says.
+    let e = from_bytes(with_image(GIF_1X1).as_bytes()).unwrap_err();
+    assert!(matches!(e.kind, GltfErrorKind::Image(_)), "{e}");
+    assert!(e.to_string().to_lowercase().contains("gif"), "{e}");
+}
+
 #[test]
 fn accessors_past_their_views_and_absurd_counts_are_refused() {
     let base = triangle_gltf([0, 1, 2], "");

@@ -8,77 +8,81 @@ use super::Lanes;
 pub(crate) struct Portable<const N: usize>;
 
 // SAFETY: no intrinsics; every method is plain Rust.
+// `#[inline]`, not the `#[inline(always)]` the SIMD backends need for their target
+// features: forcing every array op into the kernel bodies made this crate's test-profile
+// rebuild take 4 minutes instead of 75 s, and those bodies ran no faster (packet32 forced
+// onto this backend, sibenik: 1.2-1.7 against 2.7-3.1 Mrays/s primary).
 unsafe impl<const N: usize> Lanes for Portable<N> {
     const N: usize = N;
     type F = [f32; N];
     type M = [bool; N];
-    #[inline(always)]
+    #[inline]
     fn splat(x: f32) -> [f32; N] {
         [x; N]
     }
-    #[inline(always)]
+    #[inline]
     fn load(p: &[f32]) -> [f32; N] {
         let mut v = [0.0; N];
         v.copy_from_slice(&p[..N]);
         v
     }
-    #[inline(always)]
+    #[inline]
     fn store(v: [f32; N], p: &mut [f32]) {
         p[..N].copy_from_slice(&v);
     }
-    #[inline(always)]
+    #[inline]
     fn add(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| a[i] + b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn sub(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| a[i] - b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn mul(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| a[i] * b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn div(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| a[i] / b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn min(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| if a[i] < b[i] { a[i] } else { b[i] })
     }
-    #[inline(always)]
+    #[inline]
     fn max(a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| if a[i] > b[i] { a[i] } else { b[i] })
     }
-    #[inline(always)]
+    #[inline]
     fn lt(a: [f32; N], b: [f32; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] < b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn le(a: [f32; N], b: [f32; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] <= b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn gt(a: [f32; N], b: [f32; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] > b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn ge(a: [f32; N], b: [f32; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] >= b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn and(a: [bool; N], b: [bool; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] & b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn or(a: [bool; N], b: [bool; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] | b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn andnot(a: [bool; N], b: [bool; N]) -> [bool; N] {
         std::array::from_fn(|i| a[i] & !b[i])
     }
-    #[inline(always)]
+    #[inline]
     fn bits(m: [bool; N]) -> u32 {
         let mut b = 0;
         for (i, &x) in m.iter().enumerate() {
@@ -86,7 +90,7 @@ unsafe impl<const N: usize> Lanes for Portable<N> {
         }
         b
     }
-    #[inline(always)]
+    #[inline]
     fn sign_bits(v: [f32; N]) -> u32 {
         let mut b = 0;
         for (i, x) in v.iter().enumerate() {
@@ -94,11 +98,11 @@ unsafe impl<const N: usize> Lanes for Portable<N> {
         }
         b
     }
-    #[inline(always)]
+    #[inline]
     fn select(m: [bool; N], a: [f32; N], b: [f32; N]) -> [f32; N] {
         std::array::from_fn(|i| if m[i] { a[i] } else { b[i] })
     }
-    #[inline(always)]
+    #[inline]
     fn all_lanes() -> [bool; N] {
         [true; N]
     }

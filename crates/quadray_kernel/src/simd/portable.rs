@@ -9,9 +9,9 @@ pub(crate) struct Portable<const N: usize>;
 
 // SAFETY: no intrinsics; every method is plain Rust.
 // `#[inline]`, not the `#[inline(always)]` the SIMD backends need for their target
-// features: forcing every array op into the kernel bodies made this crate's test-profile
-// rebuild take 4 minutes instead of 75 s, and those bodies ran no faster (packet32 forced
-// onto this backend, sibenik: 1.2-1.7 against 2.7-3.1 Mrays/s primary).
+// features: forced into the kernel bodies, the 8- to 32-lane array ops ran slower (packet32
+// on this backend, sibenik: 1.2-1.7 against 2.7-3.1 Mrays/s primary) and took longer to
+// compile (this crate from scratch: 88-101 s against 64-88 s).
 unsafe impl<const N: usize> Lanes for Portable<N> {
     const N: usize = N;
     type F = [f32; N];

@@ -354,7 +354,7 @@ pub fn trace_shadows_into(
         let (rays, occ) = &mut *guard;
         // Compacted: only slots whose primary ray hit get a lane, in slot order, so packets
         // are full and stay spatially coherent (measured on legocar, where 80% of the
-        // pixels miss: see the README's figures). Answers are scattered back to slots.
+        // pixels miss: see docs/measurements.md). Answers are scattered back to slots.
         let total = th.order.len();
         if rays.len() < th.rays.len() {
             rays.resize(th.rays.len());

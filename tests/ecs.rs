@@ -151,6 +151,10 @@ fn two_cameras_keep_their_own_images_across_frames_and_a_despawn() {
     let mut app = app();
     app.update();
     let alone = image(&mut app);
+    let mut cameras = app
+        .world_mut()
+        .query_filtered::<Entity, With<RenderedImage>>();
+    let first = cameras.single(app.world()).unwrap();
     let view = Transform::from_xyz(0.0, 3.0, 6.0).looking_at(glam::Vec3::ZERO, glam::Vec3::Y);
     let second = app
         .world_mut()
@@ -175,9 +179,8 @@ fn two_cameras_keep_their_own_images_across_frames_and_a_despawn() {
             (64, 48, 64 * 48 * 4)
         );
         seen.push(img.rgba8.clone());
-        let mut q = app.world_mut().query::<(Entity, &RenderedImage)>();
-        let (_, first) = q.iter(app.world()).find(|(e, _)| *e != second).unwrap();
-        assert!(first.rgba8 == alone, "the first camera's image changed");
+        let kept = app.world().get::<RenderedImage>(first).unwrap();
+        assert!(kept.rgba8 == alone, "the first camera's image changed");
     }
     assert!(
         seen.iter().all(|s| s == &seen[0]),

@@ -38,8 +38,8 @@ struct Args {
     /// Kernel: mono, packet4, packet8, packet16, packet32 or auto
     #[arg(long, default_value = "auto")]
     kernel: String,
-    /// Samples per pixel along each axis (n x n stratified)
-    #[arg(long, default_value_t = 1)]
+    /// Samples per pixel along each axis (n x n stratified), 1 to 16
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
     spp: u32,
     /// Reflection and refraction depth
     #[arg(long, default_value_t = 3)]
@@ -57,8 +57,8 @@ struct Args {
     /// Trace every tile, even one whose rays' frustum holds no geometry (A/B timing)
     #[arg(long)]
     no_tile_cull: bool,
-    /// Tile side in pixels (default: the scheduler's measured default)
-    #[arg(long)]
+    /// Tile side in pixels, a multiple of 4 (default: the scheduler's measured default)
+    #[arg(long, value_parser = parse_tile)]
     tile: Option<u32>,
     /// Render this many extra frames and report the median frame time as fps
     #[arg(long, default_value_t = 0)]
@@ -66,6 +66,18 @@ struct Args {
     /// Also write the primary-ray depth as PFM (CONVENTIONS.md)
     #[arg(long)]
     depth: Option<PathBuf>,
+}
+
+/// A tile side as the scheduler takes it: a positive multiple of 4 (it would round any
+/// other value up, and the timing would not be of the side asked for).
+fn parse_tile(s: &str) -> Result<u32, String> {
+    let side: u32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if side == 0 || side % 4 != 0 {
+        return Err(format!(
+            "{side}: the tile side must be a positive multiple of 4"
+        ));
+    }
+    Ok(side)
 }
 
 fn main() {
@@ -114,7 +126,7 @@ fn run(args: Args) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let pool = WorkerPool::new(args.threads).map_err(|e| e.to_string())?;
     let mut settings = RenderSettings {
-        samples_axis: args.spp.max(1),
+        samples_axis: args.spp,
         depth: args.depth.is_some(),
         ..Default::default()
     };
@@ -222,10 +234,10 @@ fn run(args: Args) -> Result<(), String> {
     let primary =
         u64::from(frame.width) * u64::from(frame.height) * u64::from(settings.samples_axis.pow(2));
     eprintln!(
-        "rays: {primary} primary, {} shadow, {} secondary; {:.1}% of slots shaded four at a time; {} of {} tiles background only",
+        "rays: {primary} primary, {} shadow, {} secondary; {:.1}% of shaded slots four at a time; {} of {} tiles background only",
         frame.shadow_rays,
         frame.secondary_rays,
-        100.0 * frame.simd_slots as f64 / (primary + frame.secondary_rays).max(1) as f64,
+        100.0 * frame.simd_slots as f64 / frame.shaded_slots.max(1) as f64,
         frame.background_tiles,
         tile_count(frame.width, frame.height, settings.tile),
     );

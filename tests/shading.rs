@@ -409,40 +409,46 @@ fn default_scene() -> quadray::PreparedScene {
     .unwrap()
 }
 
+/// Every packet width against mono at a size no packet footprint divides, so that edge
+/// packets overhang their tiles: the same image, and the same work, since padding lanes
+/// are neither shaded nor cast shadow rays.
 #[test]
 fn packet_shading_matches_mono_shading_on_the_default_scene() {
+    use quadray::kernel::Kernel;
     let p = default_scene();
     let cam = p.camera.unwrap();
     let rays = cam.primary_rays(321, 241).unwrap();
     let pool = WorkerPool::new(2).unwrap();
     let mut settings = RenderSettings::default();
     settings.shade.scene_diagonal = p.bounds.diagonal();
-    let mono = render_frame(
-        &pool,
-        KernelSelection::new(quadray::kernel::Kernel::Mono).unwrap(),
-        &p.scene,
-        &p.shading,
-        &rays,
-        &settings,
-    )
-    .unwrap();
-    let packet = render_frame(
-        &pool,
-        KernelSelection::auto(),
-        &p.scene,
-        &p.shading,
-        &rays,
-        &settings,
-    )
-    .unwrap();
-    let worst = mono
-        .rgba8
-        .iter()
-        .zip(&packet.rgba8)
-        .map(|(a, b)| (*a as i32 - *b as i32).abs())
-        .max()
-        .unwrap();
-    assert!(worst <= 1, "largest channel difference {worst}");
+    let render = |sel: KernelSelection| {
+        render_frame(&pool, sel, &p.scene, &p.shading, &rays, &settings).unwrap()
+    };
+    let mono = render(KernelSelection::new(Kernel::Mono).unwrap());
+    // Mono has no padding: one slot per pixel (and per secondary ray).
+    assert!(mono.shaded_slots >= 321 * 241, "{}", mono.shaded_slots);
+    for kernel in Kernel::PACKETS {
+        // A width this CPU lacks runs on the portable backend: shading is what is tested.
+        let sel = KernelSelection::new(kernel).unwrap_or(KernelSelection::portable(kernel));
+        let packet = render(sel);
+        let worst = mono
+            .rgba8
+            .iter()
+            .zip(&packet.rgba8)
+            .map(|(a, b)| (*a as i32 - *b as i32).abs())
+            .max()
+            .unwrap();
+        assert!(worst <= 1, "{kernel:?}: largest channel difference {worst}");
+        assert_eq!(
+            (
+                packet.shaded_slots,
+                packet.shadow_rays,
+                packet.secondary_rays
+            ),
+            (mono.shaded_slots, mono.shadow_rays, mono.secondary_rays),
+            "{kernel:?}: shaded slots, shadow rays and secondary rays"
+        );
+    }
 }
 
 #[test]
@@ -545,6 +551,9 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
         )
         .unwrap();
         assert_eq!(scalar.simd_slots, 0);
+        // Both paths shade the same slots; the SIMD ones are a part of them.
+        assert_eq!(simd.shaded_slots, scalar.shaded_slots, "{name}");
+        assert!(simd.simd_slots <= simd.shaded_slots, "{name}");
         assert!(
             simd.simd_slots > 240 * 180 / 20,
             "{name}: only {} slots took the SIMD path",
@@ -558,9 +567,8 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
             .max()
             .unwrap();
         println!(
-            "{name}: {} of {} slots shaded in SIMD, largest channel difference {worst}",
-            simd.simd_slots,
-            240 * 180
+            "{name}: {} of {} shaded slots shaded in SIMD, largest channel difference {worst}",
+            simd.simd_slots, simd.shaded_slots
         );
         assert!(
             worst <= 1,

@@ -417,6 +417,8 @@ pub struct Frame {
     pub secondary_rays: u64,
     /// Slots shaded four at a time in SIMD.
     pub simd_slots: u64,
+    /// Slots shaded at all, SIMD or one by one (padding lanes of edge packets included).
+    pub shaded_slots: u64,
     /// Tiles whose rays' frustum held no geometry, filled with the background without
     /// tracing their rays (not counted in `stats`).
     pub background_tiles: u64,
@@ -449,12 +451,12 @@ impl std::ops::AddAssign for WorkerTime {
 /// Settings of a shaded render.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderSettings {
-    /// Tile side in pixels.
+    /// Tile side in pixels, rounded up to a multiple of 4 (at least 4).
     pub tile: u32,
     /// Shading settings.
     pub shade: ShadeSettings,
     /// Samples per pixel along each axis (1: one ray through the centre; n: n x n
-    /// stratified sub-pixel positions).
+    /// stratified sub-pixel positions), taken within 1..=16.
     pub samples_axis: u32,
     /// Sub-pixel offset of every sample, in pixels within [-0.5, 0.5) (scaled to each
     /// stratum); (0, 0) samples the centres. Progressive accumulation varies it per frame.
@@ -619,6 +621,7 @@ fn render_into(
         frame.shadow_rays += t.stats.shadow_rays;
         frame.secondary_rays += t.stats.secondary_rays;
         frame.simd_slots += t.stats.simd_slots;
+        frame.shaded_slots += t.stats.shaded_slots;
         frame.background_tiles += u64::from(t.background);
         frame.worker_time += t.time;
     }
@@ -767,6 +770,11 @@ fn render_tile(
                             s,
                             &Ray::new(camera.eye(), camera.dir_at(px, py), 0.0, f32::INFINITY),
                         );
+                        if slot.is_none() {
+                            // Padding past the tile's edge: a direction inside the tile
+                            // keeps the packet coherent; cleared, nothing traces or shades it.
+                            rays.clear_slot(s);
+                        }
                     }
                 }
                 let first = sx == 0 && sy == 0 && settings.depth;
@@ -786,6 +794,7 @@ fn render_tile(
                 stats.shadow_rays += st.shadow_rays;
                 stats.secondary_rays += st.secondary_rays;
                 stats.simd_slots += st.simd_slots;
+                stats.shaded_slots += st.shaded_slots;
                 stats.trace_ns += st.trace_ns;
             }
         }

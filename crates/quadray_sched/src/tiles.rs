@@ -58,7 +58,8 @@ pub fn packet_slots(tile: &Tile, (fw, fh): (u32, u32)) -> usize {
     (tile.w.div_ceil(fw) * fw * tile.h.div_ceil(fh) * fh) as usize
 }
 
-/// Fills `rays` with the primary rays of `order`; padding lanes repeat a real neighbour.
+/// Fills `rays` with the primary rays of `order`; padding lanes repeat a real neighbour's
+/// direction (the packet stays coherent) and are cleared, so nothing traces or shades them.
 pub fn fill_primary(
     rays: &mut RayBatch,
     camera: &PrimaryRays,
@@ -96,6 +97,11 @@ pub fn fill_primary(
         rays.dy[i] = b;
     }
     finish_primary(rays, camera, order.len());
+    for (i, slot) in order.iter().enumerate() {
+        if slot.is_none() {
+            rays.clear_slot(i);
+        }
+    }
 }
 
 /// Turns the screen coordinates left in `dx`, `dy` of the first `n` slots into unit
@@ -229,6 +235,28 @@ fn fill_packets<const FW: u32, const FH: u32>(
         }
     }
     finish_primary(rays, camera, n);
+    if tile.w % fw != 0 || tile.h % fh != 0 {
+        clear_padding(rays, tile, (fw, fh));
+    }
+}
+
+/// Clears the lanes of packets that overhang `tile`. They keep the direction they were
+/// given, so the packet's signs stay those of its real lanes, but are no longer traceable:
+/// without this an edge packet's padding was shaded and cast shadow rays like a pixel.
+fn clear_padding(rays: &mut RayBatch, tile: &Tile, (fw, fh): (u32, u32)) {
+    let mut k = 0;
+    for py in 0..tile.h.div_ceil(fh) {
+        for px in 0..tile.w.div_ceil(fw) {
+            for ly in 0..fh {
+                for lx in 0..fw {
+                    if px * fw + lx >= tile.w || py * fh + ly >= tile.h {
+                        rays.clear_slot(k);
+                    }
+                    k += 1;
+                }
+            }
+        }
+    }
 }
 
 /// [`for_each_packet_slot`] a packet row at a time: `f(slot, x, y, len)` for each row of
@@ -350,6 +378,12 @@ mod tests {
                                 rb.tmin,
                                 rb.tmax
                             ),
+                            "tile {tile:?}, footprint {footprint:?}, slot {i}"
+                        );
+                        // Only the tile's own pixels are traced; padding is cleared.
+                        assert_eq!(
+                            rb.is_traceable(),
+                            order.get(i).is_some_and(Option::is_some),
                             "tile {tile:?}, footprint {footprint:?}, slot {i}"
                         );
                     }

@@ -491,6 +491,9 @@ pub struct ShadeStats {
     pub secondary_rays: u64,
     /// Slots whose surface was rebuilt four at a time in SIMD.
     pub simd_slots: u64,
+    /// Slots shaded at all, over every level: weight and a traceable ray. Padding lanes
+    /// of a packet that overhangs its tile count too, so this can exceed the pixels.
+    pub shaded_slots: u64,
     /// Time inside the ray kernels (primary, shadow and secondary traces), nanoseconds of
     /// the calling thread: the rest of the call is shading.
     pub trace_ns: u64,
@@ -604,6 +607,7 @@ pub fn shade_batch(
             *l &= *w != Vec3::ZERO;
         }
         let live = &scratch.live;
+        stats.shaded_slots += live.iter().filter(|&&l| l).count() as u64;
         if scratch.hits.prim[..n].iter().all(|&p| p == u32::MAX) {
             // Nothing hit (sky around a single object): background only, no surfaces.
             for i in 0..n {

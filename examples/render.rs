@@ -72,7 +72,7 @@ struct Args {
 /// other value up, and the timing would not be of the side asked for).
 fn parse_tile(s: &str) -> Result<u32, String> {
     let side: u32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
-    if side == 0 || side % 4 != 0 {
+    if side == 0 || !side.is_multiple_of(4) {
         return Err(format!(
             "{side}: the tile side must be a positive multiple of 4"
         ));

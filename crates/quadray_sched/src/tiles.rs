@@ -235,7 +235,7 @@ fn fill_packets<const FW: u32, const FH: u32>(
         }
     }
     finish_primary(rays, camera, n);
-    if tile.w % fw != 0 || tile.h % fh != 0 {
+    if !tile.w.is_multiple_of(fw) || !tile.h.is_multiple_of(fh) {
         clear_padding(rays, tile, (fw, fh));
     }
 }

@@ -102,7 +102,7 @@ fn main() {
         let mut q = world.query_filtered::<(Entity, &Transform), With<MeshInstance>>();
         q.iter(world).map(|(e, t)| (e, *t)).collect()
     };
-    common::create_out_dir(args.out.as_deref());
+    common::create_out_dir(args.out.as_deref(), args.frames);
     let headless = args.out.is_some() || args.no_output;
     let mut window = if headless {
         None

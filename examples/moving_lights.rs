@@ -56,7 +56,7 @@ fn main() {
             bevy_transform::components::Transform::default(),
         ));
     }
-    common::create_out_dir(args.out.as_deref());
+    common::create_out_dir(args.out.as_deref(), args.frames);
     let mut window = if args.out.is_none() {
         Some(common::window_or_exit(
             "quadray: moving lights",

@@ -46,7 +46,7 @@ fn main() {
     }
     let speed = bounds.diagonal() * 0.01;
     let headless = args.out.is_some();
-    common::create_out_dir(args.out.as_deref());
+    common::create_out_dir(args.out.as_deref(), args.frames.max(1));
     let mut window = if headless {
         None
     } else {
@@ -184,8 +184,8 @@ fn main() {
             }
             common::to_window_pixels(&mut buf, &img.rgba8);
             if win.is_key_pressed(minifb::Key::F12, minifb::KeyRepeat::No) {
-                let p = PathBuf::from(format!("quadray-shot-{saved}.png"));
-                saved += 1;
+                let (p, next) = common::unused_shot_path("quadray-shot", saved);
+                saved = next;
                 match quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
                     Ok(()) => eprintln!("saved {}", p.display()),
                     Err(e) => eprintln!("error: {}: {e}", p.display()),

@@ -115,12 +115,36 @@ pub fn load_or_exit(path: &Path) -> quadray::gltf::GltfScene {
     quadray::gltf::load(path).unwrap_or_else(|e| die(e))
 }
 
-/// Creates the frame folder of a headless run, if one was given.
-pub fn create_out_dir(dir: Option<&Path>) {
-    if let Some(dir) = dir
-        && let Err(e) = std::fs::create_dir_all(dir)
-    {
+/// The file frame `f` of a headless run goes to.
+fn frame_path(dir: &Path, f: u32) -> PathBuf {
+    dir.join(format!("frame{f:04}.png"))
+}
+
+/// Creates the frame folder of a headless run, if one was given, and ends the run before
+/// it starts if one of its `frames` files is already there: a run never replaces files.
+pub fn create_out_dir(dir: Option<&Path>, frames: u32) {
+    let Some(dir) = dir else { return };
+    if let Err(e) = std::fs::create_dir_all(dir) {
         die(format!("{}: {e}", dir.display()));
+    }
+    if let Some(p) = (0..frames).map(|f| frame_path(dir, f)).find(|p| p.exists()) {
+        die(format!(
+            "{} exists; frames never replace files: empty the folder or pick another --out",
+            p.display()
+        ));
+    }
+}
+
+/// `stem-N.png` in the working folder with the lowest `N` from `next` on that names no
+/// file yet, and the `N` after it (screenshots of one session never replace another's).
+pub fn unused_shot_path(stem: &str, next: u32) -> (PathBuf, u32) {
+    let mut n = next;
+    loop {
+        let p = PathBuf::from(format!("{stem}-{n}.png"));
+        if !p.exists() {
+            return (p, n + 1);
+        }
+        n += 1;
     }
 }
 
@@ -137,7 +161,7 @@ pub fn window_or_exit(title: &str, w: u32, h: u32, hint: &str) -> minifb::Window
 
 /// Writes frame `f` of a headless run to `dir/frameNNNN.png`.
 pub fn write_frame(dir: &Path, f: u32, img: &quadray::plugin::RenderedImage) {
-    let p = dir.join(format!("frame{f:04}.png"));
+    let p = frame_path(dir, f);
     if let Err(e) = quadray::sched::write_png(&p, img.width, img.height, &img.rgba8) {
         die(format!("{}: {e}", p.display()));
     }

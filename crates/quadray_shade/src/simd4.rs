@@ -10,7 +10,7 @@ use quadray_kernel::{HitBatch, RayBatch, Scene};
 
 use crate::shade::LitSlots;
 use crate::texture::wrap_index;
-use crate::{AlphaMode, Filter, Light, LightKind, ShadingScene, SurfacePoint, Texture};
+use crate::{Filter, Light, LightKind, ShadingScene, SurfacePoint, Texture};
 
 /// Three 4-lane vectors: x, y and z of four points or directions.
 #[derive(Clone, Copy)]
@@ -285,7 +285,7 @@ impl Surface4 {
 }
 
 /// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
-/// not share one instance and one opaque material (the caller then goes one by one).
+/// not share one instance and one material (the caller then goes one by one).
 #[inline(always)]
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
@@ -326,9 +326,6 @@ pub(crate) fn surfaces4(
         }
     }
     let mat = shading.material(material);
-    if mat.alpha_mode != AlphaMode::Opaque {
-        return None;
-    }
     // Every lane hit something, so every ray was traceable: no check needed.
     // Vertex positions, hit points, barycentrics.
     let corner = |k: usize| V3x4::corners(&mesh.positions, &tris, k, one_tri);

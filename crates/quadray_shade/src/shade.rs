@@ -378,7 +378,7 @@ fn shade_point(
     out: &mut Vec3,
     sink: &mut LevelSink,
 ) {
-    let n = level.weight.len();
+    let slot = level.out_slot(i);
     let w = level.weight[i];
     let mat = shading.material(s.material);
     let dir = ray.dir.normalize_or_zero();
@@ -395,9 +395,12 @@ fn shade_point(
         AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
     };
     if coverage < 1.0 && level.passes < MAX_PASSES {
-        sink.pass
-            .set_ray(n, i, &Ray::new(s.p, dir, eps, f32::INFINITY), path);
-        sink.pass.add_weight(n, i, w * (1.0 - coverage));
+        sink.pass.push(
+            slot,
+            &Ray::new(s.p, dir, eps, f32::INFINITY),
+            path,
+            w * (1.0 - coverage),
+        );
         sink.secondary_rays += 1;
     }
     if coverage <= 0.0 {
@@ -413,8 +416,10 @@ fn shade_point(
         return;
     }
     let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
+    // The mirror weight gathers the metal lobe and the glass's reflected share.
+    let mut reflect = Vec3::ZERO;
     if metallic > 0.0 {
-        sink.reflect.add_weight(n, i, w * albedo * metallic);
+        reflect += w * albedo * metallic;
     }
     if transmission > 0.0 {
         let (n1, n2) = if s.front {
@@ -425,21 +430,27 @@ fn shade_point(
         match refract(dir, s.n, n1, n2) {
             None => {
                 // Total internal reflection.
-                sink.reflect.add_weight(n, i, w * transmission);
+                reflect += w * transmission;
             }
             Some((t_dir, f)) => {
-                sink.reflect.add_weight(n, i, w * transmission * f);
-                sink.refracted
-                    .set_ray(n, i, &Ray::new(s.p, t_dir, eps, f32::INFINITY), path);
-                sink.refracted
-                    .add_weight(n, i, w * albedo * transmission * (1.0 - f));
+                reflect += w * transmission * f;
+                sink.refracted.push(
+                    slot,
+                    &Ray::new(s.p, t_dir, eps, f32::INFINITY),
+                    path,
+                    w * albedo * transmission * (1.0 - f),
+                );
                 sink.secondary_rays += 1;
             }
         }
     }
-    if sink.reflect.weight_at(i) != Vec3::ZERO {
-        sink.reflect
-            .set_ray(n, i, &Ray::new(s.p, refl_dir, eps, f32::INFINITY), path);
+    if reflect != Vec3::ZERO {
+        sink.reflect.push(
+            slot,
+            &Ray::new(s.p, refl_dir, eps, f32::INFINITY),
+            path,
+            reflect,
+        );
         sink.secondary_rays += 1;
     }
 }
@@ -499,51 +510,80 @@ pub struct ShadeStats {
     pub trace_ns: u64,
 }
 
+/// One level of a batch's ray tree: the primary rays, or the reflected, refracted or
+/// passed-through rays the level before spawned.
+///
+/// Later levels are compact: they hold only the slots that spawned a ray, in slot order,
+/// each with the output slot it adds to. Laid out over the whole tile instead, a level of
+/// a few mirror pixels was traced, tested and shaded over every slot, and its groups of
+/// four were broken up by the empty slots between neighbouring rays.
 struct Level<'a> {
     /// The first level borrows the caller's rays; later levels own theirs.
     rays: std::borrow::Cow<'a, RayBatch>,
-    /// Throughput of each slot (zero: inactive). The first level borrows a run of ones
+    /// Throughput of each entry (zero: inactive). The first level borrows a run of ones
     /// kept in the scratch, so tiles do not fill one each.
     weight: std::borrow::Cow<'a, [Vec3]>,
-    /// Length of each slot's path before this level's ray (the ray cone's width grows
+    /// Length of each entry's path before this level's ray (the ray cone's width grows
     /// with it); empty for the primary level.
     dist: Vec<f32>,
+    /// The output slot of each entry; empty for the primary level, whose entry `i` is
+    /// slot `i`.
+    slot: Vec<u32>,
+    /// Rays pushed so far, laid into `rays` by [`Level::seal`].
+    pushed: Vec<Ray>,
     depth: u32,
     /// Surfaces passed through (alpha holes, blending), bounded by `MAX_PASSES`.
     passes: u32,
 }
 
 impl Level<'_> {
-    /// A level whose buffers are allocated only when a first ray is written to it (most
-    /// tiles spawn no secondary rays at all).
+    /// An empty level, filled by [`Level::push`] (most tiles spawn no secondary rays at
+    /// all, and then nothing is allocated).
     fn lazy(depth: u32, passes: u32) -> Level<'static> {
         Level {
             rays: std::borrow::Cow::Owned(RayBatch::default()),
             weight: std::borrow::Cow::Owned(Vec::new()),
             dist: Vec::new(),
+            slot: Vec::new(),
+            pushed: Vec::new(),
             depth,
             passes,
         }
     }
-    fn ensure(&mut self, n: usize) {
-        if self.weight.is_empty() {
-            self.rays.to_mut().resize(n);
-            self.weight = std::borrow::Cow::Owned(vec![Vec3::ZERO; n]);
-            self.dist = vec![0.0; n];
+    /// Appends a ray for output slot `slot`, starting `dist` along its path, of weight `w`
+    /// (none when `w` is zero).
+    fn push(&mut self, slot: u32, r: &Ray, dist: f32, w: Vec3) {
+        if w == Vec3::ZERO {
+            // Black glass, say: nothing to carry.
+            return;
         }
+        self.pushed.push(*r);
+        self.dist.push(dist);
+        self.slot.push(slot);
+        self.weight.to_mut().push(w);
     }
-    fn add_weight(&mut self, n: usize, i: usize, w: Vec3) {
-        self.ensure(n);
-        self.weight.to_mut()[i] += w;
+    /// Lays the pushed rays into the batch, padded with cleared slots of zero weight to
+    /// whole packets; `false` when nothing was pushed.
+    fn seal(&mut self) -> bool {
+        let n = self.pushed.len();
+        if n == 0 {
+            return false;
+        }
+        let rays = self.rays.to_mut();
+        rays.resize(n);
+        for (i, r) in self.pushed.iter().enumerate() {
+            rays.set(i, r);
+        }
+        let len = rays.len();
+        self.weight.to_mut().resize(len, Vec3::ZERO);
+        self.dist.resize(len, 0.0);
+        // Padding entries have no weight, so nothing reads their slot.
+        self.slot.resize(len, 0);
+        true
     }
-    fn weight_at(&self, i: usize) -> Vec3 {
-        self.weight.get(i).copied().unwrap_or(Vec3::ZERO)
-    }
-    /// Sets slot `i`'s ray, which starts `dist` along the slot's path.
-    fn set_ray(&mut self, n: usize, i: usize, r: &Ray, dist: f32) {
-        self.ensure(n);
-        self.rays.to_mut().set(i, r);
-        self.dist[i] = dist;
+    /// The output slot entry `i` adds to.
+    fn out_slot(&self, i: usize) -> u32 {
+        self.slot.get(i).copied().unwrap_or(i as u32)
     }
     fn dist_at(&self, i: usize) -> f32 {
         self.dist.get(i).copied().unwrap_or(0.0)
@@ -588,11 +628,15 @@ pub fn shade_batch(
         rays: std::borrow::Cow::Borrowed(rays),
         weight: std::borrow::Cow::Borrowed(&ones[..n]),
         dist: Vec::new(),
+        slot: Vec::new(),
+        pushed: Vec::new(),
         depth: 0,
         passes: 0,
     }];
     let mut first = true;
     while let Some(level) = pending.pop() {
+        // The primary level spans the batch; a later one holds just its rays.
+        let n = level.rays.len();
         let traced = std::time::Instant::now();
         stats.trace += intersect_batch(sel, scene, &level.rays, &mut scratch.hits);
         stats.trace_ns += traced.elapsed().as_nanos() as u64;
@@ -612,7 +656,7 @@ pub fn shade_batch(
             // Nothing hit (sky around a single object): background only, no surfaces.
             for i in 0..n {
                 if live[i] {
-                    out[i] += level.weight[i] * shading.background;
+                    out[level.out_slot(i) as usize] += level.weight[i] * shading.background;
                 }
             }
             continue;
@@ -646,7 +690,8 @@ pub fn shade_batch(
                         for k in 0..4 {
                             let w = weights[k];
                             let albedo = s4.albedo[k].truncate();
-                            out[base + k] += w * (s4.emissive[k] + albedo * shading.ambient);
+                            out[level.out_slot(base + k) as usize] +=
+                                w * (s4.emissive[k] + albedo * shading.ambient);
                             sink.slots.set_diffuse(base + k, w * albedo);
                         }
                     } else {
@@ -664,7 +709,7 @@ pub fn shade_batch(
                                 &ray,
                                 &s,
                                 path,
-                                &mut out[i],
+                                &mut out[level.out_slot(i) as usize],
                                 &mut sink,
                             );
                         }
@@ -672,15 +717,18 @@ pub fn shade_batch(
                     continue;
                 }
             }
+            // `i` indexes the level's rays, hits, weights and slots alike.
+            #[allow(clippy::needless_range_loop)]
             for i in base..base + 4 {
                 if !live[i] {
                     continue;
                 }
                 let w = level.weight[i];
+                let o = level.out_slot(i) as usize;
                 if hits.prim[i] == u32::MAX {
                     // A miss: the background, without building a surface (most of a
                     // frame around a single object).
-                    out[i] += w * shading.background;
+                    out[o] += w * shading.background;
                     continue;
                 }
                 let ray = level.rays.get(i);
@@ -696,10 +744,10 @@ pub fn shade_batch(
                         &ray,
                         &s,
                         path,
-                        &mut out[i],
+                        &mut out[o],
                         &mut sink,
                     ),
-                    None => out[i] += w * shading.background,
+                    None => out[o] += w * shading.background,
                 }
             }
         }
@@ -767,17 +815,17 @@ pub fn shade_batch(
                         && (!masks
                             || shading.blocked_through_cutouts(scene, &scratch.shadow.get(k), eps));
                     if !blocked {
-                        out[i as usize] += c;
+                        out[level.out_slot(i as usize) as usize] += c;
                     }
                 }
             } else {
                 for &(i, c) in &scratch.cast {
-                    out[i as usize] += c;
+                    out[level.out_slot(i as usize) as usize] += c;
                 }
             }
         }
-        for next in [reflect, refracted, pass] {
-            if next.weight.iter().any(|w| *w != Vec3::ZERO) {
+        for mut next in [reflect, refracted, pass] {
+            if next.seal() {
                 pending.push(next);
             }
         }

@@ -647,8 +647,12 @@ pub fn shade_batch(
             first = false;
         }
         level.rays.traceable_into(&mut scratch.live);
-        for (l, w) in scratch.live.iter_mut().zip(level.weight.iter()) {
-            *l &= *w != Vec3::ZERO;
+        if let std::borrow::Cow::Owned(weight) = &level.weight {
+            // A later level's padding has no weight; the primary level's weights are all
+            // one, so its slots need no test.
+            for (l, w) in scratch.live.iter_mut().zip(weight) {
+                *l &= *w != Vec3::ZERO;
+            }
         }
         let live = &scratch.live;
         stats.shaded_slots += live.iter().filter(|&&l| l).count() as u64;

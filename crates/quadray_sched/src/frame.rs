@@ -417,7 +417,7 @@ pub struct Frame {
     pub secondary_rays: u64,
     /// Slots shaded four at a time in SIMD.
     pub simd_slots: u64,
-    /// Slots shaded at all, SIMD or one by one (padding lanes of edge packets included).
+    /// Slots shaded at all, SIMD or one by one ([`quadray_shade::ShadeStats::shaded_slots`]).
     pub shaded_slots: u64,
     /// Tiles whose rays' frustum held no geometry, filled with the background without
     /// tracing their rays (not counted in `stats`).

@@ -502,8 +502,8 @@ pub struct ShadeStats {
     pub secondary_rays: u64,
     /// Slots whose surface was rebuilt four at a time in SIMD.
     pub simd_slots: u64,
-    /// Slots shaded at all, over every level: weight and a traceable ray. Padding lanes
-    /// of a packet that overhangs its tile count too, so this can exceed the pixels.
+    /// Slots shaded at all, over every level: those with weight and a traceable ray (a
+    /// primary slot per sample of each pixel traced, a slot per secondary ray).
     pub shaded_slots: u64,
     /// Time inside the ray kernels (primary, shadow and secondary traces), nanoseconds of
     /// the calling thread: the rest of the call is shading.

@@ -409,6 +409,16 @@ fn default_scene() -> quadray::PreparedScene {
     .unwrap()
 }
 
+/// The largest difference between two images' bytes, channel by channel.
+fn largest_channel_difference(a: &[u8], b: &[u8]) -> i32 {
+    assert_eq!(a.len(), b.len(), "images of different sizes");
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (*a as i32 - *b as i32).abs())
+        .max()
+        .unwrap()
+}
+
 /// Every packet width against mono at a size no packet footprint divides, so that edge
 /// packets overhang their tiles: the same image, and the same work, since padding lanes
 /// are neither shaded nor cast shadow rays.
@@ -431,13 +441,7 @@ fn packet_shading_matches_mono_shading_on_the_default_scene() {
         // A width this CPU lacks runs on the portable backend: shading is what is tested.
         let sel = KernelSelection::new(kernel).unwrap_or(KernelSelection::portable(kernel));
         let packet = render(sel);
-        let worst = mono
-            .rgba8
-            .iter()
-            .zip(&packet.rgba8)
-            .map(|(a, b)| (*a as i32 - *b as i32).abs())
-            .max()
-            .unwrap();
+        let worst = largest_channel_difference(&mono.rgba8, &packet.rgba8);
         assert!(worst <= 1, "{kernel:?}: largest channel difference {worst}");
         assert_eq!(
             (
@@ -559,13 +563,7 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
             "{name}: only {} slots took the SIMD path",
             simd.simd_slots
         );
-        let worst = simd
-            .rgba8
-            .iter()
-            .zip(&scalar.rgba8)
-            .map(|(a, b)| (*a as i32 - *b as i32).abs())
-            .max()
-            .unwrap();
+        let worst = largest_channel_difference(&simd.rgba8, &scalar.rgba8);
         println!(
             "{name}: {} of {} shaded slots shaded in SIMD, largest channel difference {worst}",
             simd.simd_slots, simd.shaded_slots

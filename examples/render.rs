@@ -50,6 +50,9 @@ struct Args {
     /// Shade every pixel one by one instead of coherent groups of four in SIMD (A/B timing)
     #[arg(long)]
     no_simd_shading: bool,
+    /// Shade in the baseline SSE2 build instead of its AVX2 (VEX-encoded) copy (A/B timing)
+    #[arg(long)]
+    no_vex_shading: bool,
     /// Read every texture at full resolution instead of the mip level of each ray cone's
     /// footprint (A/B timing and comparison)
     #[arg(long)]
@@ -132,6 +135,7 @@ fn run(args: Args) -> Result<(), String> {
     };
     settings.shade.max_depth = args.max_depth;
     settings.shade.simd = !args.no_simd_shading;
+    settings.shade.vex = !args.no_vex_shading;
     settings.texture_lod = !args.no_texture_lod;
     settings.cull_empty_tiles = !args.no_tile_cull;
     if let Some(t) = args.tile {

@@ -544,6 +544,24 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
             &settings,
         )
         .unwrap();
+        // The AVX2 build of the shading code gives the baseline build's bits.
+        settings.shade.vex = false;
+        let baseline = render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &p.scene,
+            &p.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap();
+        assert!(baseline.rgba8 == simd.rgba8, "{name}: the AVX2 build of shading differs");
+        assert_eq!(
+            (baseline.shadow_rays, baseline.secondary_rays, baseline.simd_slots),
+            (simd.shadow_rays, simd.secondary_rays, simd.simd_slots),
+            "{name}"
+        );
+        settings.shade.vex = true;
         settings.shade.simd = false;
         let scalar = render_frame(
             &pool,

@@ -49,6 +49,10 @@ pub struct ShadeSettings {
     /// are cones of this spread and textures are read at the mip level of their
     /// footprint. 0 reads every texture at full resolution.
     pub pixel_spread: f32,
+    /// On x86_64 CPUs with AVX2, shade in the copy of the shading code compiled for AVX2
+    /// (the same operations in VEX encoding, bit-identical results); off: the baseline
+    /// SSE2 build (A/B timing). Ignored on other CPUs.
+    pub vex: bool,
 }
 
 impl Default for ShadeSettings {
@@ -59,6 +63,7 @@ impl Default for ShadeSettings {
             shadows: true,
             simd: true,
             pixel_spread: 0.0,
+            vex: true,
         }
     }
 }
@@ -598,6 +603,55 @@ const MAX_PASSES: u32 = 16;
 /// images and picking).
 #[allow(clippy::too_many_arguments)]
 pub fn shade_batch(
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    settings: &ShadeSettings,
+    rays: &RayBatch,
+    out: &mut [Vec3],
+    hits_out: Option<&mut HitBatch>,
+    scratch: &mut ShadeScratch,
+) -> ShadeStats {
+    #[cfg(target_arch = "x86_64")]
+    if settings.vex && vex_shading() {
+        // SAFETY: `vex_shading` found AVX2 on this CPU.
+        return unsafe {
+            shade_batch_vex(sel, scene, shading, settings, rays, out, hits_out, scratch)
+        };
+    }
+    shade_batch_body(sel, scene, shading, settings, rays, out, hits_out, scratch)
+}
+
+/// True when shading runs in its VEX-encoded copy: on CPUs with AVX2, unless the portable
+/// path is forced ([`quadray_kernel::scalar_forced`]).
+#[cfg(target_arch = "x86_64")]
+fn vex_shading() -> bool {
+    quadray_kernel::cpu_features().avx2 && !quadray_kernel::scalar_forced()
+}
+
+/// [`shade_batch_body`] compiled for AVX2: the same SSE operations (glam's and ours) in
+/// VEX's three-operand form, which spares the register copies of SSE's two-operand form.
+/// No operation changes, so the results are bit-identical; FMA is not enabled, so no
+/// multiply and add are fused.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn shade_batch_vex(
+    sel: KernelSelection,
+    scene: &Scene,
+    shading: &ShadingScene,
+    settings: &ShadeSettings,
+    rays: &RayBatch,
+    out: &mut [Vec3],
+    hits_out: Option<&mut HitBatch>,
+    scratch: &mut ShadeScratch,
+) -> ShadeStats {
+    shade_batch_body(sel, scene, shading, settings, rays, out, hits_out, scratch)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn shade_batch_body(
     sel: KernelSelection,
     scene: &Scene,
     shading: &ShadingScene,

@@ -115,6 +115,7 @@ impl V3x4 {
 /// and texel coordinates in vectors, the sixteen texels gathered. With `rgb_only`, a lane
 /// whose texels lie in a black block ([`crate::Image::black_at`]) is zero without a fetch:
 /// its RGB is what the blend of four black texels gives, its alpha is not read.
+#[inline(always)]
 fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [Vec4; 4] {
     // Most groups read one level: looked up once.
     let imgs = if level[1] == level[0] && level[2] == level[0] && level[3] == level[0] {

@@ -378,8 +378,9 @@ impl Image {
     }
 
     /// The texels `(xa, ya)`, `(xb, ya)`, `(xa, yb)` and `(xb, yb)` of a bilinear read, all
-    /// in range: [`Image::texel`] of each, with the storage matched once.
-    #[inline]
+    /// in range: [`Image::texel`] of each, with the storage matched once. Always inlined,
+    /// so that it is compiled into the AVX2 copy of the shading.
+    #[inline(always)]
     pub fn texel_quad(&self, xa: u32, xb: u32, ya: u32, yb: u32) -> [Vec4; 4] {
         let (ra, rb) = ((ya * self.width) as usize, (yb * self.width) as usize);
         let idx = [

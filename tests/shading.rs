@@ -555,9 +555,16 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
             &settings,
         )
         .unwrap();
-        assert!(baseline.rgba8 == simd.rgba8, "{name}: the AVX2 build of shading differs");
+        assert!(
+            baseline.rgba8 == simd.rgba8,
+            "{name}: the AVX2 build of shading differs"
+        );
         assert_eq!(
-            (baseline.shadow_rays, baseline.secondary_rays, baseline.simd_slots),
+            (
+                baseline.shadow_rays,
+                baseline.secondary_rays,
+                baseline.simd_slots
+            ),
             (simd.shadow_rays, simd.secondary_rays, simd.simd_slots),
             "{name}"
         );

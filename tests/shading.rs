@@ -545,6 +545,9 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
         )
         .unwrap();
         // The AVX2 build of the shading code gives the baseline build's bits.
+        if !quadray::kernel::cpu_features().avx2 || quadray::kernel::scalar_forced() {
+            println!("{name}: no AVX2 shading here; the baseline build is compared with itself");
+        }
         settings.shade.vex = false;
         let baseline = render_frame(
             &pool,

@@ -51,7 +51,8 @@ pub struct ShadeSettings {
     pub pixel_spread: f32,
     /// On x86_64 CPUs with AVX2, shade in the copy of the shading code compiled for AVX2
     /// (the same operations in VEX encoding, bit-identical results); off: the baseline
-    /// SSE2 build (A/B timing). Ignored on other CPUs.
+    /// SSE2 build (A/B timing). Ignored on other CPUs and when the portable path is forced
+    /// ([`quadray_kernel::scalar_forced`]).
     pub vex: bool,
 }
 

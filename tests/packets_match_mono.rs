@@ -17,8 +17,8 @@ fn widths() -> Vec<(String, KernelSelection)> {
         if KernelSelection::new(k).is_none() {
             println!("NOT RUN: {} (this CPU lacks the SIMD width)", k.name());
         }
-        // Every backend that runs this width here (SSE with and without VEX encodings,
-        // AVX2 pairs on AVX-512 machines too), then the portable one.
+        // Every backend that runs this width here (SSE in SSE, VEX and, with AVX-512VL,
+        // EVEX encodings; AVX2 pairs on AVX-512 machines too), then the portable one.
         for sel in KernelSelection::every_backend(k) {
             out.push((format!("{}/{}", k.name(), sel.backend().name()), sel));
         }
@@ -34,6 +34,14 @@ fn widths() -> Vec<(String, KernelSelection)> {
     if quadray::kernel::scalar_forced() {
         for (name, sel) in &out {
             assert_eq!(sel.backend(), Backend::Portable, "{name}: scalar forced");
+        }
+    } else {
+        let f = quadray::kernel::cpu_features();
+        if f.avx512f && f.avx512vl {
+            assert!(
+                out.iter().any(|(_, s)| s.backend() == Backend::SseEvex),
+                "packet4's EVEX build is missing from the checked backends"
+            );
         }
     }
     out

@@ -95,6 +95,12 @@ pub enum Backend {
     /// instructions in three-operand form, which spares the register copies of SSE's
     /// two-operand form (Zen 1, one thread: packet4 primary +5-7%, shadows +6-11%).
     SseVex,
+    /// The SSE backend's 4 lanes compiled for AVX-512VL, on CPUs with AVX-512: the same
+    /// operations in EVEX encoding, whose mask registers take the compares and blends of
+    /// the closest-hit walk (Zen 4, one worker, frame-by-frame pairs against `SseVex`:
+    /// packet4 primary rays 3.5-6% faster). Any-hit packets stay in VEX encoding, which
+    /// was 0-3.6% faster for them.
+    SseEvex,
     /// NEON: 4 lanes, or 8 and 16 in two and four registers.
     Neon,
     /// AVX2: 8 lanes, or 16 and 32 in two and four registers.
@@ -111,6 +117,7 @@ impl Backend {
             Backend::Portable => "portable",
             Backend::Sse => "sse2",
             Backend::SseVex => "sse-vex",
+            Backend::SseEvex => "sse-evex",
             Backend::Neon => "neon",
             Backend::Avx2 => "avx2",
             Backend::Avx512 => "avx512f",
@@ -125,6 +132,8 @@ pub struct CpuFeatures {
     pub avx2: bool,
     /// AVX-512F present.
     pub avx512f: bool,
+    /// AVX-512VL present (AVX-512 instructions on 128- and 256-bit registers).
+    pub avx512vl: bool,
 }
 
 /// Detects the CPU's features once.
@@ -136,6 +145,7 @@ pub fn cpu_features() -> CpuFeatures {
             CpuFeatures {
                 avx2: is_x86_feature_detected!("avx2"),
                 avx512f: is_x86_feature_detected!("avx512f"),
+                avx512vl: is_x86_feature_detected!("avx512vl"),
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -143,6 +153,7 @@ pub fn cpu_features() -> CpuFeatures {
             CpuFeatures {
                 avx2: false,
                 avx512f: false,
+                avx512vl: false,
             }
         }
     })
@@ -167,6 +178,7 @@ fn runs(backend: Backend, kernel: Kernel) -> bool {
         Backend::Mono | Backend::Portable => false,
         Backend::Sse => kernel == Packet4 && cfg!(target_arch = "x86_64"),
         Backend::SseVex => kernel == Packet4 && f.avx2,
+        Backend::SseEvex => kernel == Packet4 && f.avx2 && f.avx512f && f.avx512vl,
         // NEON is baseline on aarch64; its 32 registers hold the wider packets.
         Backend::Neon => {
             matches!(kernel, Packet4 | Packet8 | Packet16) && cfg!(target_arch = "aarch64")
@@ -216,9 +228,10 @@ impl KernelSelection {
     }
 
     /// Native backends, most preferred first.
-    const NATIVE: [Backend; 5] = [
+    const NATIVE: [Backend; 6] = [
         Backend::Avx512,
         Backend::Avx2,
+        Backend::SseEvex,
         Backend::SseVex,
         Backend::Sse,
         Backend::Neon,
@@ -333,6 +346,12 @@ pub fn intersect_batch(
             intersect_avx2::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats)
         },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: a selection with the SSE-EVEX backend is only made after detecting AVX2,
+        // AVX-512F and AVX-512VL.
+        (Backend::SseEvex, _) => unsafe {
+            intersect_evex::<crate::simd::sse::Sse>(scene, rays, hits, &mut stats)
+        },
+        #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX2 backend is only made after detecting AVX2.
         (Backend::Avx2, 8) => unsafe { intersect_avx2::<Avx2>(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "x86_64")]
@@ -403,6 +422,11 @@ pub fn occluded_batch_first(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX2.
         (Backend::SseVex, _) => unsafe {
+            occluded_avx2::<crate::simd::sse::Sse>(scene, rays, out, &mut stats)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above; any-hit packets run the VEX build (see `Backend::SseEvex`).
+        (Backend::SseEvex, _) => unsafe {
             occluded_avx2::<crate::simd::sse::Sse>(scene, rays, out, &mut stats)
         },
         #[cfg(target_arch = "x86_64")]
@@ -486,6 +510,16 @@ unsafe fn occluded_avx2<L: Lanes>(
     stats: &mut TraceStats,
 ) {
     occluded_loop::<L>(scene, rays, out, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512vl")]
+unsafe fn intersect_evex<L: Lanes>(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
+    intersect_loop::<L>(scene, rays, hits, stats)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]

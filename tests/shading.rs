@@ -533,31 +533,27 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
         }
         let cam = camera.or(p.camera).unwrap();
         let rays = cam.primary_rays(240, 180).unwrap();
-        let mut settings = RenderSettings::default();
-        settings.shade.scene_diagonal = p.bounds.diagonal();
-        let simd = render_frame(
-            &pool,
-            KernelSelection::auto(),
-            &p.scene,
-            &p.shading,
-            &rays,
-            &settings,
-        )
-        .unwrap();
+        // One frame with the best kernel under each shading setting compared.
+        let render = |adjust: fn(&mut RenderSettings)| {
+            let mut settings = RenderSettings::default();
+            settings.shade.scene_diagonal = p.bounds.diagonal();
+            adjust(&mut settings);
+            render_frame(
+                &pool,
+                KernelSelection::auto(),
+                &p.scene,
+                &p.shading,
+                &rays,
+                &settings,
+            )
+            .unwrap()
+        };
+        let simd = render(|_| {});
         // The AVX2 build of the shading code gives the baseline build's bits.
         if !quadray::kernel::cpu_features().avx2 || quadray::kernel::scalar_forced() {
             println!("{name}: no AVX2 shading here; the baseline build is compared with itself");
         }
-        settings.shade.vex = false;
-        let baseline = render_frame(
-            &pool,
-            KernelSelection::auto(),
-            &p.scene,
-            &p.shading,
-            &rays,
-            &settings,
-        )
-        .unwrap();
+        let baseline = render(|s| s.shade.vex = false);
         assert!(
             baseline.rgba8 == simd.rgba8,
             "{name}: the AVX2 build of shading differs"
@@ -571,17 +567,7 @@ fn simd_shading_of_coherent_groups_matches_one_by_one_shading_on_every_scene() {
             (simd.shadow_rays, simd.secondary_rays, simd.simd_slots),
             "{name}"
         );
-        settings.shade.vex = true;
-        settings.shade.simd = false;
-        let scalar = render_frame(
-            &pool,
-            KernelSelection::auto(),
-            &p.scene,
-            &p.shading,
-            &rays,
-            &settings,
-        )
-        .unwrap();
+        let scalar = render(|s| s.shade.simd = false);
         assert_eq!(scalar.simd_slots, 0);
         // Both paths shade the same slots; the SIMD ones are a part of them.
         assert_eq!(simd.shaded_slots, scalar.shaded_slots, "{name}");

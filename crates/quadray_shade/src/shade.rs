@@ -742,35 +742,45 @@ fn shade_batch_body(
                 if let Some(s4) =
                     crate::simd4::surfaces4(shading, scene, &level.rays, hits, base, cones)
                 {
-                    stats.simd_slots += 4;
-                    let mat = shading.material(s4.material);
-                    if plain(mat) {
-                        s4.store_geometry(sink.slots, base);
-                        for k in 0..4 {
-                            let w = weights[k];
-                            let albedo = s4.albedo[k].truncate();
-                            out[level.out_slot(base + k) as usize] +=
-                                w * (s4.emissive[k] + albedo * shading.ambient);
-                            sink.slots.set_diffuse(base + k, w * albedo);
+                    stats.simd_slots += u64::from(s4.hit.count_ones());
+                    match s4.one_material().map(|m| shading.material(m)) {
+                        Some(mat) if plain(mat) => {
+                            s4.store_geometry(sink.slots, base);
+                            for k in 0..4 {
+                                let w = weights[k];
+                                let albedo = s4.albedo[k].truncate();
+                                out[level.out_slot(base + k) as usize] +=
+                                    w * (s4.emissive[k] + albedo * shading.ambient);
+                                sink.slots.set_diffuse(base + k, w * albedo);
+                            }
                         }
-                    } else {
-                        for k in 0..4 {
-                            let i = base + k;
-                            let path = level.dist_at(i) + hits.t[i];
-                            let ray = level.rays.get(i);
-                            let s = s4.point(k);
-                            shade_point(
-                                shading,
-                                settings,
-                                eps,
-                                &level,
-                                i,
-                                &ray,
-                                &s,
-                                path,
-                                &mut out[level.out_slot(i) as usize],
-                                &mut sink,
-                            );
+                        _ => {
+                            // Mixed materials, a lane that missed, or a material with more
+                            // than diffuse light: lane by lane from the SIMD surfaces.
+                            for (k, w) in weights.iter().enumerate() {
+                                let i = base + k;
+                                if s4.hit & (1 << k) == 0 {
+                                    if live[i] {
+                                        out[level.out_slot(i) as usize] += *w * shading.background;
+                                    }
+                                    continue;
+                                }
+                                let path = level.dist_at(i) + hits.t[i];
+                                let ray = level.rays.get(i);
+                                let s = s4.point(k);
+                                shade_point(
+                                    shading,
+                                    settings,
+                                    eps,
+                                    &level,
+                                    i,
+                                    &ray,
+                                    &s,
+                                    path,
+                                    &mut out[level.out_slot(i) as usize],
+                                    &mut sink,
+                                );
+                            }
                         }
                     }
                     continue;

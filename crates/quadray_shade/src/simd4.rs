@@ -1,9 +1,9 @@
-//! Four pixels shaded at once, as the seed does for coherent packets: when four
-//! neighbouring slots hit the same instance and material, their surfaces (interpolated
-//! normals, UVs, the bilinear texture fetch) are rebuilt in 4-lane vectors (`glam::Vec4`,
-//! SSE or NEON), and direct light is evaluated four lanes at a time. Anything else goes
-//! one by one through [`ShadingScene::surface`] and [`Light::incident`]. Both give the same
-//! image within 1/255 per channel (tested).
+//! Four pixels shaded at once, as the seed does for coherent packets: when those of four
+//! neighbouring slots that hit something all hit one instance, their surfaces
+//! (interpolated normals, UVs, the bilinear texture fetch, once per distinct material) are
+//! rebuilt in 4-lane vectors (`glam::Vec4`, SSE or NEON), and direct light is evaluated
+//! four lanes at a time. Anything else goes one by one through [`ShadingScene::surface`]
+//! and [`Light::incident`]. Both give the same image within 1/255 per channel (tested).
 
 use glam::{BVec4A, Vec2, Vec3, Vec4};
 use quadray_kernel::{HitBatch, RayBatch, Scene};
@@ -249,7 +249,11 @@ pub(crate) struct Surface4 {
     front: u32,
     tu: Vec4,
     tv: Vec4,
-    pub(crate) material: u32,
+    /// Bit `i`: lane `i` hit. A lane that missed was rebuilt on a hit lane's triangle,
+    /// and its entries mean nothing.
+    pub(crate) hit: u32,
+    /// Each lane's material id.
+    pub(crate) materials: [u32; 4],
     pub(crate) albedo: [Vec4; 4],
     pub(crate) emissive: [Vec3; 4],
 }
@@ -265,10 +269,17 @@ impl Surface4 {
             ng: self.ng.lane(i),
             front: self.front & (1 << i) != 0,
             uv: Vec2::new(self.tu.to_array()[i], self.tv.to_array()[i]),
-            material: self.material,
+            material: self.materials[i],
             albedo: self.albedo[i],
             emissive: self.emissive[i],
         }
+    }
+
+    /// The material of all four lanes when every lane hit and they share one.
+    #[inline(always)]
+    pub(crate) fn one_material(&self) -> Option<u32> {
+        let m = self.materials[0];
+        (self.hit == 0b1111 && self.materials.iter().all(|&k| k == m)).then_some(m)
     }
 
     /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.
@@ -285,8 +296,10 @@ impl Surface4 {
     }
 }
 
-/// The surfaces of slots `base..base + 4` rebuilt together, or `None` when the four do
-/// not share one instance and one material (the caller then goes one by one).
+/// The surfaces of slots `base..base + 4` rebuilt together, or `None` when no lane hit,
+/// or the lanes that hit do not share one instance (the caller then goes one by one).
+/// Lanes may differ in material: each gets its own albedo and emission, read from each
+/// distinct material's textures in turn.
 #[inline(always)]
 pub(crate) fn surfaces4(
     shading: &ShadingScene,
@@ -296,38 +309,57 @@ pub(crate) fn surfaces4(
     base: usize,
     cones: [f32; 4],
 ) -> Option<Surface4> {
-    let inst = hits.inst[base];
-    if inst == u32::MAX
-        || (1..4).any(|k| hits.inst[base + k] != inst || hits.prim[base + k] == u32::MAX)
-        || hits.prim[base] == u32::MAX
+    let hit = (0..4).fold(0u32, |b, k| {
+        b | (((hits.prim[base + k] != u32::MAX) as u32) << k)
+    });
+    if hit == 0 {
+        return None;
+    }
+    let first = base + hit.trailing_zeros() as usize;
+    let inst = hits.inst[first];
+    if (0..4).any(|k| hit & (1 << k) != 0 && hits.inst[base + k] != inst)
+        || inst as usize >= scene.instance_count()
     {
         return None;
     }
-    if inst as usize >= scene.instance_count() {
-        return None;
-    }
     let mesh = shading.meshes.get(scene.instance_mesh(inst as usize))?;
-    let prims = [
-        hits.prim[base],
-        hits.prim[base + 1],
-        hits.prim[base + 2],
-        hits.prim[base + 3],
-    ];
+    // A lane that missed takes the first hit lane's triangle, so that it reads valid
+    // vertices; its results are never used.
+    let prims: [u32; 4] = if hit == 0b1111 {
+        [
+            hits.prim[base],
+            hits.prim[base + 1],
+            hits.prim[base + 2],
+            hits.prim[base + 3],
+        ]
+    } else {
+        std::array::from_fn(|k| hits.prim[if hit & (1 << k) != 0 { base + k } else { first }])
+    };
     // Half the groups of the shared scenes' frames hit a single triangle: its indices,
     // material and corners are then read once.
     let one_tri = prims[1] == prims[0] && prims[2] == prims[0] && prims[3] == prims[0];
     let mut tris = [*mesh.indices.get(prims[0] as usize)?; 4];
-    let material = mesh.material_of(prims[0] as usize);
+    let mut materials = [mesh.material_of(prims[0] as usize); 4];
     if !one_tri {
         for k in 1..4 {
             tris[k] = *mesh.indices.get(prims[k] as usize)?;
-            if mesh.material_of(prims[k] as usize) != material {
-                return None;
-            }
+            materials[k] = mesh.material_of(prims[k] as usize);
         }
     }
-    let mat = shading.material(material);
-    // Every lane hit something, so every ray was traceable: no check needed.
+    let uniform = materials[1..].iter().all(|&m| m == materials[0]);
+    let mat0 = shading.material(materials[0]);
+    // What any lane's material reads: textures (then UVs and footprints), or UVs for the
+    // one-by-one shading of a material the fast path does not cover.
+    let (textured, reads_uv) = if uniform {
+        (mat0.textured(), !crate::shade::plain(mat0))
+    } else {
+        let mats = materials.map(|m| shading.material(m));
+        (
+            mats.iter().any(|m| m.textured()),
+            mats.iter().any(|m| !crate::shade::plain(m)),
+        )
+    };
+    // Every lane that hit had a traceable ray; whatever a missed lane computes is unused.
     // Vertex positions, hit points, barycentrics.
     let corner = |k: usize| V3x4::corners(&mesh.positions, &tris, k, one_tri);
     let (a, b, c) = (corner(0), corner(1), corner(2));
@@ -388,10 +420,7 @@ pub(crate) fn surfaces4(
     // its shaded batches' instructions (callgrind, kernels included).
     let (mut tu, mut tv) = (Vec4::ZERO, Vec4::ZERO);
     let mut uv_area2 = None;
-    let uvs = mesh
-        .uvs
-        .as_ref()
-        .filter(|_| mat.textured() || !crate::shade::plain(mat));
+    let uvs = mesh.uvs.as_ref().filter(|_| textured || reads_uv);
     if let Some(uvs) = uvs {
         let g = |k: usize| -> (Vec4, Vec4) {
             if one_tri {
@@ -414,37 +443,37 @@ pub(crate) fn surfaces4(
         tv = v0 * wa + v1 * u + v2 * v;
         uv_area2 = Some(((u1 - u0) * (v2 - v0) - (v1 - v0) * (u2 - u0)).abs());
     }
-    let mut albedo = [mat.base_color; 4];
-    let mut emissive = [mat.emissive; 4];
-    if mat.textured() {
-        let footprint = match uv_area2 {
-            Some(uv2) => footprint4(
-                &scene.instance_transform(inst as usize).matrix3,
-                &e1,
-                &e2,
-                uv2,
-                &dir,
-                Vec4::from_array(cones),
-            ),
-            None => [0.0; 4],
-        };
-        if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
-            let level = levels_for(tex, &footprint);
-            let s = sample4(tex, tu, tv, level, false);
-            for i in 0..4 {
-                albedo[i] *= s[i];
+    let footprint = match uv_area2 {
+        Some(uv2) if textured => footprint4(
+            &scene.instance_transform(inst as usize).matrix3,
+            &e1,
+            &e2,
+            uv2,
+            &dir,
+            Vec4::from_array(cones),
+        ),
+        _ => [0.0; 4],
+    };
+    let (albedo, emissive) = if uniform {
+        material_lanes(shading, mat0, tu, tv, &footprint)
+    } else {
+        // One pass per distinct material; a missed lane has a hit lane's material and
+        // rides along.
+        let mut albedo = [Vec4::ZERO; 4];
+        let mut emissive = [Vec3::ZERO; 4];
+        let mut left = 0b1111u32;
+        while left != 0 {
+            let id = materials[left.trailing_zeros() as usize];
+            let (a, e) = material_lanes(shading, shading.material(id), tu, tv, &footprint);
+            for k in 0..4 {
+                if materials[k] == id {
+                    (albedo[k], emissive[k]) = (a[k], e[k]);
+                    left &= !(1 << k);
+                }
             }
         }
-        if mat.emissive != Vec3::ZERO
-            && let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i))
-        {
-            let level = levels_for(tex, &footprint);
-            let s = sample4(tex, tu, tv, level, true);
-            for i in 0..4 {
-                emissive[i] *= s[i].truncate();
-            }
-        }
-    }
+        (albedo, emissive)
+    };
     // Face both normals toward the viewer.
     let front = ng.dot(&dir).cmplt(Vec4::ZERO);
     ng = V3x4::select(front, &ng, &ng.neg());
@@ -457,10 +486,44 @@ pub(crate) fn surfaces4(
         front: front.bitmask(),
         tu,
         tv,
-        material,
+        hit,
+        materials,
         albedo,
         emissive,
     })
+}
+
+/// The albedo and emission `mat` gives four lanes at texture coordinates `tu`, `tv` and
+/// footprints `footprint`.
+#[inline(always)]
+fn material_lanes(
+    shading: &ShadingScene,
+    mat: &crate::Material,
+    tu: Vec4,
+    tv: Vec4,
+    footprint: &[f32; 4],
+) -> ([Vec4; 4], [Vec3; 4]) {
+    let mut albedo = [mat.base_color; 4];
+    let mut emissive = [mat.emissive; 4];
+    if mat.textured() {
+        if let Some(tex) = mat.base_color_texture.and_then(|i| shading.textures.get(i)) {
+            let level = levels_for(tex, footprint);
+            let s = sample4(tex, tu, tv, level, false);
+            for i in 0..4 {
+                albedo[i] *= s[i];
+            }
+        }
+        if mat.emissive != Vec3::ZERO
+            && let Some(tex) = mat.emissive_texture.and_then(|i| shading.textures.get(i))
+        {
+            let level = levels_for(tex, footprint);
+            let s = sample4(tex, tu, tv, level, true);
+            for i in 0..4 {
+                emissive[i] *= s[i].truncate();
+            }
+        }
+    }
+    (albedo, emissive)
 }
 
 /// [`Light::incident`] for four points at once: unit directions to the light, distances,
@@ -738,5 +801,132 @@ mod tests {
             }
         }
         assert!(skipped_some, "no read was answered by the black blocks");
+    }
+
+    /// A group whose lanes hit two materials (one textured, one plain) and the sky gets,
+    /// lane by lane, the surface the one-by-one `surface_cone` builds for each hit lane, and
+    /// the lane that missed is marked; a group of four misses is left to the caller.
+    #[test]
+    fn mixed_groups_rebuild_each_lane_as_one_by_one_does() {
+        use glam::Vec2;
+        use quadray_accel::{KdTree, Mesh};
+        use quadray_kernel::{Hit, KernelSelection, Ray, Scene, intersect_batch};
+        // Two triangles side by side in z = 0, facing +z, with tilted vertex normals: the
+        // left one (x <= 0) of material 0 (textured), the right one of material 1 (plain).
+        let mesh = Mesh::try_new(
+            vec![
+                Vec3::new(-1.0, -1.0, 0.0),
+                Vec3::new(0.0, -1.0, 0.0),
+                Vec3::new(-1.0, 1.0, 0.0),
+                Vec3::new(0.0, 1.0, 0.0),
+                Vec3::new(1.0, -1.0, 0.0),
+            ],
+            vec![[0, 1, 2], [1, 4, 3]],
+            Some(vec![
+                Vec3::new(0.3, 0.0, 1.0),
+                Vec3::new(0.0, 0.2, 1.0),
+                Vec3::new(-0.1, 0.4, 1.0),
+                Vec3::Z,
+                Vec3::new(0.5, 0.5, 1.0),
+            ]),
+            Some(vec![
+                Vec2::new(0.0, 0.0),
+                Vec2::new(0.5, 0.0),
+                Vec2::new(0.0, 1.0),
+                Vec2::new(0.5, 1.0),
+                Vec2::new(1.0, 0.0),
+            ]),
+            vec![0, 1],
+        )
+        .unwrap();
+        let tree = Arc::new(KdTree::build(&mesh));
+        let scene = Scene::from_tree(tree);
+        let mut unit = uniform(0x9e37_79b9);
+        let rgba: Vec<u8> = (0..16 * 16 * 4).map(|_| (unit() * 255.0) as u8).collect();
+        let image = Arc::new(Image::from_srgb8(16, 16, &rgba).unwrap());
+        let textured = crate::Material {
+            base_color: Vec4::new(0.9, 0.8, 0.7, 1.0),
+            base_color_texture: Some(0),
+            ..Default::default()
+        };
+        let plain = crate::Material {
+            base_color: Vec4::new(0.2, 0.5, 0.3, 1.0),
+            emissive: Vec3::new(0.1, 0.0, 0.0),
+            ..Default::default()
+        };
+        let shading = ShadingScene {
+            meshes: vec![Arc::new(mesh)],
+            materials: vec![textured, plain],
+            textures: every_sampler(&image).take(1).collect(),
+            ..Default::default()
+        };
+        let eye = Vec3::new(0.05, 0.1, 3.0);
+        let aim = |x: f32, y: f32| Ray::new(eye, Vec3::new(x, y, 0.0) - eye, 0.0, f32::INFINITY);
+        let check = |targets: [(f32, f32); 4], expect_hit: u32| {
+            let mut rays = RayBatch::new(4);
+            for (k, &(x, y)) in targets.iter().enumerate() {
+                rays.set(k, &aim(x, y));
+            }
+            let mut hits = HitBatch::new(4);
+            intersect_batch(
+                KernelSelection::new(quadray_kernel::Kernel::Mono).unwrap(),
+                &scene,
+                &rays,
+                &mut hits,
+            );
+            let cones = [0.01, 0.02, 0.0, 0.03];
+            let Some(s4) = surfaces4(&shading, &scene, &rays, &hits, 0, cones) else {
+                assert_eq!(expect_hit, 0, "no surfaces for a group with hits");
+                return;
+            };
+            assert_eq!(s4.hit, expect_hit);
+            for (k, &cone) in cones.iter().enumerate() {
+                let hit: Hit = hits.get(k);
+                if expect_hit & (1 << k) == 0 {
+                    assert!(!hit.is_hit());
+                    continue;
+                }
+                let one = shading
+                    .surface_cone(&scene, &rays.get(k), &hit, cone)
+                    .unwrap();
+                let lane = s4.point(k);
+                assert_eq!(lane.material, one.material, "lane {k}");
+                assert_eq!(lane.front, one.front, "lane {k}");
+                let near = |a: Vec4, b: Vec4| (a - b).abs().max_element() < 1e-5;
+                let v3 = |v: Vec3| v.extend(0.0);
+                assert!(
+                    near(v3(lane.p), v3(one.p)),
+                    "lane {k}: {} {}",
+                    lane.p,
+                    one.p
+                );
+                assert!(
+                    near(v3(lane.n), v3(one.n)),
+                    "lane {k}: {} {}",
+                    lane.n,
+                    one.n
+                );
+                assert!(near(v3(lane.ng), v3(one.ng)), "lane {k}");
+                assert!(
+                    near(lane.albedo, one.albedo),
+                    "lane {k}: {} {}",
+                    lane.albedo,
+                    one.albedo
+                );
+                assert!(near(v3(lane.emissive), v3(one.emissive)), "lane {k}");
+                // Plain materials never read UVs, and the lanes leave them out.
+                if shading.material(lane.material).textured() {
+                    assert!((lane.uv - one.uv).abs().max_element() < 1e-5, "lane {k}");
+                }
+            }
+        };
+        // Two textured lanes, one plain lane, one past the right edge.
+        check([(-0.7, -0.5), (-0.8, 0.2), (0.3, -0.4), (1.5, 0.0)], 0b0111);
+        // The miss first, then the plain material ahead of the textured one.
+        check([(1.5, 2.0), (0.2, 0.3), (-0.5, -0.8), (0.3, -0.2)], 0b1110);
+        // One material, one triangle: the broadcast path.
+        check([(0.5, -0.6), (0.6, -0.6), (0.5, -0.5), (0.6, -0.5)], 0b1111);
+        // Four misses: nothing to rebuild.
+        check([(2.0, 2.0), (-2.0, 2.0), (2.0, -2.0), (-3.0, 0.0)], 0);
     }
 }

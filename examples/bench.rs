@@ -101,6 +101,12 @@ struct Args {
     /// references bin about this many of them (0: every reference)
     #[arg(long)]
     bin_sample: Option<u32>,
+    /// Override the preset's deepest leaf (0: `8 + 1.3 log2(N)`)
+    #[arg(long)]
+    max_depth: Option<u32>,
+    /// Override the preset's empty-space bonus (0..1)
+    #[arg(long)]
+    empty_bonus: Option<f32>,
     /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
     #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
     build_presets: String,
@@ -405,6 +411,12 @@ fn run(args: Args) -> Result<(), String> {
     }
     if let Some(v) = args.longest_axis_only {
         kd.longest_axis_only = v;
+    }
+    if let Some(v) = args.max_depth {
+        kd.max_depth = v;
+    }
+    if let Some(v) = args.empty_bonus {
+        kd.empty_bonus = v;
     }
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;

@@ -420,13 +420,9 @@ pub fn occluded_batch_first(
         #[cfg(target_arch = "x86_64")]
         (Backend::Sse, _) => occluded_loop::<crate::simd::sse::Sse>(scene, rays, out, &mut stats),
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: made only after detecting AVX2.
-        (Backend::SseVex, _) => unsafe {
-            occluded_avx2::<crate::simd::sse::Sse>(scene, rays, out, &mut stats)
-        },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above; any-hit packets run the VEX build (see `Backend::SseEvex`).
-        (Backend::SseEvex, _) => unsafe {
+        // SAFETY: both are made only after detecting AVX2. SSE-EVEX's any-hit packets run
+        // the VEX build too (see `Backend::SseEvex`).
+        (Backend::SseVex | Backend::SseEvex, _) => unsafe {
             occluded_avx2::<crate::simd::sse::Sse>(scene, rays, out, &mut stats)
         },
         #[cfg(target_arch = "x86_64")]

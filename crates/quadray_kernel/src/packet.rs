@@ -828,18 +828,21 @@ fn intersect_lanes<L: Lanes>(
 /// How the `live` lanes are traced: one group when their direction signs agree (the
 /// seed's coherent packet); for wide packets whose signs differ, one masked group per
 /// direction octant present (usually two), instead of every lane alone; `None` for the
-/// seed's 4-lane packets whose signs differ, which take the mono fallback. Groups end at
-/// the first with no lanes. Counts the packet as coherent or fallen back.
+/// seed's 4-lane packets whose signs differ, which take the mono fallback. Each group is
+/// its octant (see [`octant_signs`]) and its lanes; groups end at the first with no lanes.
+/// Counts the packet as coherent or fallen back.
 #[inline(always)]
 fn sign_groups<L: Lanes>(
     rcp: &[L::F; 3],
     live: u32,
     stats: &mut TraceStats,
-) -> Option<[([usize; 3], u32); 8]> {
-    let mut groups = [([0usize; 3], 0u32); 8];
+) -> Option<[(u32, u32); 8]> {
+    // Octants as bits keep this at 64 bytes: as three `usize` signs a group, clearing and
+    // returning the groups took 36 instructions of each packet4 packet (callgrind).
+    let mut groups = [(0u32, 0u32); 8];
     if let Some(neg) = coherent_signs::<L>(rcp, live) {
         stats.packets += 1;
-        groups[0] = (neg, live);
+        groups[0] = ((neg[0] | neg[1] << 1 | neg[2] << 2) as u32, live);
         return Some(groups);
     }
     stats.fallback_packets += 1;
@@ -852,19 +855,30 @@ fn sign_groups<L: Lanes>(
     Some(groups)
 }
 
-/// The direction octants of the `live` lanes: each octant's signs and its lanes.
-fn octants<L: Lanes>(rcp: &[L::F; 3], live: u32) -> impl Iterator<Item = ([usize; 3], u32)> {
+/// The direction signs of octant `o`: per axis, 1 where the lanes run toward negative
+/// coordinates (bit `a` of `o`).
+#[inline(always)]
+fn octant_signs(o: u32) -> [usize; 3] {
+    [
+        (o & 1) as usize,
+        (o >> 1 & 1) as usize,
+        (o >> 2 & 1) as usize,
+    ]
+}
+
+/// The direction octants of the `live` lanes: each octant and its lanes.
+fn octants<L: Lanes>(rcp: &[L::F; 3], live: u32) -> impl Iterator<Item = (u32, u32)> {
     let s = [
         L::sign_bits(rcp[0]),
         L::sign_bits(rcp[1]),
         L::sign_bits(rcp[2]),
     ];
-    (0..8usize).filter_map(move |o| {
+    (0..8u32).filter_map(move |o| {
         let mut lanes = live;
         for (a, bits) in s.iter().enumerate() {
             lanes &= if o & (1 << a) != 0 { *bits } else { !*bits };
         }
-        (lanes != 0).then_some(([o & 1, (o >> 1) & 1, (o >> 2) & 1], lanes))
+        (lanes != 0).then_some((o, lanes))
     })
 }
 
@@ -907,13 +921,13 @@ pub(crate) fn intersect_packet<L: Lanes>(
         return;
     };
     // One call site: the traversal is inlined into each backend's entry point once.
-    for &(neg, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+    for &(octant, lanes) in groups.iter().take_while(|g| g.1 != 0) {
         let m = if lanes == live {
             ok
         } else {
             mask_from_bits::<L>(lanes)
         };
-        intersect_lanes::<L>(scene, &p, neg, m, &mut hit);
+        intersect_lanes::<L>(scene, &p, octant_signs(octant), m, &mut hit);
     }
     // Store; misses get the canonical miss record (a lane hit iff its t dropped below tmax).
     let got = L::lt(hit.t, tmax);
@@ -1083,13 +1097,13 @@ pub(crate) fn occluded_packet<L: Lanes>(
         return;
     };
     let mut occ = cached;
-    for &(neg, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+    for &(octant, lanes) in groups.iter().take_while(|g| g.1 != 0) {
         let m = if lanes == live {
             ok
         } else {
             mask_from_bits::<L>(lanes)
         };
-        occluded_lanes::<L>(scene, &p, neg, m, tmax, &mut occ, cache);
+        occluded_lanes::<L>(scene, &p, octant_signs(octant), m, tmax, &mut occ, cache);
     }
     let bits = L::bits(occ) & whole;
     for i in 0..L::N {

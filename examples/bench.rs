@@ -62,6 +62,12 @@ struct Args {
     /// Warm-up frames
     #[arg(long, default_value_t = 2)]
     warmup: usize,
+    /// Time every kernel and thread count of a scene in one loop, one frame of each in
+    /// turn, instead of one after another: the machine's drift then falls on all of them
+    /// alike, so the ratios between kernels and between thread counts are measured at the
+    /// same moments (each keeps the frame and time minimums)
+    #[arg(long)]
+    interleave: bool,
     /// Tile side in pixels
     #[arg(long, default_value_t = DEFAULT_TILE)]
     tile: u32,
@@ -129,6 +135,20 @@ struct Job {
     file: PathBuf,
     camera: Camera,
     light: glam::Vec3,
+}
+
+/// One kernel at one thread count, with its buffers, reused frame after frame.
+struct Run {
+    kernel: Kernel,
+    sel: KernelSelection,
+    /// Index of its pool (its thread count).
+    pool: usize,
+    /// Its depth image, checked before timing, and how many pixels differ from mono's.
+    depth: Vec<f32>,
+    differ: usize,
+    primary: PrimaryPass,
+    shadows: ShadowBuffers,
+    last: ShadowPass,
 }
 
 fn main() {
@@ -338,6 +358,71 @@ fn time_frames(
     best.ok_or_else(|| "no measurement was made".to_string())
 }
 
+/// [`time_frames`] for several runs at once, interleaved: after each run's warm-up, one
+/// frame of every run a round, in an order reversed every other round (so that no run
+/// always follows the same one), until every run has its --frames and --min-time. The
+/// disturbance is measured over the whole loop and given to every run; the loop is redone
+/// as in [`time_frames`].
+fn time_interleaved<R>(
+    args: &Args,
+    runs: &mut [R],
+    mut frame: impl FnMut(&mut R) -> Result<[f64; 3], String>,
+) -> Result<Vec<Timing>, String> {
+    let mut best: Option<Vec<Timing>> = None;
+    for _attempt in 0..=args.retries {
+        for r in runs.iter_mut() {
+            for _ in 0..args.warmup {
+                frame(r)?;
+            }
+        }
+        let snap = CpuSnap::now();
+        let mut parts: Vec<[Vec<f64>; 3]> = runs.iter().map(|_| Default::default()).collect();
+        let mut spent = vec![0.0f64; runs.len()];
+        let mut round = 0usize;
+        while parts.iter().zip(&spent).any(|(p, &s)| {
+            p[0].len() < args.frames.max(1) || (s < args.min_time && p[0].len() < MAX_FRAMES)
+        }) {
+            for k in 0..runs.len() {
+                let i = if round.is_multiple_of(2) {
+                    k
+                } else {
+                    runs.len() - 1 - k
+                };
+                let t = frame(&mut runs[i])?;
+                spent[i] += t[2];
+                for (v, x) in parts[i].iter_mut().zip(t) {
+                    v.push(x);
+                }
+            }
+            round += 1;
+        }
+        let noise = snap.and_then(|s| s.noise_since());
+        let timings: Vec<Timing> = parts
+            .into_iter()
+            .map(|[mut prim, mut shad, mut whole]| Timing {
+                primary_s: median(&mut prim),
+                shadow_s: median(&mut shad),
+                frame_s: median(&mut whole),
+                frames: prim.len(),
+                others_pct: noise.map(|n| n.0),
+                steal_pct: noise.map(|n| n.1),
+            })
+            .collect();
+        let others = noise.map(|n| n.0);
+        let quiet = others.is_none_or(|o| o <= args.noisy_pct);
+        let quieter = best.as_ref().is_none_or(|b| {
+            others.unwrap_or(0.0) < b.first().and_then(|t| t.others_pct).unwrap_or(0.0)
+        });
+        if quieter {
+            best = Some(timings);
+        }
+        if quiet {
+            break;
+        }
+    }
+    best.ok_or_else(|| "no measurement was made".to_string())
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -487,8 +572,14 @@ fn run(args: Args) -> Result<(), String> {
             Some(dir) => Some(load_reference(dir, w, h)?),
             None => None,
         };
-        for &n in &threads {
-            let pool = WorkerPool::new(n).map_err(|e| e.to_string())?;
+        // One pool per thread count, alive for the whole scene (an interleaved run takes
+        // turns between them).
+        let pools: Vec<WorkerPool> = threads
+            .iter()
+            .map(|&n| WorkerPool::new(n).map_err(|e| e.to_string()))
+            .collect::<Result<_, _>>()?;
+        let mut runs = Vec::new();
+        for (pi, &n) in threads.iter().enumerate() {
             for &k in &kernels {
                 let sel = if args.portable {
                     Some(KernelSelection::portable(k))
@@ -503,77 +594,96 @@ fn run(args: Args) -> Result<(), String> {
                     continue;
                 };
                 // Check before timing.
-                let check = trace_primary(&pool, sel, &prepared.scene, &rays, args.tile)
+                let check = trace_primary(&pools[pi], sel, &prepared.scene, &rays, args.tile)
                     .map_err(|e| e.to_string())?;
                 let depth = check.depth();
-                let differ = depth_differences(&depth, &ref_depth, diag);
-                let mut p = PrimaryPass::new(w, h, args.tile, sel.footprint());
-                let mut sb = ShadowBuffers::default();
-                let mut last = ShadowPass::default();
-                let timing = time_frames(&args, || {
-                    let t = Instant::now();
-                    trace_primary_into(&pool, sel, &prepared.scene, &rays, &mut p)
-                        .map_err(|e| e.to_string())?;
-                    last = trace_shadows_into(
-                        &pool,
-                        sel,
-                        &prepared.scene,
-                        &p,
-                        job.light,
-                        diag,
-                        &mut sb,
-                    )
-                    .map_err(|e| e.to_string())?;
-                    Ok([p.seconds, last.seconds, t.elapsed().as_secs_f64()])
-                })?;
-                let shadow_rays = last.rays;
-                let blocked_pct = 100.0 * last.blocked as f64 / last.rays.max(1) as f64;
-                let ps = p.stats();
-                let fallback_pct = 100.0 * ps.fallback_packets as f64
-                    / (ps.packets + ps.fallback_packets).max(1) as f64;
-                let shadow_fallback_pct = 100.0 * last.stats.fallback_packets as f64
-                    / (last.stats.packets + last.stats.fallback_packets).max(1) as f64;
-                let primary = (w * h) as f64;
-                let mut line = serde_json::json!({
-                    "scene": job.name,
-                    "triangles": tris,
-                    "kernel": k.name(),
-                    "backend": sel.backend().name(),
-                    "threads": n,
-                    "width": w,
-                    "height": h,
-                    "frames": timing.frames,
-                    "build_ms": (build_ms * 10.0).round() / 10.0,
-                    "primary_mrays": (primary / timing.primary_s / 1e6 * 100.0).round() / 100.0,
-                    "shadow_mrays": (shadow_rays as f64 / timing.shadow_s / 1e6 * 100.0).round() / 100.0,
-                    "combined_mrays": ((primary + shadow_rays as f64) / timing.frame_s / 1e6 * 100.0).round() / 100.0,
-                    "shadow_rays": shadow_rays,
-                    "fallback_pct": (fallback_pct * 100.0).round() / 100.0,
-                    "shadow_fallback_pct": (shadow_fallback_pct * 100.0).round() / 100.0,
-                    "shadow_blocked_pct": (blocked_pct * 10.0).round() / 10.0,
-                    "depth_pixels_differing_from_mono": differ,
-                    "others_cpu_pct": timing.others_pct.map(|x| (x * 10.0).round() / 10.0),
-                    "steal_pct": timing.steal_pct.map(|x| (x * 10.0).round() / 10.0),
-                    "cpu": format!("{cpu} ({})", sel.backend().name()),
+                runs.push(Run {
+                    kernel: k,
+                    sel,
+                    pool: pi,
+                    differ: depth_differences(&depth, &ref_depth, diag),
+                    depth,
+                    primary: PrimaryPass::new(w, h, args.tile, sel.footprint()),
+                    shadows: ShadowBuffers::default(),
+                    last: ShadowPass::default(),
                 });
-                if let Some(r) = &other {
-                    // Coded as embree-bench's shadow.bin: 0 lit, 1 blocked, 255 no hit.
-                    let shadows: Vec<u8> = p
-                        .shadow_answers(&sb.blocked)
-                        .iter()
-                        .map(|a| a.map_or(255, u8::from))
-                        .collect();
-                    line["depth_pixels_differing_from_reference"] =
-                        depth_differences(&depth, &r.depth, diag).into();
-                    line["shadow_answers_differing_from_reference"] = shadows
-                        .iter()
-                        .zip(&r.shadow)
-                        .filter(|(a, b)| a != b)
-                        .count()
-                        .into();
-                }
-                println!("{line}");
             }
+        }
+        let mut frame = |r: &mut Run| -> Result<[f64; 3], String> {
+            let t = Instant::now();
+            let pool = &pools[r.pool];
+            trace_primary_into(pool, r.sel, &prepared.scene, &rays, &mut r.primary)
+                .map_err(|e| e.to_string())?;
+            r.last = trace_shadows_into(
+                pool,
+                r.sel,
+                &prepared.scene,
+                &r.primary,
+                job.light,
+                diag,
+                &mut r.shadows,
+            )
+            .map_err(|e| e.to_string())?;
+            Ok([r.primary.seconds, r.last.seconds, t.elapsed().as_secs_f64()])
+        };
+        let timings = if args.interleave {
+            time_interleaved(&args, &mut runs, &mut frame)?
+        } else {
+            runs.iter_mut()
+                .map(|r| time_frames(&args, || frame(r)))
+                .collect::<Result<_, _>>()?
+        };
+        for (r, timing) in runs.iter().zip(&timings) {
+            let (sel, last) = (r.sel, &r.last);
+            let shadow_rays = last.rays;
+            let blocked_pct = 100.0 * last.blocked as f64 / last.rays.max(1) as f64;
+            let ps = r.primary.stats();
+            let fallback_pct = 100.0 * ps.fallback_packets as f64
+                / (ps.packets + ps.fallback_packets).max(1) as f64;
+            let shadow_fallback_pct = 100.0 * last.stats.fallback_packets as f64
+                / (last.stats.packets + last.stats.fallback_packets).max(1) as f64;
+            let primary = (w * h) as f64;
+            let mut line = serde_json::json!({
+                "scene": job.name,
+                "triangles": tris,
+                "kernel": r.kernel.name(),
+                "backend": sel.backend().name(),
+                "threads": pools[r.pool].workers(),
+                "width": w,
+                "height": h,
+                "frames": timing.frames,
+                "interleaved": args.interleave,
+                "build_ms": (build_ms * 10.0).round() / 10.0,
+                "primary_mrays": (primary / timing.primary_s / 1e6 * 100.0).round() / 100.0,
+                "shadow_mrays": (shadow_rays as f64 / timing.shadow_s / 1e6 * 100.0).round() / 100.0,
+                "combined_mrays": ((primary + shadow_rays as f64) / timing.frame_s / 1e6 * 100.0).round() / 100.0,
+                "shadow_rays": shadow_rays,
+                "fallback_pct": (fallback_pct * 100.0).round() / 100.0,
+                "shadow_fallback_pct": (shadow_fallback_pct * 100.0).round() / 100.0,
+                "shadow_blocked_pct": (blocked_pct * 10.0).round() / 10.0,
+                "depth_pixels_differing_from_mono": r.differ,
+                "others_cpu_pct": timing.others_pct.map(|x| (x * 10.0).round() / 10.0),
+                "steal_pct": timing.steal_pct.map(|x| (x * 10.0).round() / 10.0),
+                "cpu": format!("{cpu} ({})", sel.backend().name()),
+            });
+            if let Some(o) = &other {
+                // Coded as embree-bench's shadow.bin: 0 lit, 1 blocked, 255 no hit.
+                let shadows: Vec<u8> = r
+                    .primary
+                    .shadow_answers(&r.shadows.blocked)
+                    .iter()
+                    .map(|a| a.map_or(255, u8::from))
+                    .collect();
+                line["depth_pixels_differing_from_reference"] =
+                    depth_differences(&r.depth, &o.depth, diag).into();
+                line["shadow_answers_differing_from_reference"] = shadows
+                    .iter()
+                    .zip(&o.shadow)
+                    .filter(|(a, b)| a != b)
+                    .count()
+                    .into();
+            }
+            println!("{line}");
         }
     }
     Ok(())

@@ -23,8 +23,12 @@ pub struct TileHits {
     pub tile: Tile,
     /// Pixel of each slot (`None`: padding).
     pub order: Vec<Option<(u32, u32)>>,
-    /// The primary rays.
-    pub rays: RayBatch,
+    /// Each slot's primary hit point `origin + t dir` (x, y and z arrays; meaningless
+    /// where the ray missed), from which the shadow pass casts. The rays themselves are
+    /// made and traced in a per-worker scratch batch that stays in cache: kept here, 36
+    /// bytes a ray over the whole frame, writing them cost legocar's packet4 primary pass
+    /// 6% of its time and zuk's 8% (packet32 14%).
+    pub points: [Vec<f32>; 3],
     /// Their hits.
     pub hits: HitBatch,
     /// Some slot hit something (found by the worker that traced the tile, so the shadow
@@ -72,11 +76,12 @@ impl PrimaryPass {
             .map(|tile| {
                 let order = packet_order(&tile, footprint);
                 let n = order.len();
+                let slots = RayBatch::new(n).len();
                 TileHits {
                     tile,
                     order,
-                    rays: RayBatch::new(n),
-                    hits: HitBatch::new(RayBatch::new(n).len()),
+                    points: std::array::from_fn(|_| vec![0.0; slots]),
+                    hits: HitBatch::new(slots),
                     any_hit: false,
                     stats: TraceStats::default(),
                 }
@@ -184,13 +189,40 @@ pub fn trace_primary_into(
         pool.map(cells.len(), |i| {
             let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
             let t: &mut TileHits = &mut guard;
-            fill_primary_packets(&mut t.rays, camera, &t.tile, footprint);
-            t.stats = intersect_batch(sel, scene, &t.rays, &mut t.hits);
-            t.any_hit = t.hits.prim.iter().any(|&p| p != u32::MAX);
+            PRIMARY_RAYS.with_borrow_mut(|rays| {
+                fill_primary_packets(rays, camera, &t.tile, footprint);
+                t.stats = intersect_batch(sel, scene, rays, &mut t.hits);
+                hit_points_into(&mut t.points, rays, &t.hits.t);
+            });
+            // An AND over the ids (a miss is all ones) vectorizes; `any` stops early and
+            // does not.
+            t.any_hit = t.hits.prim.iter().fold(u32::MAX, |a, &p| a & p) != u32::MAX;
         })?;
     }
     pass.seconds = start.elapsed().as_secs_f64();
     Ok(())
+}
+
+thread_local! {
+    /// The primary rays of the tile a worker is tracing (see [`TileHits::points`]).
+    static PRIMARY_RAYS: std::cell::RefCell<RayBatch> = std::cell::RefCell::new(RayBatch::default());
+}
+
+/// `points = origin + t dir` for every slot of `rays`, in [`shadow_ray`]'s operations, so
+/// the shadow rays cast from them are its rays bit for bit.
+fn hit_points_into(points: &mut [Vec<f32>; 3], rays: &RayBatch, t: &[f32]) {
+    let n = t.len();
+    let [x, y, z] = points;
+    for (p, (o, d)) in [
+        (x, (&rays.ox, &rays.dx)),
+        (y, (&rays.oy, &rays.dy)),
+        (z, (&rays.oz, &rays.dz)),
+    ] {
+        p.resize(n, 0.0);
+        for (((p, o), d), t) in p.iter_mut().zip(&o[..n]).zip(&d[..n]).zip(t) {
+            *p = o + t * d;
+        }
+    }
 }
 
 /// The shadow ray of CONVENTIONS.md from a primary hit toward the point light `light`.
@@ -207,8 +239,9 @@ pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ra
     Ray::new(p, to * inv, 1e-4 * scene_diagonal, dist * (1.0 - 1e-4))
 }
 
-/// Writes the shadow rays of the primary slots `slots` (with hit distances `t`) to the
-/// first `slots.len()` slots of `out`: the rays of [`shadow_ray`], bit for bit. Crate
+/// Writes the shadow rays of the primary slots `slots` (with hit points `points`, as
+/// [`hit_points_into`] makes them) to the first `slots.len()` slots of `out`: the rays of
+/// [`shadow_ray`], bit for bit. Crate
 /// private: the shadow pass sizes `out` and takes `slots` from the tile it made, which the
 /// indexing here relies on.
 ///
@@ -217,8 +250,7 @@ pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ra
 /// run 8 wide on AVX2 (4 wide on any other x86_64 or aarch64).
 pub(crate) fn shadow_rays_into(
     out: &mut RayBatch,
-    primary: &RayBatch,
-    t: &[f32],
+    points: &[Vec<f32>; 3],
     slots: &[u32],
     light: Vec3,
     scene_diagonal: f32,
@@ -227,46 +259,42 @@ pub(crate) fn shadow_rays_into(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { shadow_rays_avx2(out, primary, t, slots, light, scene_diagonal) };
+        return unsafe { shadow_rays_avx2(out, points, slots, light, scene_diagonal) };
     }
-    shadow_rays_impl(out, primary, t, slots, light, scene_diagonal)
+    shadow_rays_impl(out, points, slots, light, scene_diagonal)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn shadow_rays_avx2(
     out: &mut RayBatch,
-    primary: &RayBatch,
-    t: &[f32],
+    points: &[Vec<f32>; 3],
     slots: &[u32],
     light: Vec3,
     scene_diagonal: f32,
 ) {
-    shadow_rays_impl(out, primary, t, slots, light, scene_diagonal)
+    shadow_rays_impl(out, points, slots, light, scene_diagonal)
 }
 
 #[inline(always)]
 fn shadow_rays_impl(
     out: &mut RayBatch,
-    primary: &RayBatch,
-    t: &[f32],
+    points: &[Vec<f32>; 3],
     slots: &[u32],
     light: Vec3,
     scene_diagonal: f32,
 ) {
     let n = slots.len();
-    // Gather the hit points (scalar: the slots are scattered). Every array cut to `t`'s
-    // length, so that one bounds check covers all seven loads.
-    let m = t.len();
-    let (px, py, pz) = (&primary.ox[..m], &primary.oy[..m], &primary.oz[..m]);
-    let (qx, qy, qz) = (&primary.dx[..m], &primary.dy[..m], &primary.dz[..m]);
+    // Gather the hit points (scalar: the slots are scattered). Every array cut to one
+    // length, so that one bounds check covers all three loads.
+    let m = points[0].len();
+    let (px, py, pz) = (&points[0][..m], &points[1][..m], &points[2][..m]);
     let (ox, oy, oz) = (&mut out.ox[..n], &mut out.oy[..n], &mut out.oz[..n]);
     for (k, &s) in slots.iter().enumerate() {
         let s = s as usize;
-        let ts = t[s];
-        ox[k] = px[s] + ts * qx[s];
-        oy[k] = py[s] + ts * qy[s];
-        oz[k] = pz[s] + ts * qz[s];
+        ox[k] = px[s];
+        oy[k] = py[s];
+        oz[k] = pz[s];
     }
     // Then the rest in one loop over contiguous slices, which vectorizes. The operations
     // are `shadow_ray`'s in its order, none fused, so the bits are the same.
@@ -338,7 +366,7 @@ pub fn trace_shadows_into(
             busy.push(i);
         } else {
             occ.clear();
-            occ.resize(t.rays.len(), false);
+            occ.resize(t.hits.t.len(), false);
         }
     }
     let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf
@@ -356,8 +384,8 @@ pub fn trace_shadows_into(
         // are full and stay spatially coherent (measured on legocar, where 80% of the
         // pixels miss: see docs/measurements.md). Answers are scattered back to slots.
         let total = th.order.len();
-        if rays.len() < th.rays.len() {
-            rays.resize(th.rays.len());
+        if rays.len() < th.hits.t.len() {
+            rays.resize(th.hits.t.len());
         }
         // The lit slots first, without a branch per slot (hits and misses alternate
         // unpredictably at silhouettes), then their rays.
@@ -368,7 +396,7 @@ pub fn trace_shadows_into(
             cast += (slot.is_some() & (*prim != u32::MAX)) as usize;
         }
         slots.truncate(cast);
-        shadow_rays_into(rays, &th.rays, &th.hits.t, &slots, light, scene_diagonal);
+        shadow_rays_into(rays, &th.points, &slots, light, scene_diagonal);
         let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
         for k in cast..padded {
             rays.clear_slot(k);
@@ -376,7 +404,7 @@ pub fn trace_shadows_into(
         let mut answers = Vec::new();
         let stats = occluded_batch_first(sel, scene, rays, padded, &mut answers);
         occ.clear();
-        occ.resize(th.rays.len(), false);
+        occ.resize(th.hits.t.len(), false);
         let mut blocked = 0u64;
         for k in 0..cast {
             if answers[k] {
@@ -873,8 +901,10 @@ mod tests {
         let diag = 17.3;
         let mut dispatched = RayBatch::new(slots.len());
         let mut plain = RayBatch::new(slots.len());
-        shadow_rays_into(&mut dispatched, &primary, &t, &slots, light, diag);
-        shadow_rays_impl(&mut plain, &primary, &t, &slots, light, diag);
+        let mut points = Default::default();
+        hit_points_into(&mut points, &primary, &t);
+        shadow_rays_into(&mut dispatched, &points, &slots, light, diag);
+        shadow_rays_impl(&mut plain, &points, &slots, light, diag);
         let bits = |r: &Ray| {
             [r.origin.to_array(), r.dir.to_array(), [r.tmin, r.tmax, 0.0]]
                 .map(|a| a.map(f32::to_bits))

@@ -192,11 +192,15 @@ pub fn trace_primary_into(
             PRIMARY_RAYS.with_borrow_mut(|rays| {
                 fill_primary_packets(rays, camera, &t.tile, footprint);
                 t.stats = intersect_batch(sel, scene, rays, &mut t.hits);
-                hit_points_into(&mut t.points, rays, &t.hits.t);
+                // An AND over the ids (a miss is all ones) vectorizes; `any` stops early
+                // and does not.
+                t.any_hit = t.hits.prim.iter().fold(u32::MAX, |a, &p| a & p) != u32::MAX;
+                // The shadow pass skips tiles that hit nothing, so their points are
+                // never read.
+                if t.any_hit {
+                    hit_points_into(&mut t.points, rays, &t.hits.t);
+                }
             });
-            // An AND over the ids (a miss is all ones) vectorizes; `any` stops early and
-            // does not.
-            t.any_hit = t.hits.prim.iter().fold(u32::MAX, |a, &p| a & p) != u32::MAX;
         })?;
     }
     pass.seconds = start.elapsed().as_secs_f64();
@@ -219,8 +223,10 @@ fn hit_points_into(points: &mut [Vec<f32>; 3], rays: &RayBatch, t: &[f32]) {
         (z, (&rays.oz, &rays.dz)),
     ] {
         p.resize(n, 0.0);
-        for (((p, o), d), t) in p.iter_mut().zip(&o[..n]).zip(&d[..n]).zip(t) {
-            *p = o + t * d;
+        // Every slice cut to `n`: one bounds check, and the loop vectorizes.
+        let (p, o, d) = (&mut p[..n], &o[..n], &d[..n]);
+        for i in 0..n {
+            p[i] = o[i] + t[i] * d[i];
         }
     }
 }

@@ -320,13 +320,25 @@ fn shadow_rays_impl(
     }
 }
 
-/// Per-tile shadow rays and answers, reused across frames.
+/// Per-tile shadow answers, reused across frames. (The shadow rays themselves live in a
+/// per-worker scratch, as the primary rays do: see [`TileHits::points`].)
 #[derive(Clone, Debug, Default)]
 pub struct ShadowBuffers {
-    /// Shadow rays per tile, in the primary slot order.
-    pub rays: Vec<RayBatch>,
     /// Blocked flags per tile and slot.
     pub blocked: Vec<Vec<bool>>,
+}
+
+/// What the shadow pass makes for the tile a worker is on: its shadow rays, the lit
+/// slots they start from and their answers.
+#[derive(Default)]
+struct ShadowScratch {
+    rays: RayBatch,
+    slots: Vec<u32>,
+    answers: Vec<bool>,
+}
+
+thread_local! {
+    static SHADOW_SCRATCH: std::cell::RefCell<ShadowScratch> = Default::default();
 }
 
 /// Casts one shadow ray per primary hit toward `light`, in the primary slot order so
@@ -361,7 +373,6 @@ pub fn trace_shadows_into(
     buf: &mut ShadowBuffers,
 ) -> Result<ShadowPass, PoolError> {
     let n = primary.tiles.len();
-    buf.rays.resize_with(n, RayBatch::default);
     buf.blocked.resize_with(n, Vec::new);
     let start = Instant::now();
     // Only tiles with a primary hit become jobs: around a single object most tiles are
@@ -375,50 +386,54 @@ pub fn trace_shadows_into(
             occ.resize(t.hits.t.len(), false);
         }
     }
-    let cells: Vec<Mutex<(&mut RayBatch, &mut Vec<bool>)>> = buf
-        .rays
-        .iter_mut()
-        .zip(buf.blocked.iter_mut())
-        .map(Mutex::new)
-        .collect();
+    let cells: Vec<Mutex<&mut Vec<bool>>> = buf.blocked.iter_mut().map(Mutex::new).collect();
     let out = pool.map(busy.len(), |j| {
         let i = busy[j];
         let th = &primary.tiles[i];
         let mut guard = cells[i].lock().unwrap_or_else(|p| p.into_inner());
-        let (rays, occ) = &mut *guard;
-        // Compacted: only slots whose primary ray hit get a lane, in slot order, so packets
-        // are full and stay spatially coherent (measured on legocar, where 80% of the
-        // pixels miss: see docs/measurements.md). Answers are scattered back to slots.
-        let total = th.order.len();
-        if rays.len() < th.hits.t.len() {
-            rays.resize(th.hits.t.len());
-        }
-        // The lit slots first, without a branch per slot (hits and misses alternate
-        // unpredictably at silhouettes), then their rays.
-        let mut slots: Vec<u32> = vec![0; total];
-        let mut cast = 0usize;
-        for (s, (slot, prim)) in th.order.iter().zip(&th.hits.prim).enumerate() {
-            slots[cast] = s as u32;
-            cast += (slot.is_some() & (*prim != u32::MAX)) as usize;
-        }
-        slots.truncate(cast);
-        shadow_rays_into(rays, &th.points, &slots, light, scene_diagonal);
-        let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
-        for k in cast..padded {
-            rays.clear_slot(k);
-        }
-        let mut answers = Vec::new();
-        let stats = occluded_batch_first(sel, scene, rays, padded, &mut answers);
-        occ.clear();
-        occ.resize(th.hits.t.len(), false);
-        let mut blocked = 0u64;
-        for k in 0..cast {
-            if answers[k] {
-                occ[slots[k] as usize] = true;
-                blocked += 1;
-            }
-        }
-        (cast as u64, blocked, stats)
+        let occ: &mut Vec<bool> = &mut guard;
+        SHADOW_SCRATCH.with_borrow_mut(
+            |ShadowScratch {
+                 rays,
+                 slots,
+                 answers,
+             }| {
+                // Compacted: only slots whose primary ray hit get a lane, in slot order, so
+                // packets are full and stay spatially coherent (measured on legocar, where 80%
+                // of the pixels miss: see docs/measurements.md). Answers are scattered back to
+                // slots.
+                let total = th.order.len();
+                if rays.len() < th.hits.t.len() {
+                    rays.resize(th.hits.t.len());
+                }
+                // The lit slots first, without a branch per slot (hits and misses alternate
+                // unpredictably at silhouettes), then their rays.
+                slots.clear();
+                slots.resize(total, 0);
+                let mut cast = 0usize;
+                for (s, (slot, prim)) in th.order.iter().zip(&th.hits.prim).enumerate() {
+                    slots[cast] = s as u32;
+                    cast += (slot.is_some() & (*prim != u32::MAX)) as usize;
+                }
+                slots.truncate(cast);
+                shadow_rays_into(rays, &th.points, slots, light, scene_diagonal);
+                let padded = cast.div_ceil(RayBatch::ALIGN) * RayBatch::ALIGN;
+                for k in cast..padded {
+                    rays.clear_slot(k);
+                }
+                let stats = occluded_batch_first(sel, scene, rays, padded, answers);
+                occ.clear();
+                occ.resize(th.hits.t.len(), false);
+                let mut blocked = 0u64;
+                for k in 0..cast {
+                    if answers[k] {
+                        occ[slots[k] as usize] = true;
+                        blocked += 1;
+                    }
+                }
+                (cast as u64, blocked, stats)
+            },
+        )
     })?;
     let mut pass = ShadowPass {
         seconds: start.elapsed().as_secs_f64(),

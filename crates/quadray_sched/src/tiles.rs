@@ -213,18 +213,26 @@ fn fill_packets<const FW: u32, const FH: u32>(
     // pointer, since it could not rule out that the store changed it.
     let (dx, dy) = (&mut rays.dx[..], &mut rays.dy[..]);
     let mut k = 0;
+    let (w, per) = (fw as usize, (fw * fh) as usize);
     for py in 0..ph {
         for px in 0..pw {
             let inside = (px + 1) * fw <= tile.w && (py + 1) * fh <= tile.h;
-            for ly in 0..fh {
-                if inside {
-                    // A whole row of lanes: one run of the column coordinates.
-                    let x = (px * fw) as usize;
-                    dx[k..k + fw as usize].copy_from_slice(&sx[x..x + fw as usize]);
-                    dy[k..k + fw as usize].fill(sy[(py * fh + ly) as usize]);
-                    k += fw as usize;
-                    continue;
+            if inside {
+                // Each row of lanes is one run of the column coordinates. The packet's
+                // slots, columns and rows taken as slices first, whose lengths are
+                // constants for a fixed footprint: the copies then need no bounds checks
+                // (they were a sixth of this function's time on legocar).
+                let (x, y) = ((px * fw) as usize, (py * fh) as usize);
+                let (cols, rows) = (&sx[x..x + w], &sy[y..y + fh as usize]);
+                let (px_x, px_y) = (&mut dx[k..k + per], &mut dy[k..k + per]);
+                for (ly, &row) in rows.iter().enumerate() {
+                    px_x[ly * w..(ly + 1) * w].copy_from_slice(cols);
+                    px_y[ly * w..(ly + 1) * w].fill(row);
                 }
+                k += per;
+                continue;
+            }
+            for ly in 0..fh {
                 for lx in 0..fw {
                     let (x, y) = packet_pixel(px, py, lx, ly, footprint, tile.w, tile.h);
                     dx[k] = sx[x as usize];

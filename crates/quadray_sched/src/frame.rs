@@ -23,8 +23,9 @@ pub struct TileHits {
     pub tile: Tile,
     /// Pixel of each slot (`None`: padding).
     pub order: Vec<Option<(u32, u32)>>,
-    /// Each slot's primary hit point `origin + t dir` (x, y and z arrays; meaningless
-    /// where the ray missed), from which the shadow pass casts. The rays themselves are
+    /// Each slot's primary hit point `origin + t dir` (x, y and z arrays; written only
+    /// when `any_hit`, and meaningless where the ray missed), from which the shadow pass
+    /// casts. The rays themselves are
     /// made and traced in a per-worker scratch batch that stays in cache: kept here, 36
     /// bytes a ray over the whole frame, writing them cost legocar's packet4 primary pass
     /// 6% of its time and zuk's 8% (packet32 14%).
@@ -212,8 +213,8 @@ thread_local! {
     static PRIMARY_RAYS: std::cell::RefCell<RayBatch> = std::cell::RefCell::new(RayBatch::default());
 }
 
-/// `points = origin + t dir` for every slot of `rays`, in [`shadow_ray`]'s operations, so
-/// the shadow rays cast from them are its rays bit for bit.
+/// `points = origin + t dir` for the first `t.len()` slots of `rays`, in [`shadow_ray`]'s
+/// operations, so that the shadow rays cast from them are its rays bit for bit.
 fn hit_points_into(points: &mut [Vec<f32>; 3], rays: &RayBatch, t: &[f32]) {
     let n = t.len();
     let [x, y, z] = points;
@@ -247,9 +248,8 @@ pub fn shadow_ray(primary: &Ray, t: f32, light: Vec3, scene_diagonal: f32) -> Ra
 
 /// Writes the shadow rays of the primary slots `slots` (with hit points `points`, as
 /// [`hit_points_into`] makes them) to the first `slots.len()` slots of `out`: the rays of
-/// [`shadow_ray`], bit for bit. Crate
-/// private: the shadow pass sizes `out` and takes `slots` from the tile it made, which the
-/// indexing here relies on.
+/// [`shadow_ray`], bit for bit. Crate private: the shadow pass sizes `out` and takes
+/// `slots` from the tile it made, which the indexing here relies on.
 ///
 /// The square root and division of each ray, one by one, were about a fifth of the
 /// shadow pass on a Zen 1 core, where both are slow; gathered into one straight loop they

@@ -311,59 +311,15 @@ fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
         .count()
 }
 
-/// Times `frame`, which traces one frame and returns its primary, shadow and whole seconds,
-/// by embree-bench's rules: --warmup frames, then at least --frames frames and --min-time
-/// seconds, all redone up to --retries times while other processes take more than
-/// --noisy-pct of the CPUs; the least disturbed attempt is returned.
-fn time_frames(
-    args: &Args,
-    mut frame: impl FnMut() -> Result<[f64; 3], String>,
-) -> Result<Timing, String> {
-    let mut best: Option<Timing> = None;
-    for _attempt in 0..=args.retries {
-        for _ in 0..args.warmup {
-            frame()?;
-        }
-        let snap = CpuSnap::now();
-        let since = Instant::now();
-        let mut parts: [Vec<f64>; 3] = Default::default();
-        while parts[0].len() < args.frames.max(1)
-            || (since.elapsed().as_secs_f64() < args.min_time && parts[0].len() < MAX_FRAMES)
-        {
-            for (v, x) in parts.iter_mut().zip(frame()?) {
-                v.push(x);
-            }
-        }
-        let noise = snap.and_then(|s| s.noise_since());
-        let [mut prim, mut shad, mut whole] = parts;
-        let timing = Timing {
-            primary_s: median(&mut prim),
-            shadow_s: median(&mut shad),
-            frame_s: median(&mut whole),
-            frames: prim.len(),
-            others_pct: noise.map(|n| n.0),
-            steal_pct: noise.map(|n| n.1),
-        };
-        let quiet = timing.others_pct.is_none_or(|o| o <= args.noisy_pct);
-        let quieter = best
-            .as_ref()
-            .is_none_or(|b| timing.others_pct.unwrap_or(0.0) < b.others_pct.unwrap_or(0.0));
-        if quieter {
-            best = Some(timing);
-        }
-        if quiet {
-            break;
-        }
-    }
-    best.ok_or_else(|| "no measurement was made".to_string())
-}
-
-/// [`time_frames`] for several runs at once, interleaved: after each run's warm-up, one
-/// frame of every run a round, in an order reversed every other round (so that no run
-/// always follows the same one), until every run has its --frames and --min-time. The
-/// disturbance is measured over the whole loop and given to every run; the loop is redone
-/// as in [`time_frames`].
-fn time_interleaved<R>(
+/// Times `runs` by embree-bench's rules: `frame(run)` traces one frame of a run and returns
+/// its primary, shadow and whole seconds. After each run's --warmup frames, one frame of
+/// every run a round, in an order reversed every other round (so that no run always
+/// follows the same one), until every run has at least --frames frames and --min-time
+/// seconds of them; all redone up to --retries times while other processes take more than
+/// --noisy-pct of the CPUs, and the least disturbed attempt returned. The disturbance is
+/// measured over the whole loop and given to every run. One run at a time is the
+/// sequential benchmark; all of a scene's runs at once, `--interleave`.
+fn time_runs<R>(
     args: &Args,
     runs: &mut [R],
     mut frame: impl FnMut(&mut R) -> Result<[f64; 3], String>,
@@ -627,11 +583,13 @@ fn run(args: Args) -> Result<(), String> {
             Ok([r.primary.seconds, r.last.seconds, t.elapsed().as_secs_f64()])
         };
         let timings = if args.interleave {
-            time_interleaved(&args, &mut runs, &mut frame)?
+            time_runs(&args, &mut runs, &mut frame)?
         } else {
-            runs.iter_mut()
-                .map(|r| time_frames(&args, || frame(r)))
-                .collect::<Result<_, _>>()?
+            let mut timings = Vec::with_capacity(runs.len());
+            for r in &mut runs {
+                timings.extend(time_runs(&args, std::slice::from_mut(r), &mut frame)?);
+            }
+            timings
         };
         for (r, timing) in runs.iter().zip(&timings) {
             let (sel, last) = (r.sel, &r.last);

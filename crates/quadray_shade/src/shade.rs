@@ -689,6 +689,8 @@ fn shade_batch_body(
         passes: 0,
     }];
     let mut first = true;
+    // Once per batch, not per level and light: it walks every material.
+    let cutouts = shading.has_cutouts();
     while let Some(level) = pending.pop() {
         // The primary level spans the batch; a later one holds just its rays.
         let n = level.rays.len();
@@ -877,11 +879,10 @@ fn shade_batch_body(
                 stats.trace_ns += traced.elapsed().as_nanos() as u64;
                 stats.shadow_rays += st.rays;
                 stats.trace += st;
-                let masks = shading.has_cutouts();
                 for (k, &(i, c)) in scratch.cast.iter().enumerate() {
                     // A blocked ray may only have met alpha-mask holes: walk it (rare path).
                     let blocked = scratch.occluded[k]
-                        && (!masks
+                        && (!cutouts
                             || shading.blocked_through_cutouts(scene, &scratch.shadow.get(k), eps));
                     if !blocked {
                         out[level.out_slot(i as usize) as usize] += c;

@@ -286,9 +286,15 @@ impl Surface4 {
     #[inline(always)]
     pub(crate) fn store_geometry(&self, slots: &mut LitSlots, base: usize) {
         let put = |v: &V3x4, dst: &mut [Vec<f32>; 3]| {
-            v.x.write_to_slice(&mut dst[0][base..base + 4]);
-            v.y.write_to_slice(&mut dst[1][base..base + 4]);
-            v.z.write_to_slice(&mut dst[2][base..base + 4]);
+            // One check for the twelve lanes; sliced ranges took two per store.
+            let [x, y, z] = dst;
+            assert!(base + 4 <= x.len().min(y.len()).min(z.len()));
+            // SAFETY: checked above.
+            unsafe {
+                store4(v.x, x, base);
+                store4(v.y, y, base);
+                store4(v.z, z, base);
+            }
         };
         put(&self.p, &mut slots.p);
         put(&self.n, &mut slots.n);
@@ -591,6 +597,34 @@ fn incident4(light: &Light, q: &V3x4) -> (V3x4, Vec4, Vec4, BVec4A) {
     }
 }
 
+/// Lanes `base..base + 4` of `v`, without a bounds check.
+///
+/// # Safety
+/// `base + 4 <= v.len()`.
+#[inline(always)]
+unsafe fn load4(v: &[f32], base: usize) -> Vec4 {
+    debug_assert!(base + 4 <= v.len());
+    // SAFETY: the caller keeps the four floats inside `v`; `read_unaligned` needs no
+    // alignment.
+    Vec4::from_array(unsafe { v.as_ptr().add(base).cast::<[f32; 4]>().read_unaligned() })
+}
+
+/// Writes `x` to lanes `base..base + 4` of `v`, without a bounds check.
+///
+/// # Safety
+/// `base + 4 <= v.len()`.
+#[inline(always)]
+unsafe fn store4(x: Vec4, v: &mut [f32], base: usize) {
+    debug_assert!(base + 4 <= v.len());
+    // SAFETY: as in `load4`.
+    unsafe {
+        v.as_mut_ptr()
+            .add(base)
+            .cast::<[f32; 4]>()
+            .write_unaligned(x.to_array())
+    }
+}
+
 /// The light pass four slots a step: for every slot of `slots` with diffuse weight that
 /// faces `light`, appends a shadow ray to `shadow` (from index 0, in slot order) and the
 /// slot with the radiance it receives if unblocked to `cast`. Same rule as the one-by-one
@@ -605,12 +639,31 @@ pub(crate) fn light_pass4(
     shadow: &mut RayBatch,
     cast: &mut Vec<(u32, Vec3)>,
 ) {
+    // Every array the loop reads or writes covers the steps' slots, checked once here:
+    // ranges sliced per step cost two compares each, 40% of this pass's instructions
+    // (callgrind, sibenik).
+    let padded = n.next_multiple_of(4);
+    let read = [&slots.p, &slots.n, &slots.ng, &slots.diffuse];
+    assert!(read.iter().all(|v| v.iter().all(|c| c.len() >= padded)));
+    let written = [
+        &shadow.ox,
+        &shadow.oy,
+        &shadow.oz,
+        &shadow.dx,
+        &shadow.dy,
+        &shadow.dz,
+        &shadow.tmin,
+        &shadow.tmax,
+    ];
+    assert!(written.iter().all(|v| v.len() >= padded));
     let ld3 = |v: &[Vec<f32>; 3], base: usize| V3x4 {
-        x: Vec4::from_slice(&v[0][base..base + 4]),
-        y: Vec4::from_slice(&v[1][base..base + 4]),
-        z: Vec4::from_slice(&v[2][base..base + 4]),
+        // SAFETY: `base + 4 <= padded`, and each array holds `padded` (asserted above).
+        x: unsafe { load4(&v[0], base) },
+        y: unsafe { load4(&v[1], base) },
+        z: unsafe { load4(&v[2], base) },
     };
     let shadow_end = Vec4::splat(1.0 - 1e-4);
+    cast.reserve(n);
     for base in (0..n).step_by(4) {
         let w = ld3(&slots.diffuse, base);
         let active = w.x.cmpne(Vec4::ZERO) | w.y.cmpne(Vec4::ZERO) | w.z.cmpne(Vec4::ZERO);
@@ -634,9 +687,10 @@ pub(crate) fn light_pass4(
         let tmax = Vec4::select(d.is_finite_mask(), d * shadow_end, Vec4::splat(far));
         let k = cast.len();
         if mask == 0xF {
-            // All four lit (most of a frame): whole-vector stores. `k <= base`, and the
-            // batch holds `n` rays, so `k + 4` fits.
-            let put = |v: Vec4, dst: &mut Vec<f32>| v.write_to_slice(&mut dst[k..k + 4]);
+            // All four lit (most of a frame): whole-vector stores.
+            // SAFETY: `k <= base`, and the batch holds `padded` rays (asserted), so `k + 4`
+            // fits.
+            let put = |v: Vec4, dst: &mut Vec<f32>| unsafe { store4(v, dst, k) };
             put(p.x, &mut shadow.ox);
             put(p.y, &mut shadow.oy);
             put(p.z, &mut shadow.oz);

@@ -324,11 +324,6 @@ impl LitSlots {
             self.diffuse[k][i] = diffuse[k];
         }
     }
-    fn set_diffuse(&mut self, i: usize, diffuse: Vec3) {
-        for k in 0..3 {
-            self.diffuse[k][i] = diffuse[k];
-        }
-    }
     fn diffuse(&self, i: usize) -> Vec3 {
         Vec3::new(self.diffuse[0][i], self.diffuse[1][i], self.diffuse[2][i])
     }
@@ -747,13 +742,9 @@ fn shade_batch_body(
                     stats.simd_slots += u64::from(s4.hit.count_ones());
                     match s4.one_material().map(|m| shading.material(m)) {
                         Some(mat) if plain(mat) => {
-                            s4.store_geometry(sink.slots, base);
-                            for k in 0..4 {
-                                let w = weights[k];
-                                let albedo = s4.albedo[k].truncate();
-                                out[level.out_slot(base + k) as usize] +=
-                                    w * (s4.emissive[k] + albedo * shading.ambient);
-                                sink.slots.set_diffuse(base + k, w * albedo);
+                            let lit = s4.plain_light(weights, shading.ambient, sink.slots, base);
+                            for (k, c) in lit.into_iter().enumerate() {
+                                out[level.out_slot(base + k) as usize] += c;
                             }
                         }
                         _ => {

@@ -282,6 +282,40 @@ impl Surface4 {
         (self.hit == 0b1111 && self.materials.iter().all(|&k| k == m)).then_some(m)
     }
 
+    /// A plain material's light at the four lanes (every lane hit, one material, see
+    /// [`crate::shade::plain`]): stores their points, normals and diffuse weights
+    /// `w * albedo` at `base..base + 4` of `slots` for the light pass, and returns their
+    /// emission and ambient light `w * (emissive + albedo * ambient)`, channel by channel
+    /// in the one-by-one path's operations. Four lanes per vector: slot by slot, with a
+    /// bounds check per store, this took 45 instructions a slot.
+    #[inline(always)]
+    pub(crate) fn plain_light(
+        &self,
+        weights: &[Vec3; 4],
+        ambient: Vec3,
+        slots: &mut LitSlots,
+        base: usize,
+    ) -> [Vec3; 4] {
+        self.store_geometry(slots, base);
+        let w = V3x4::gather(*weights);
+        let a = V3x4::gather(self.albedo.map(|c| c.truncate()));
+        let e = V3x4::gather(self.emissive);
+        let [dx, dy, dz] = &mut slots.diffuse;
+        assert!(base + 4 <= dx.len().min(dy.len()).min(dz.len()));
+        // SAFETY: checked above.
+        unsafe {
+            store4(w.x * a.x, dx, base);
+            store4(w.y * a.y, dy, base);
+            store4(w.z * a.z, dz, base);
+        }
+        let lit = V3x4 {
+            x: w.x * (e.x + a.x * ambient.x),
+            y: w.y * (e.y + a.y * ambient.y),
+            z: w.z * (e.z + a.z * ambient.z),
+        };
+        [lit.lane(0), lit.lane(1), lit.lane(2), lit.lane(3)]
+    }
+
     /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.
     #[inline(always)]
     pub(crate) fn store_geometry(&self, slots: &mut LitSlots, base: usize) {

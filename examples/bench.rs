@@ -113,6 +113,10 @@ struct Args {
     /// Override the preset's empty-space bonus (0..1)
     #[arg(long)]
     empty_bonus: Option<f32>,
+    /// Override the preset's treelet threshold: trees of at least this many nodes store
+    /// their child pairs in 128-byte treelets (a huge number keeps depth-first order)
+    #[arg(long)]
+    treelet_min_nodes: Option<usize>,
     /// Presets that --build-only times (comma separated; "custom" is --preset with overrides)
     #[arg(long, default_value = "fast,balanced,quality,rebuild,custom")]
     build_presets: String,
@@ -458,6 +462,9 @@ fn run(args: Args) -> Result<(), String> {
     }
     if let Some(v) = args.empty_bonus {
         kd.empty_bonus = v;
+    }
+    if let Some(v) = args.treelet_min_nodes {
+        kd.treelet_min_nodes = v;
     }
     for job in &jobs {
         let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;

@@ -59,7 +59,22 @@ pub struct KdSettings {
     /// as many) and scale its counts to the node's, which reads a fraction of the large
     /// nodes' references; the partition still moves all of them. 0 bins every reference.
     pub bin_sample: u32,
+    /// Trees of at least this many nodes store their child pairs in treelets: each block
+    /// of [`TREELET_PAIRS`] pairs (128 bytes) holds a pair and the pairs below it breadth
+    /// first, so that a walk down the tree loads several levels per block where the
+    /// builder's depth-first order put a pair's second child's children after its whole
+    /// first subtree. The same tree, node for node. `usize::MAX` keeps the depth-first
+    /// order everywhere.
+    pub treelet_min_nodes: usize,
 }
+
+/// Child pairs per treelet block: 128 bytes, the line pairs Zen's and Intel's L2
+/// prefetchers fetch together. On the 2-vCPU Zen 4 EPYC of stop 23 (one worker, 16
+/// frame-by-frame pairs per kernel, treelet over depth-first time, medians, primary /
+/// shadow): kitchen packet32 0.917 / 0.914, packet4 0.958 / 0.973, mono 1.019 / 1.015;
+/// bathroom packet32 0.963 / 0.959. Blocks of 4 pairs gained less on kitchen (packet32
+/// 0.963 / 0.924), blocks of 16 about as much (0.936 / 0.924).
+pub const TREELET_PAIRS: usize = 8;
 
 impl KdSettings {
     /// The default: binned SAH with 32 bins at every level, traversal cost twice the
@@ -77,6 +92,9 @@ impl KdSettings {
         longest_axis_only: false,
         clip_from: 0,
         bin_sample: 0,
+        // About 8 MB of nodes and more: bathroom (1.3M nodes) and kitchen (4.8M); the
+        // smaller shared scenes' trees ran within the noise either way.
+        treelet_min_nodes: 1 << 20,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
     /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s
@@ -492,7 +510,11 @@ impl KdTree {
                 build_ms: 0.0,
                 parallel_subtrees,
             },
-            nodes: huge_page_copy(nodes),
+            nodes: huge_page_copy(if nodes.len() >= s.treelet_min_nodes {
+                crate::layout::treelets(&nodes, TREELET_PAIRS)
+            } else {
+                nodes
+            }),
             leaf_tris: huge_page_copy(leaf_tris),
             verts: if s.watertight {
                 huge_page_copy((0..n).map(|i| mesh.triangle(i)).collect())
@@ -1381,6 +1403,67 @@ mod tests {
             assert_eq!(reused.leaf_tris, fresh.leaf_tris);
             reused.validate(&small).expect("valid tree");
         }
+    }
+
+    /// Walks two trees side by side from their roots and checks they are the same node
+    /// for node (splits, axes, leaf ranges), whatever their indices.
+    fn same_tree(a: &KdTree, b: &KdTree) {
+        let mut todo = vec![(0usize, 0usize)];
+        let mut visited = 0;
+        while let Some((i, j)) = todo.pop() {
+            let (m, n) = (a.nodes()[i], b.nodes()[j]);
+            visited += 1;
+            assert_eq!(m.is_leaf(), n.is_leaf(), "nodes {i} and {j}");
+            if m.is_leaf() {
+                assert_eq!(
+                    (m.leaf_offset(), m.leaf_count()),
+                    (n.leaf_offset(), n.leaf_count())
+                );
+            } else {
+                assert_eq!(
+                    (m.axis(), m.split().to_bits()),
+                    (n.axis(), n.split().to_bits())
+                );
+                todo.push((m.first_child(), n.first_child()));
+                todo.push((m.first_child() + 1, n.first_child() + 1));
+            }
+        }
+        assert_eq!(visited, a.stats().nodes);
+    }
+
+    #[test]
+    fn treelets_renumber_the_depth_first_tree() {
+        let grid = wavy_grid(120, 0.3);
+        let depth_first = KdSettings {
+            treelet_min_nodes: usize::MAX,
+            ..KdSettings::BALANCED
+        };
+        let treelet = KdSettings {
+            treelet_min_nodes: 0,
+            ..KdSettings::BALANCED
+        };
+        let a = KdTree::build_with(&grid, &depth_first);
+        let b = KdTree::build_with(&grid, &treelet);
+        let c = KdTree::build_parallel(&grid, &treelet, 2);
+        for t in [&a, &b, &c] {
+            t.validate(&grid).expect("valid tree");
+        }
+        assert!(a.stats().nodes > 1000, "{} nodes", a.stats().nodes);
+        assert_ne!(a.nodes(), b.nodes(), "treelets left the order as it was");
+        same_tree(&a, &b);
+        same_tree(&a, &c);
+        // The first block holds the root's children and the pairs below them, breadth
+        // first: its second pair is the first child's children.
+        let (first, n) = (b.nodes()[0].first_child(), b.nodes());
+        assert_eq!(first, 2);
+        if !n[2].is_leaf() {
+            assert_eq!(n[2].first_child(), 4);
+        }
+        // Triangles are found as before: the same leaves under every cell.
+        let (mut la, mut lb) = (Vec::new(), Vec::new());
+        a.for_each_leaf(|n, b, _| la.push((n.leaf_offset(), n.leaf_count(), b.min, b.max)));
+        b.for_each_leaf(|n, b, _| lb.push((n.leaf_offset(), n.leaf_count(), b.min, b.max)));
+        assert_eq!(la, lb);
     }
 
     #[test]

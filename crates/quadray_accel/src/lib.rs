@@ -10,6 +10,7 @@
 mod aabb;
 mod builder;
 mod huge;
+mod layout;
 mod mesh;
 #[cfg(feature = "plugin")]
 pub mod plugin;

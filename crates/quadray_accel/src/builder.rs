@@ -483,6 +483,11 @@ impl KdTree {
             strad: straddlers,
         }
         .keep();
+        let nodes = if nodes.len() >= s.treelet_min_nodes {
+            crate::layout::treelets(&nodes, TREELET_PAIRS)
+        } else {
+            nodes
+        };
         let root_sa = bounds.surface_area();
         let bytes = nodes.len() * 8
             + leaf_tris.len() * 4
@@ -510,11 +515,7 @@ impl KdTree {
                 build_ms: 0.0,
                 parallel_subtrees,
             },
-            nodes: huge_page_copy(if nodes.len() >= s.treelet_min_nodes {
-                crate::layout::treelets(&nodes, TREELET_PAIRS)
-            } else {
-                nodes
-            }),
+            nodes: huge_page_copy(nodes),
             leaf_tris: huge_page_copy(leaf_tris),
             verts: if s.watertight {
                 huge_page_copy((0..n).map(|i| mesh.triangle(i)).collect())

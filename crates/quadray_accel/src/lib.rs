@@ -18,7 +18,7 @@ mod tree;
 mod wald;
 
 pub use aabb::Aabb;
-pub use builder::KdSettings;
+pub use builder::{KdSettings, TREELET_PAIRS};
 pub use mesh::{Mesh, MeshError};
 pub use tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, ValidateError, padded};
 pub use wald::WaldTriangle;

@@ -68,12 +68,12 @@ pub struct KdSettings {
     pub treelet_min_nodes: usize,
 }
 
-/// Child pairs per treelet block: 128 bytes, the line pairs Zen's and Intel's L2
-/// prefetchers fetch together. On the 2-vCPU Zen 4 EPYC of stop 23 (one worker, 16
-/// frame-by-frame pairs per kernel, treelet over depth-first time, medians, primary /
-/// shadow): kitchen packet32 0.917 / 0.914, packet4 0.958 / 0.973, mono 1.019 / 1.015;
-/// bathroom packet32 0.963 / 0.959. Blocks of 4 pairs gained less on kitchen (packet32
-/// 0.963 / 0.924), blocks of 16 about as much (0.936 / 0.924).
+/// Child pairs per treelet block: 128 bytes, two cache lines (the blocks are not aligned
+/// to line boundaries). On the 2-vCPU Zen 4 EPYC of stop 23 (one worker, 16 frame-by-frame
+/// pairs per kernel, treelet over depth-first time, medians, primary / shadow): kitchen
+/// packet32 0.917 / 0.914, packet4 0.958 / 0.973, mono 1.019 / 1.015; bathroom packet32
+/// 0.963 / 0.959. Blocks of 4 pairs gained less on kitchen (packet32 0.963 / 0.924),
+/// blocks of 16 about as much (0.936 / 0.924).
 pub const TREELET_PAIRS: usize = 8;
 
 impl KdSettings {

@@ -300,14 +300,12 @@ impl Surface4 {
         let w = V3x4::gather(*weights);
         let a = V3x4::gather(self.albedo.map(|c| c.truncate()));
         let e = V3x4::gather(self.emissive);
-        let [dx, dy, dz] = &mut slots.diffuse;
-        assert!(base + 4 <= dx.len().min(dy.len()).min(dz.len()));
-        // SAFETY: checked above.
-        unsafe {
-            store4(w.x * a.x, dx, base);
-            store4(w.y * a.y, dy, base);
-            store4(w.z * a.z, dz, base);
-        }
+        let diffuse = V3x4 {
+            x: w.x * a.x,
+            y: w.y * a.y,
+            z: w.z * a.z,
+        };
+        store_lanes(&diffuse, &mut slots.diffuse, base);
         let lit = V3x4 {
             x: w.x * (e.x + a.x * ambient.x),
             y: w.y * (e.y + a.y * ambient.y),
@@ -319,20 +317,9 @@ impl Surface4 {
     /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.
     #[inline(always)]
     pub(crate) fn store_geometry(&self, slots: &mut LitSlots, base: usize) {
-        let put = |v: &V3x4, dst: &mut [Vec<f32>; 3]| {
-            // One check for the twelve lanes; sliced ranges took two per store.
-            let [x, y, z] = dst;
-            assert!(base + 4 <= x.len().min(y.len()).min(z.len()));
-            // SAFETY: checked above.
-            unsafe {
-                store4(v.x, x, base);
-                store4(v.y, y, base);
-                store4(v.z, z, base);
-            }
-        };
-        put(&self.p, &mut slots.p);
-        put(&self.n, &mut slots.n);
-        put(&self.ng, &mut slots.ng);
+        store_lanes(&self.p, &mut slots.p, base);
+        store_lanes(&self.n, &mut slots.n, base);
+        store_lanes(&self.ng, &mut slots.ng, base);
     }
 }
 
@@ -628,6 +615,20 @@ fn incident4(light: &Light, q: &V3x4) -> (V3x4, Vec4, Vec4, BVec4A) {
             let lit = ok & atten.cmpgt(Vec4::ZERO);
             (l, d, Vec4::splat(light.intensity) * atten, lit)
         }
+    }
+}
+
+/// Writes the four lanes of `v` to `base..base + 4` of the x, y and z arrays `dst`, with
+/// one check for the twelve stores (sliced ranges took two per store).
+#[inline(always)]
+fn store_lanes(v: &V3x4, dst: &mut [Vec<f32>; 3], base: usize) {
+    let [x, y, z] = dst;
+    assert!(base + 4 <= x.len().min(y.len()).min(z.len()));
+    // SAFETY: checked above.
+    unsafe {
+        store4(v.x, x, base);
+        store4(v.y, y, base);
+        store4(v.z, z, base);
     }
 }
 

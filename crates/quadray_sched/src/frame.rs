@@ -25,10 +25,9 @@ pub struct TileHits {
     pub order: Vec<Option<(u32, u32)>>,
     /// Each slot's primary hit point `origin + t dir` (x, y and z arrays; written only
     /// when `any_hit`, and meaningless where the ray missed), from which the shadow pass
-    /// casts. The rays themselves are
-    /// made and traced in a per-worker scratch batch that stays in cache: kept here, 36
-    /// bytes a ray over the whole frame, writing them cost legocar's packet4 primary pass
-    /// 6% of its time and zuk's 8% (packet32 14%).
+    /// casts. The rays themselves are made and traced in a per-worker scratch batch that
+    /// stays in cache: kept here, 36 bytes a ray over the whole frame, writing them cost
+    /// legocar's packet4 primary pass 6% of its time and zuk's 8% (packet32 14%).
     pub points: [Vec<f32>; 3],
     /// Their hits.
     pub hits: HitBatch,

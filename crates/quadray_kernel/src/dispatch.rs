@@ -8,7 +8,7 @@
 
 use std::sync::OnceLock;
 
-use crate::packet::{ShadowCache, intersect_packet, occluded_packet};
+use crate::packet::{HitArrays, RayArrays, ShadowCache, intersect_packet, occluded_packet};
 use crate::simd::Lanes;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::avx2::Avx2;
@@ -464,9 +464,11 @@ fn intersect_loop<L: Lanes>(
     stats: &mut TraceStats,
 ) {
     debug_assert!(rays.len().is_multiple_of(L::N));
+    let arrays = RayArrays::first(rays, rays.len());
+    let mut out = HitArrays::first(hits, rays.len());
     let mut base = 0;
     while base + L::N <= rays.len() {
-        intersect_packet::<L>(scene, rays, base, hits, stats);
+        intersect_packet::<L>(scene, rays, &arrays, base, &mut out, stats);
         base += L::N;
     }
 }
@@ -480,9 +482,10 @@ fn occluded_loop<L: Lanes>(
 ) {
     debug_assert!(out.len().is_multiple_of(L::N) && out.len() <= rays.len());
     let mut cache = ShadowCache::new();
+    let arrays = RayArrays::first(rays, out.len());
     let mut base = 0;
     while base + L::N <= out.len() {
-        occluded_packet::<L>(scene, rays, base, out, stats, &mut cache);
+        occluded_packet::<L>(scene, rays, &arrays, base, out, stats, &mut cache);
         base += L::N;
     }
 }

@@ -174,22 +174,55 @@ struct PacketShear<L: Lanes> {
     sz: L::F,
 }
 
+/// `|x|` per lane, exactly (`0 - x` is `-x` for every finite `x`).
+#[inline(always)]
+fn abs_lanes<L: Lanes>(x: L::F) -> L::F {
+    L::max(x, L::sub(L::splat(0.0), x))
+}
+
+/// True when the mask is set in the lane whose bit is `lane`.
+#[inline(always)]
+fn in_lane<L: Lanes>(m: L::M, lane: u32) -> bool {
+    L::bits(m) & lane != 0
+}
+
 #[inline(always)]
 fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
-    let s = spill(p);
-    let first = live.trailing_zeros() as usize;
-    let d0 = [s.d[0][first], s.d[1][first], s.d[2][first]];
-    let sh = Shear::of(&d0);
-    for i in 0..L::N {
-        if live & (1 << i) != 0 {
-            let d = [s.d[0][i], s.d[1][i], s.d[2][i]];
-            let m = d[0].abs().max(d[1].abs()).max(d[2].abs());
-            if !(d[sh.kz].abs() >= 0.25 * m) || (d[sh.kz] < 0.0) != (d0[sh.kz] < 0.0) {
-                return None;
-            }
+    // Lane-wise, without spilling the packet: spilled, this took ~100 instructions of
+    // every packet4 packet, and LLVM ran it ahead of the `watertight` test (callgrind).
+    let a = [
+        abs_lanes::<L>(p.d[0]),
+        abs_lanes::<L>(p.d[1]),
+        abs_lanes::<L>(p.d[2]),
+    ];
+    let first = live & live.wrapping_neg();
+    // `Shear::of` for the first live lane's direction: its dominant axis and sign.
+    let kz = if in_lane::<L>(L::gt(a[0], a[1]), first) {
+        if in_lane::<L>(L::gt(a[0], a[2]), first) {
+            0
+        } else {
+            2
         }
+    } else if in_lane::<L>(L::gt(a[1], a[2]), first) {
+        1
+    } else {
+        2
+    };
+    let zero = L::splat(0.0);
+    let neg = L::lt(p.d[kz], zero);
+    let first_neg = in_lane::<L>(neg, first);
+    // Every live lane (finite, so `max` is `f32::max`) runs along that axis with that sign.
+    let m = L::max(L::max(a[0], a[1]), a[2]);
+    let steep = L::ge(a[kz], L::mul(L::splat(0.25), m));
+    let same = if first_neg { neg } else { L::ge(p.d[kz], zero) };
+    if L::bits(L::and(steep, same)) & live != live {
+        return None;
     }
-    let (kx, ky, kz) = (sh.kx, sh.ky, sh.kz);
+    let mut kx = MOD3[kz + 1];
+    let mut ky = MOD3[kz + 2];
+    if first_neg {
+        std::mem::swap(&mut kx, &mut ky);
+    }
     Some(PacketShear {
         kx,
         ky,
@@ -585,21 +618,107 @@ fn occluded_tree<L: Lanes>(
     }
 }
 
+/// A batch's eight ray arrays, each cut once to one length `n`, so that a packet's loads
+/// take one bounds check. Checked array by array, they took 134 of packet4's ~1,000
+/// instructions a packet on zuk (callgrind).
+pub(crate) struct RayArrays<'a> {
+    o: [&'a [f32]; 3],
+    d: [&'a [f32]; 3],
+    tmin: &'a [f32],
+    tmax: &'a [f32],
+    /// The length of every array above.
+    n: usize,
+}
+
+impl<'a> RayArrays<'a> {
+    /// The arrays of the first `n` rays (panics beyond the batch).
+    pub(crate) fn first(rays: &'a RayBatch, n: usize) -> RayArrays<'a> {
+        RayArrays {
+            o: [&rays.ox[..n], &rays.oy[..n], &rays.oz[..n]],
+            d: [&rays.dx[..n], &rays.dy[..n], &rays.dz[..n]],
+            tmin: &rays.tmin[..n],
+            tmax: &rays.tmax[..n],
+            n,
+        }
+    }
+}
+
+/// The batch's hit arrays, cut once to one length (as [`RayArrays`]).
+pub(crate) struct HitArrays<'a> {
+    t: &'a mut [f32],
+    u: &'a mut [f32],
+    v: &'a mut [f32],
+    prim: &'a mut [u32],
+    inst: &'a mut [u32],
+    /// The length of every array above.
+    n: usize,
+}
+
+impl<'a> HitArrays<'a> {
+    /// The arrays of the first `n` hits (panics beyond the batch).
+    pub(crate) fn first(hits: &'a mut HitBatch, n: usize) -> HitArrays<'a> {
+        HitArrays {
+            t: &mut hits.t[..n],
+            u: &mut hits.u[..n],
+            v: &mut hits.v[..n],
+            prim: &mut hits.prim[..n],
+            inst: &mut hits.inst[..n],
+            n,
+        }
+    }
+    #[inline(always)]
+    fn set(&mut self, i: usize, h: &crate::Hit) {
+        self.t[i] = h.t;
+        self.u[i] = h.u;
+        self.v[i] = h.v;
+        self.prim[i] = h.prim;
+        self.inst[i] = h.inst;
+    }
+}
+
+/// The `L::N` values at `base` of an array at least `base + L::N` long.
+///
+/// # Safety
+/// `base + L::N <= a.len()`.
+#[inline(always)]
+unsafe fn lanes_of<L: Lanes>(a: &[f32], base: usize) -> &[f32] {
+    debug_assert!(base + L::N <= a.len());
+    // SAFETY: in bounds, by the caller's promise.
+    unsafe { a.get_unchecked(base..base + L::N) }
+}
+
+/// As [`lanes_of`], for writing.
+///
+/// # Safety
+/// `base + L::N <= a.len()`.
+#[inline(always)]
+unsafe fn lanes_of_mut<L: Lanes, T>(a: &mut [T], base: usize) -> &mut [T] {
+    debug_assert!(base + L::N <= a.len());
+    // SAFETY: in bounds, by the caller's promise.
+    unsafe { a.get_unchecked_mut(base..base + L::N) }
+}
+
 /// Loads the packet at `base`; returns it with its traceable lanes and their tmax.
 #[inline(always)]
-fn load_packet<L: Lanes>(rays: &RayBatch, base: usize) -> (Packet<L>, L::M, L::F) {
-    let o = [
-        L::load(&rays.ox[base..]),
-        L::load(&rays.oy[base..]),
-        L::load(&rays.oz[base..]),
-    ];
-    let d = [
-        L::load(&rays.dx[base..]),
-        L::load(&rays.dy[base..]),
-        L::load(&rays.dz[base..]),
-    ];
-    let tmin = L::load(&rays.tmin[base..]);
-    let tmax = L::load(&rays.tmax[base..]);
+fn load_packet<L: Lanes>(rays: &RayArrays, base: usize) -> (Packet<L>, L::M, L::F) {
+    assert!(base + L::N <= rays.n);
+    // SAFETY: every array of `rays` is `rays.n` long, checked above.
+    let (o, d, tmin, tmax) = unsafe {
+        (
+            [
+                L::load(lanes_of::<L>(rays.o[0], base)),
+                L::load(lanes_of::<L>(rays.o[1], base)),
+                L::load(lanes_of::<L>(rays.o[2], base)),
+            ],
+            [
+                L::load(lanes_of::<L>(rays.d[0], base)),
+                L::load(lanes_of::<L>(rays.d[1], base)),
+                L::load(lanes_of::<L>(rays.d[2], base)),
+            ],
+            L::load(lanes_of::<L>(rays.tmin, base)),
+            L::load(lanes_of::<L>(rays.tmax, base)),
+        )
+    };
     let mut ok = L::le(tmin, tmax);
     for a in 0..3 {
         ok = L::and(ok, L::and(finite::<L>(o[a]), finite::<L>(d[a])));
@@ -780,11 +899,15 @@ fn intersect_lanes<L: Lanes>(
     ok: L::M,
     hit: &mut PacketHit<L>,
 ) {
-    let mut stack = [0u32; 64];
+    // Uninitialised but for the root: zeroing it cost ~20 instructions of every packet4
+    // packet (callgrind, zuk).
+    let mut stack = [MaybeUninit::<u32>::uninit(); 64];
+    stack[0].write(0);
     let mut sp = scene.top.len().min(1);
     while sp > 0 {
         sp -= 1;
-        let node = &scene.top[stack[sp] as usize];
+        // SAFETY: entries below the push count were written.
+        let node = &scene.top[unsafe { stack[sp].assume_init() } as usize];
         let (act, _, _) = clip_box(&node.bounds, p, hit.t, ok);
         if L::bits(act) == 0 {
             continue;
@@ -797,8 +920,8 @@ fn intersect_lanes<L: Lanes>(
             } else {
                 (r, l)
             };
-            stack[sp] = second;
-            stack[sp + 1] = first;
+            stack[sp].write(second);
+            stack[sp + 1].write(first);
             sp += 2;
             continue;
         }
@@ -882,13 +1005,15 @@ fn octants<L: Lanes>(rcp: &[L::F; 3], live: u32) -> impl Iterator<Item = (u32, u
     })
 }
 
-/// Closest hits of the packet at `base` of `rays`, written to `hits` at the same slots.
+/// Closest hits of the packet at `base` of `rays` (the arrays of `batch`), written to
+/// `hits` at the same slots.
 #[inline(always)]
 pub(crate) fn intersect_packet<L: Lanes>(
     scene: &Scene,
-    rays: &RayBatch,
+    batch: &RayBatch,
+    rays: &RayArrays,
     base: usize,
-    hits: &mut HitBatch,
+    hits: &mut HitArrays,
     stats: &mut TraceStats,
 ) {
     let (p, ok, tmax) = load_packet::<L>(rays, base);
@@ -912,7 +1037,7 @@ pub(crate) fn intersect_packet<L: Lanes>(
         // The seed's fallback: signs differ, so trace each lane alone.
         for i in 0..L::N {
             let h = if live & (1 << i) != 0 {
-                scene.intersect(&rays.get(base + i))
+                scene.intersect(&batch.get(base + i))
             } else {
                 crate::Hit::MISS
             };
@@ -932,24 +1057,40 @@ pub(crate) fn intersect_packet<L: Lanes>(
     // Store; misses get the canonical miss record (a lane hit iff its t dropped below tmax).
     let got = L::lt(hit.t, tmax);
     let zero = L::splat(0.0);
-    L::store(
-        L::select(got, hit.t, L::splat(f32::INFINITY)),
-        &mut hits.t[base..],
-    );
-    L::store(L::select(got, hit.u, zero), &mut hits.u[base..]);
-    L::store(L::select(got, hit.v, zero), &mut hits.v[base..]);
-    store_bits::<L>(L::select(got, hit.prim, none), &mut hits.prim[base..]);
-    store_bits::<L>(L::select(got, hit.inst, none), &mut hits.inst[base..]);
+    assert!(base + L::N <= hits.n);
+    // SAFETY: every array of `hits` is `hits.n` long, checked above.
+    unsafe {
+        L::store(
+            L::select(got, hit.t, L::splat(f32::INFINITY)),
+            lanes_of_mut::<L, f32>(hits.t, base),
+        );
+        L::store(
+            L::select(got, hit.u, zero),
+            lanes_of_mut::<L, f32>(hits.u, base),
+        );
+        L::store(
+            L::select(got, hit.v, zero),
+            lanes_of_mut::<L, f32>(hits.v, base),
+        );
+        store_bits::<L>(
+            L::select(got, hit.prim, none),
+            lanes_of_mut::<L, u32>(hits.prim, base),
+        );
+        store_bits::<L>(
+            L::select(got, hit.inst, none),
+            lanes_of_mut::<L, u32>(hits.inst, base),
+        );
+    }
 }
 
-/// Stores lanes holding u32 bit patterns into a u32 slice.
+/// Stores lanes holding u32 bit patterns into a u32 slice of at least `L::N`.
 #[inline(always)]
 fn store_bits<L: Lanes>(v: L::F, out: &mut [u32]) {
-    let mut tmp = [0.0f32; MAX_LANES];
-    L::store(v, &mut tmp);
-    for (o, t) in out[..L::N].iter_mut().zip(&tmp) {
-        *o = t.to_bits();
-    }
+    // SAFETY: f32 and u32 have one size and alignment, and every bit pattern is valid
+    // for both, so the slice may be written as floats.
+    let as_f32 =
+        unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<f32>(), out.len()) };
+    L::store(v, as_f32);
 }
 
 /// Any hits of the lanes in `ok`, whose direction signs are `neg`, over every instance
@@ -965,18 +1106,22 @@ fn occluded_lanes<L: Lanes>(
     cache: &mut ShadowCache,
 ) {
     let live = L::bits(ok);
-    let mut stack = [0u32; 64];
+    // Uninitialised but for the root: zeroing it cost ~20 instructions of every packet4
+    // packet (callgrind, zuk).
+    let mut stack = [MaybeUninit::<u32>::uninit(); 64];
+    stack[0].write(0);
     let mut sp = scene.top.len().min(1);
     while sp > 0 {
         sp -= 1;
-        let node = &scene.top[stack[sp] as usize];
+        // SAFETY: entries below the push count were written.
+        let node = &scene.top[unsafe { stack[sp].assume_init() } as usize];
         let (act, _, _) = clip_box(&node.bounds, p, tmax, L::andnot(ok, *occ));
         if L::bits(act) == 0 {
             continue;
         }
         if node.count == 0 {
-            stack[sp] = node.first;
-            stack[sp + 1] = node.first + 1;
+            stack[sp].write(node.first);
+            stack[sp + 1].write(node.first + 1);
             sp += 2;
             continue;
         }
@@ -1057,21 +1202,24 @@ impl ShadowCache {
     }
 }
 
-/// Occlusion of the packet at `base`; `out[i]` is true when ray `base + i` is blocked.
+/// Occlusion of the packet at `base` of `rays` (the arrays of `batch`); `out[i]` is true
+/// when ray `base + i` is blocked.
 #[inline(always)]
 pub(crate) fn occluded_packet<L: Lanes>(
     scene: &Scene,
-    rays: &RayBatch,
+    batch: &RayBatch,
+    rays: &RayArrays,
     base: usize,
     out: &mut [bool],
     stats: &mut TraceStats,
     cache: &mut ShadowCache,
 ) {
+    let out = &mut out[base..base + L::N];
     let (p, ok, tmax) = load_packet::<L>(rays, base);
     let live = L::bits(ok);
     stats.rays += live.count_ones() as u64;
     if live == 0 {
-        out[base..base + L::N].fill(false);
+        out.fill(false);
         return;
     }
     // Neighbouring shadow rays are mostly blocked by the same triangles: test the last
@@ -1081,8 +1229,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
     let live_left = L::bits(ok);
     if live_left == 0 {
         stats.packets += 1;
-        out[base..base + L::N]
-            .iter_mut()
+        out.iter_mut()
             .enumerate()
             .for_each(|(i, o)| *o = live & (1 << i) != 0);
         return;
@@ -1091,8 +1238,8 @@ pub(crate) fn occluded_packet<L: Lanes>(
     let Some(groups) = sign_groups::<L>(&p.rcp, live, stats) else {
         let blocked = L::bits(cached);
         for i in 0..L::N {
-            out[base + i] = blocked & (1 << i) != 0
-                || live & (1 << i) != 0 && scene.occluded(&rays.get(base + i));
+            out[i] = blocked & (1 << i) != 0
+                || live & (1 << i) != 0 && scene.occluded(&batch.get(base + i));
         }
         return;
     };
@@ -1106,8 +1253,8 @@ pub(crate) fn occluded_packet<L: Lanes>(
         occluded_lanes::<L>(scene, &p, octant_signs(octant), m, tmax, &mut occ, cache);
     }
     let bits = L::bits(occ) & whole;
-    for i in 0..L::N {
-        out[base + i] = bits & (1 << i) != 0;
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = bits & (1 << i) != 0;
     }
 }
 
@@ -1119,4 +1266,95 @@ fn mask_from_bits<L: Lanes>(bits: u32) -> L::M {
         *x = if bits & (1 << i) != 0 { 1.0 } else { 0.0 };
     }
     L::gt(L::load(&v), L::splat(0.5))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simd::portable::Portable;
+
+    /// The packet shear's rule written per lane with `Shear::of`: the first live lane's
+    /// axes, and `None` when a live lane is not within 0.25 of that axis or runs against it.
+    fn scalar_shear(dirs: &[[f32; 3]], live: u32) -> Option<(usize, usize, usize)> {
+        let first = live.trailing_zeros() as usize;
+        let sh = Shear::of(&dirs[first]);
+        for (i, d) in dirs.iter().enumerate() {
+            if live & (1 << i) == 0 {
+                continue;
+            }
+            let m = d[0].abs().max(d[1].abs()).max(d[2].abs());
+            if !(d[sh.kz].abs() >= 0.25 * m) || (d[sh.kz] < 0.0) != (dirs[first][sh.kz] < 0.0) {
+                return None;
+            }
+        }
+        Some((sh.kx, sh.ky, sh.kz))
+    }
+
+    fn check<L: Lanes>(dirs: &[[f32; 3]], live: u32) {
+        let mut rays = RayBatch::new(L::N);
+        for (i, d) in dirs.iter().enumerate() {
+            rays.set(
+                i,
+                &crate::Ray {
+                    origin: glam::Vec3::ZERO,
+                    dir: glam::Vec3::from_array(*d),
+                    tmin: 0.0,
+                    tmax: 1.0,
+                },
+            );
+        }
+        let (p, _, _) = load_packet::<L>(&RayArrays::first(&rays, L::N), 0);
+        let got = packet_shear::<L>(&p, live).map(|s| (s.kx, s.ky, s.kz));
+        assert_eq!(got, scalar_shear(dirs, live), "{dirs:?} live {live:#b}");
+    }
+
+    #[test]
+    fn packet_shear_follows_the_scalar_rule() {
+        // Ties between axes, the 0.25 boundary, signed zeros and sign changes, then a
+        // seeded spread of directions; every live-lane pattern of each group of four.
+        let special = [
+            0.0f32, -0.0, 1.0, -1.0, 0.25, -0.25, 0.2499999, 0.2500001, 3.0, -2.0,
+        ];
+        let mut dirs = Vec::new();
+        for &x in &special {
+            for &y in &special {
+                for &z in &special {
+                    if x != 0.0 || y != 0.0 || z != 0.0 {
+                        dirs.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        let mut seed = 0x9e37_79b9u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed as f32 / u32::MAX as f32) * 2.0 - 1.0
+        };
+        for _ in 0..2000 {
+            dirs.push([next(), next(), next()]);
+        }
+        for group in dirs.chunks_exact(4) {
+            for live in 1..16u32 {
+                check::<Portable<4>>(group, live);
+            }
+        }
+        // Groups of near-parallel directions, which mostly keep one shear.
+        for group in dirs.chunks_exact(8) {
+            let base = group[0];
+            let near: Vec<[f32; 3]> = group
+                .iter()
+                .map(|d| {
+                    [
+                        base[0] + 0.1 * d[0],
+                        base[1] + 0.1 * d[1],
+                        base[2] + 0.1 * d[2],
+                    ]
+                })
+                .collect();
+            check::<Portable<8>>(&near, 0xff);
+            check::<Portable<8>>(&near, 0b1010_0110);
+        }
+    }
 }

@@ -952,30 +952,55 @@ fn intersect_lanes<L: Lanes>(
 /// seed's coherent packet); for wide packets whose signs differ, one masked group per
 /// direction octant present (usually two), instead of every lane alone; `None` for the
 /// seed's 4-lane packets whose signs differ, which take the mono fallback. Each group is
-/// its octant (see [`octant_signs`]) and its lanes; groups end at the first with no lanes.
-/// Counts the packet as coherent or fallen back.
+/// its octant (see [`octant_signs`]) and its lanes. Counts the packet as coherent or
+/// fallen back.
 #[inline(always)]
-fn sign_groups<L: Lanes>(
-    rcp: &[L::F; 3],
-    live: u32,
-    stats: &mut TraceStats,
-) -> Option<[(u32, u32); 8]> {
-    // Octants as bits keep this at 64 bytes: as three `usize` signs a group, clearing and
-    // returning the groups took 36 instructions of each packet4 packet (callgrind).
-    let mut groups = [(0u32, 0u32); 8];
-    if let Some(neg) = coherent_signs::<L>(rcp, live) {
+fn sign_groups<L: Lanes>(rcp: &[L::F; 3], live: u32, stats: &mut TraceStats) -> Option<SignGroups> {
+    let groups = SignGroups {
+        signs: [
+            L::sign_bits(rcp[0]) & live,
+            L::sign_bits(rcp[1]) & live,
+            L::sign_bits(rcp[2]) & live,
+        ],
+        left: live,
+    };
+    if groups.signs.iter().all(|&s| s == 0 || s == live) {
         stats.packets += 1;
-        groups[0] = ((neg[0] | neg[1] << 1 | neg[2] << 2) as u32, live);
-        return Some(groups);
-    }
-    stats.fallback_packets += 1;
-    if L::N <= 4 {
-        return None;
-    }
-    for (g, o) in groups.iter_mut().zip(octants::<L>(rcp, live)) {
-        *g = o;
+    } else {
+        stats.fallback_packets += 1;
+        if L::N <= 4 {
+            return None;
+        }
     }
     Some(groups)
+}
+
+/// The octant groups of a packet's lanes, each found from its lowest lane. Bits, not an
+/// array of groups: clearing and returning eight groups took 28 instructions of each
+/// packet4 packet (callgrind, zuk), whose signs nearly always agree.
+struct SignGroups {
+    /// Per axis, the lanes whose direction runs toward negative coordinates.
+    signs: [u32; 3],
+    /// Lanes not yet in a group.
+    left: u32,
+}
+
+impl Iterator for SignGroups {
+    type Item = (u32, u32);
+    #[inline(always)]
+    fn next(&mut self) -> Option<(u32, u32)> {
+        if self.left == 0 {
+            return None;
+        }
+        // The lowest lane's sign per axis, and the lanes whose three signs all match it.
+        let lane = self.left.trailing_zeros();
+        let [x, y, z] = self.signs.map(|s| s >> lane & 1);
+        let [mx, my, mz] = [x, y, z].map(u32::wrapping_neg);
+        let differ = (self.signs[0] ^ mx) | (self.signs[1] ^ my) | (self.signs[2] ^ mz);
+        let (octant, lanes) = (x | y << 1 | z << 2, self.left & !differ);
+        self.left &= !lanes;
+        Some((octant, lanes))
+    }
 }
 
 /// The direction signs of octant `o`: per axis, 1 where the lanes run toward negative
@@ -987,22 +1012,6 @@ fn octant_signs(o: u32) -> [usize; 3] {
         (o >> 1 & 1) as usize,
         (o >> 2 & 1) as usize,
     ]
-}
-
-/// The direction octants of the `live` lanes: each octant and its lanes.
-fn octants<L: Lanes>(rcp: &[L::F; 3], live: u32) -> impl Iterator<Item = (u32, u32)> {
-    let s = [
-        L::sign_bits(rcp[0]),
-        L::sign_bits(rcp[1]),
-        L::sign_bits(rcp[2]),
-    ];
-    (0..8u32).filter_map(move |o| {
-        let mut lanes = live;
-        for (a, bits) in s.iter().enumerate() {
-            lanes &= if o & (1 << a) != 0 { *bits } else { !*bits };
-        }
-        (lanes != 0).then_some((o, lanes))
-    })
 }
 
 /// Closest hits of the packet at `base` of `rays` (the arrays of `batch`), written to
@@ -1046,7 +1055,7 @@ pub(crate) fn intersect_packet<L: Lanes>(
         return;
     };
     // One call site: the traversal is inlined into each backend's entry point once.
-    for &(octant, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+    for (octant, lanes) in groups {
         let m = if lanes == live {
             ok
         } else {
@@ -1244,7 +1253,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
         return;
     };
     let mut occ = cached;
-    for &(octant, lanes) in groups.iter().take_while(|g| g.1 != 0) {
+    for (octant, lanes) in groups {
         let m = if lanes == live {
             ok
         } else {
@@ -1306,6 +1315,39 @@ mod tests {
         let (p, _, _) = load_packet::<L>(&RayArrays::first(&rays, L::N), 0);
         let got = packet_shear::<L>(&p, live).map(|s| (s.kx, s.ky, s.kz));
         assert_eq!(got, scalar_shear(dirs, live), "{dirs:?} live {live:#b}");
+    }
+
+    #[test]
+    fn sign_groups_split_the_live_lanes_by_octant() {
+        let mut seed = 0x2545_f491u32;
+        for round in 0..5000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            let live = if round % 3 == 0 { u32::MAX } else { seed | 1 };
+            let signs = [
+                seed.rotate_left(7),
+                seed.rotate_left(19),
+                seed.rotate_left(26),
+            ]
+            .map(|s| s & live);
+            let mut seen = 0u32;
+            let mut octants = 0u32;
+            for (octant, lanes) in (SignGroups { signs, left: live }) {
+                assert!(
+                    lanes != 0 && lanes & seen == 0,
+                    "groups overlap or are empty"
+                );
+                assert!(octants & (1 << octant) == 0, "octant {octant} split in two");
+                octants |= 1 << octant;
+                for i in (0..32).filter(|i| lanes & (1 << i) != 0) {
+                    let own = (0..3).map(|a| (signs[a] >> i & 1) << a).sum::<u32>();
+                    assert_eq!(own, octant, "lane {i} in the wrong group");
+                }
+                seen |= lanes;
+            }
+            assert_eq!(seen, live, "every live lane in a group");
+        }
     }
 
     #[test]

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use quadray::accel::{KdSettings, KdTree, Mesh};
-use quadray::kernel::{Kernel, KernelSelection, Ray, Scene};
+use quadray::kernel::{
+    HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene, intersect_batch, occluded_batch,
+};
 use quadray::sched::{RenderSettings, WorkerPool, render_frame};
 use quadray::{Layout, prepare};
 
@@ -305,6 +307,48 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
     ] {
         assert!(!scene.intersect(&r).is_hit(), "{r:?}");
         assert!(!scene.occluded(&r), "{r:?}");
+    }
+    // Every packet kernel: each bad ray in every lane of a packet whose other lanes hit,
+    // so that the lanes are told apart inside one packet, not by the packet's fallback.
+    let good = Ray::new(o, Vec3::NEG_Z, 0.0, f32::INFINITY);
+    let bad = [
+        Ray::new(Vec3::splat(f32::NAN), Vec3::NEG_Z, 0.0, f32::INFINITY),
+        Ray::new(o, Vec3::new(0.0, f32::NAN, -1.0), 0.0, f32::INFINITY),
+        Ray::new(
+            o,
+            Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+            0.0,
+            f32::INFINITY,
+        ),
+        Ray::new(
+            Vec3::new(0.0, f32::INFINITY, 1.0),
+            Vec3::NEG_Z,
+            0.0,
+            f32::INFINITY,
+        ),
+        Ray::new(o, Vec3::NEG_Z, 2.0, 1.0),
+        Ray::new(o, Vec3::NEG_Z, f32::NAN, f32::INFINITY),
+    ];
+    let n = RayBatch::ALIGN;
+    let (mut hits, mut occ) = (HitBatch::default(), Vec::new());
+    for r in &bad {
+        for lane in 0..n {
+            let mut batch = RayBatch::new(n);
+            for i in 0..n {
+                batch.set(i, if i == lane { r } else { &good });
+            }
+            for k in Kernel::PACKETS {
+                for sel in KernelSelection::every_backend(k) {
+                    intersect_batch(sel, &scene, &batch, &mut hits);
+                    occluded_batch(sel, &scene, &batch, &mut occ);
+                    for i in 0..n {
+                        let want = i != lane;
+                        assert_eq!(hits.get(i).is_hit(), want, "{k:?} {r:?} lane {i}");
+                        assert_eq!(occ[i], want, "{k:?} {r:?} lane {i} occluded");
+                    }
+                }
+            }
+        }
     }
 }
 

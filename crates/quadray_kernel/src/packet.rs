@@ -81,10 +81,16 @@ fn rcp_lanes<L: Lanes>(d: L::F) -> L::F {
     L::select(tiny, big, L::div(L::splat(1.0), d))
 }
 
-/// Lanes whose ray is traceable: finite components and `tmin <= tmax`.
+/// Lanes whose six components are all finite: `x - x` is +0 for a finite `x` and NaN for
+/// an infinite or NaN one, so their sum is zero exactly when every component is finite
+/// (14 operations against 24 for a range test of each).
 #[inline(always)]
-fn finite<L: Lanes>(v: L::F) -> L::M {
-    L::and(L::le(v, L::splat(f32::MAX)), L::ge(v, L::splat(-f32::MAX)))
+fn all_finite<L: Lanes>(o: &[L::F; 3], d: &[L::F; 3]) -> L::M {
+    let mut z = L::sub(o[0], o[0]);
+    for v in [o[1], o[2], d[0], d[1], d[2]] {
+        z = L::add(z, L::sub(v, v));
+    }
+    is_zero::<L>(z)
 }
 
 /// Negative-direction flags per axis if every live lane agrees (the seed's movemask test).
@@ -719,10 +725,8 @@ fn load_packet<L: Lanes>(rays: &RayArrays, base: usize) -> (Packet<L>, L::M, L::
             L::load(lanes_of::<L>(rays.tmax, base)),
         )
     };
-    let mut ok = L::le(tmin, tmax);
-    for a in 0..3 {
-        ok = L::and(ok, L::and(finite::<L>(o[a]), finite::<L>(d[a])));
-    }
+    // Traceable: finite components and `tmin <= tmax`.
+    let ok = L::and(L::le(tmin, tmax), all_finite::<L>(&o, &d));
     let rcp = [
         rcp_lanes::<L>(d[0]),
         rcp_lanes::<L>(d[1]),

@@ -341,10 +341,10 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
                 for sel in KernelSelection::every_backend(k) {
                     intersect_batch(sel, &scene, &batch, &mut hits);
                     occluded_batch(sel, &scene, &batch, &mut occ);
-                    for i in 0..n {
+                    for (i, &blocked) in occ.iter().enumerate().take(n) {
                         let want = i != lane;
                         assert_eq!(hits.get(i).is_hit(), want, "{k:?} {r:?} lane {i}");
-                        assert_eq!(occ[i], want, "{k:?} {r:?} lane {i} occluded");
+                        assert_eq!(blocked, want, "{k:?} {r:?} lane {i} occluded");
                     }
                 }
             }

@@ -194,8 +194,9 @@ fn in_lane<L: Lanes>(m: L::M, lane: u32) -> bool {
 
 #[inline(always)]
 fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
-    // Lane-wise, without spilling the packet: spilled, this took ~100 instructions of
-    // every packet4 packet, and LLVM ran it ahead of the `watertight` test (callgrind).
+    // Lane-wise, without spilling the packet: spilled, this took 64 more instructions of
+    // every packet4 packet on zuk, where LLVM ran it ahead of the `watertight` test
+    // (callgrind).
     let a = [
         abs_lanes::<L>(p.d[0]),
         abs_lanes::<L>(p.d[1]),
@@ -625,8 +626,8 @@ fn occluded_tree<L: Lanes>(
 }
 
 /// A batch's eight ray arrays, each cut once to one length `n`, so that a packet's loads
-/// take one bounds check. Checked array by array, they took 134 of packet4's ~1,000
-/// instructions a packet on zuk (callgrind).
+/// take one bounds check. Checked array by array against their own lengths, with the
+/// stores, they took 61 more of packet4's ~1,000 instructions a packet on zuk (callgrind).
 pub(crate) struct RayArrays<'a> {
     o: [&'a [f32]; 3],
     d: [&'a [f32]; 3],
@@ -980,8 +981,9 @@ fn sign_groups<L: Lanes>(rcp: &[L::F; 3], live: u32, stats: &mut TraceStats) -> 
 }
 
 /// The octant groups of a packet's lanes, each found from its lowest lane. Bits, not an
-/// array of groups: clearing and returning eight groups took 28 instructions of each
-/// packet4 packet (callgrind, zuk), whose signs nearly always agree.
+/// array of eight groups cleared and returned for every packet, whose signs nearly always
+/// agree: the array cost packet4's closest hits on bathroom 1.6% more instructions
+/// (callgrind).
 struct SignGroups {
     /// Per axis, the lanes whose direction runs toward negative coordinates.
     signs: [u32; 3],

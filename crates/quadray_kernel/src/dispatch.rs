@@ -468,7 +468,7 @@ fn intersect_loop<L: Lanes>(
     let mut out = HitArrays::first(hits, rays.len());
     let mut base = 0;
     while base + L::N <= rays.len() {
-        intersect_packet::<L>(scene, rays, &arrays, base, &mut out, stats);
+        intersect_packet::<L>(scene, &arrays, base, &mut out, stats);
         base += L::N;
     }
 }
@@ -485,7 +485,7 @@ fn occluded_loop<L: Lanes>(
     let arrays = RayArrays::first(rays, out.len());
     let mut base = 0;
     while base + L::N <= out.len() {
-        occluded_packet::<L>(scene, rays, &arrays, base, out, stats, &mut cache);
+        occluded_packet::<L>(scene, &arrays, base, out, stats, &mut cache);
         base += L::N;
     }
 }

@@ -635,6 +635,8 @@ pub(crate) struct RayArrays<'a> {
     tmax: &'a [f32],
     /// The length of every array above.
     n: usize,
+    /// The batch they are cut from, for the lanes that fall back to mono.
+    batch: &'a RayBatch,
 }
 
 impl<'a> RayArrays<'a> {
@@ -646,6 +648,7 @@ impl<'a> RayArrays<'a> {
             tmin: &rays.tmin[..n],
             tmax: &rays.tmax[..n],
             n,
+            batch: rays,
         }
     }
 }
@@ -1020,12 +1023,10 @@ fn octant_signs(o: u32) -> [usize; 3] {
     ]
 }
 
-/// Closest hits of the packet at `base` of `rays` (the arrays of `batch`), written to
-/// `hits` at the same slots.
+/// Closest hits of the packet at `base` of `rays`, written to `hits` at the same slots.
 #[inline(always)]
 pub(crate) fn intersect_packet<L: Lanes>(
     scene: &Scene,
-    batch: &RayBatch,
     rays: &RayArrays,
     base: usize,
     hits: &mut HitArrays,
@@ -1052,7 +1053,7 @@ pub(crate) fn intersect_packet<L: Lanes>(
         // The seed's fallback: signs differ, so trace each lane alone.
         for i in 0..L::N {
             let h = if live & (1 << i) != 0 {
-                scene.intersect(&batch.get(base + i))
+                scene.intersect(&rays.batch.get(base + i))
             } else {
                 crate::Hit::MISS
             };
@@ -1217,12 +1218,11 @@ impl ShadowCache {
     }
 }
 
-/// Occlusion of the packet at `base` of `rays` (the arrays of `batch`); `out[i]` is true
-/// when ray `base + i` is blocked.
+/// Occlusion of the packet at `base` of `rays`; `out[i]` is true when ray `base + i` is
+/// blocked.
 #[inline(always)]
 pub(crate) fn occluded_packet<L: Lanes>(
     scene: &Scene,
-    batch: &RayBatch,
     rays: &RayArrays,
     base: usize,
     out: &mut [bool],
@@ -1254,7 +1254,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
         let blocked = L::bits(cached);
         for i in 0..L::N {
             out[i] = blocked & (1 << i) != 0
-                || live & (1 << i) != 0 && scene.occluded(&batch.get(base + i));
+                || live & (1 << i) != 0 && scene.occluded(&rays.batch.get(base + i));
         }
         return;
     };

@@ -1,6 +1,8 @@
 //! The mono-ray kernel: one ray through one kd-tree with a fixed stack (the seed's pseudo
 //! code), and the brute-force reference.
 
+use std::mem::MaybeUninit;
+
 use quadray_accel::{KdTree, WaldTriangle};
 
 use crate::Hit;
@@ -254,7 +256,10 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         (r.rcp[1] < 0.0) as usize,
         (r.rcp[2] < 0.0) as usize,
     ];
-    let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
+    // Uninitialised: zeroing the entries cost a `memset` per ray (63 of kitchen's ~1,960
+    // instructions a ray). Entries below `sp` are always written.
+    let mut stack = [const { MaybeUninit::<(u32, f32, f32)>::uninit() };
+        quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
     let mut node = 0usize;
     let mut found = false;
@@ -268,7 +273,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             let far = n.first_child() + (1 - neg[a]);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
-                stack[sp] = (far as u32, tn, tf);
+                stack[sp].write((far as u32, tn, tf));
                 sp += 1;
                 node = near;
             } else if d <= tn {
@@ -276,7 +281,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             } else if d >= tf {
                 node = near;
             } else {
-                stack[sp] = (far as u32, d, tf);
+                stack[sp].write((far as u32, d, tf));
                 sp += 1;
                 node = near;
                 tf = d;
@@ -310,7 +315,8 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
                 return found;
             }
             sp -= 1;
-            let (nn, ntn, ntf) = stack[sp];
+            // SAFETY: entries below the old `sp` were written by pushes.
+            let (nn, ntn, ntf) = unsafe { stack[sp].assume_init() };
             if ntn < best.t {
                 node = nn as usize;
                 tn = ntn;
@@ -336,7 +342,9 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         (r.rcp[1] < 0.0) as usize,
         (r.rcp[2] < 0.0) as usize,
     ];
-    let mut stack = [(0u32, 0.0f32, 0.0f32); quadray_accel::MAX_TREE_DEPTH as usize + 4];
+    // Uninitialised, as in `intersect_tree`.
+    let mut stack = [const { MaybeUninit::<(u32, f32, f32)>::uninit() };
+        quadray_accel::MAX_TREE_DEPTH as usize + 4];
     let mut sp = 0usize;
     let mut node = 0usize;
     loop {
@@ -348,7 +356,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
             let far = n.first_child() + (1 - neg[a]);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
-                stack[sp] = (near as u32, tn, tf);
+                stack[sp].write((near as u32, tn, tf));
                 sp += 1;
                 node = far;
             } else if d <= tn {
@@ -357,7 +365,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
                 node = near;
             } else {
                 // Far side first, as the packet kernel does (see its `occluded_tree`).
-                stack[sp] = (near as u32, tn, d);
+                stack[sp].write((near as u32, tn, d));
                 sp += 1;
                 node = far;
                 tn = d;
@@ -378,7 +386,8 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
             return false;
         }
         sp -= 1;
-        let (nn, ntn, ntf) = stack[sp];
+        // SAFETY: entries below the old `sp` were written by pushes.
+        let (nn, ntn, ntf) = unsafe { stack[sp].assume_init() };
         node = nn as usize;
         tn = ntn;
         tf = ntf;

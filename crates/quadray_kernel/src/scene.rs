@@ -284,11 +284,14 @@ impl Scene {
             }
             return;
         }
-        let mut stack = [0u32; 64];
+        // Uninitialised but for the root: zeroing all 64 entries cost a `memset` per ray.
+        let mut stack = [std::mem::MaybeUninit::<u32>::uninit(); 64];
+        stack[0].write(0);
         let mut sp = self.top.len().min(1);
         while sp > 0 {
             sp -= 1;
-            let node = &self.top[stack[sp] as usize];
+            // SAFETY: entries below the old `sp` were written (the root above, pushes below).
+            let node = &self.top[unsafe { stack[sp].assume_init() } as usize];
             if !box_hit(&node.bounds, &world, best.t) {
                 continue;
             }
@@ -302,8 +305,8 @@ impl Scene {
                 let near_left = d[node.axis as usize] >= 0.0;
                 let (l, r) = (node.first, node.first + 1);
                 let (first, second) = if near_left { (l, r) } else { (r, l) };
-                stack[sp] = second;
-                stack[sp + 1] = first;
+                stack[sp].write(second);
+                stack[sp + 1].write(first);
                 sp += 2;
             }
         }
@@ -340,11 +343,13 @@ impl Scene {
             return (0..self.instances.len())
                 .any(|i| self.occluded_instance(i, ray, &world, brute));
         }
-        let mut stack = [0u32; 64];
+        let mut stack = [std::mem::MaybeUninit::<u32>::uninit(); 64];
+        stack[0].write(0);
         let mut sp = self.top.len().min(1);
         while sp > 0 {
             sp -= 1;
-            let node = &self.top[stack[sp] as usize];
+            // SAFETY: entries below the old `sp` were written (the root above, pushes below).
+            let node = &self.top[unsafe { stack[sp].assume_init() } as usize];
             if !box_hit(&node.bounds, &world, ray.tmax) {
                 continue;
             }
@@ -356,8 +361,8 @@ impl Scene {
                     }
                 }
             } else {
-                stack[sp] = node.first;
-                stack[sp + 1] = node.first + 1;
+                stack[sp].write(node.first);
+                stack[sp + 1].write(node.first + 1);
                 sp += 2;
             }
         }

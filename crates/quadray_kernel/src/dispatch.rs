@@ -330,12 +330,20 @@ pub fn intersect_batch(
     let mut stats = TraceStats::default();
     match (sel.backend, sel.lanes()) {
         (Backend::Mono, _) => {
-            for i in 0..rays.len() {
-                let r = rays.get(i);
-                if r.is_traceable() {
+            // The arrays cut once: read field by field with a bounds check each, the ray
+            // fetch and the hit store took about 70 of mono's ~670 instructions a ray on
+            // zuk (callgrind).
+            let n = rays.len();
+            let (r, mut h) = (RayArrays::first(rays, n), HitArrays::first(hits, n));
+            for i in 0..n {
+                let ray = r.ray(i);
+                let hit = if ray.is_traceable() {
                     stats.rays += 1;
-                }
-                hits.set(i, &scene.intersect(&r));
+                    scene.intersect_traceable(&ray)
+                } else {
+                    crate::Hit::MISS
+                };
+                h.set(i, &hit);
             }
         }
         #[cfg(target_arch = "x86_64")]
@@ -409,12 +417,13 @@ pub fn occluded_batch_first(
     let mut stats = TraceStats::default();
     match (sel.backend, sel.lanes()) {
         (Backend::Mono, _) => {
+            let r = RayArrays::first(rays, n);
             for (i, o) in out.iter_mut().enumerate() {
-                let r = rays.get(i);
-                if r.is_traceable() {
+                let ray = r.ray(i);
+                *o = ray.is_traceable() && {
                     stats.rays += 1;
-                }
-                *o = scene.occluded(&r);
+                    scene.occluded_traceable(&ray)
+                };
             }
         }
         #[cfg(target_arch = "x86_64")]

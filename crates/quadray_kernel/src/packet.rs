@@ -651,6 +651,19 @@ impl<'a> RayArrays<'a> {
             batch: rays,
         }
     }
+    /// Ray `i`, with one bounds check (panics beyond the arrays).
+    #[inline(always)]
+    pub(crate) fn ray(&self, i: usize) -> crate::Ray {
+        assert!(i < self.n);
+        // SAFETY: every array is `n` long.
+        let at = |a: &[f32]| unsafe { *a.get_unchecked(i) };
+        crate::Ray {
+            origin: glam::Vec3::new(at(self.o[0]), at(self.o[1]), at(self.o[2])),
+            dir: glam::Vec3::new(at(self.d[0]), at(self.d[1]), at(self.d[2])),
+            tmin: at(self.tmin),
+            tmax: at(self.tmax),
+        }
+    }
 }
 
 /// The batch's hit arrays, cut once to one length (as [`RayArrays`]).
@@ -676,13 +689,18 @@ impl<'a> HitArrays<'a> {
             n,
         }
     }
+    /// Stores hit `h` at `i`, with one bounds check (panics beyond the arrays).
     #[inline(always)]
-    fn set(&mut self, i: usize, h: &crate::Hit) {
-        self.t[i] = h.t;
-        self.u[i] = h.u;
-        self.v[i] = h.v;
-        self.prim[i] = h.prim;
-        self.inst[i] = h.inst;
+    pub(crate) fn set(&mut self, i: usize, h: &crate::Hit) {
+        assert!(i < self.n);
+        // SAFETY: every array is `n` long.
+        unsafe {
+            *self.t.get_unchecked_mut(i) = h.t;
+            *self.u.get_unchecked_mut(i) = h.u;
+            *self.v.get_unchecked_mut(i) = h.v;
+            *self.prim.get_unchecked_mut(i) = h.prim;
+            *self.inst.get_unchecked_mut(i) = h.inst;
+        }
     }
 }
 

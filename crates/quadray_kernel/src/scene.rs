@@ -233,13 +233,21 @@ impl Scene {
 
     /// Closest hit of one ray (the mono kernel).
     pub fn intersect(&self, ray: &Ray) -> Hit {
+        if ray.is_traceable() {
+            self.intersect_traceable(ray)
+        } else {
+            Hit::MISS
+        }
+    }
+
+    /// [`Scene::intersect`] of a ray the caller found traceable.
+    #[inline]
+    pub(crate) fn intersect_traceable(&self, ray: &Ray) -> Hit {
         let mut best = Hit {
             t: ray.tmax,
             ..Hit::MISS
         };
-        if ray.is_traceable() {
-            self.intersect_into(ray, &mut best, false);
-        }
+        self.intersect_into(ray, &mut best, false);
         if best.prim == u32::MAX {
             Hit::MISS
         } else {
@@ -249,7 +257,13 @@ impl Scene {
 
     /// True when anything lies in `(tmin, tmax)` along the ray (the mono kernel).
     pub fn occluded(&self, ray: &Ray) -> bool {
-        ray.is_traceable() && self.occluded_impl(ray, false)
+        ray.is_traceable() && self.occluded_traceable(ray)
+    }
+
+    /// [`Scene::occluded`] of a ray the caller found traceable.
+    #[inline]
+    pub(crate) fn occluded_traceable(&self, ray: &Ray) -> bool {
+        self.occluded_impl(ray, false)
     }
 
     /// Closest hit by testing every triangle of every instance: the reference for tests.

@@ -330,9 +330,9 @@ pub fn intersect_batch(
     let mut stats = TraceStats::default();
     match (sel.backend, sel.lanes()) {
         (Backend::Mono, _) => {
-            // The arrays cut once: read field by field with a bounds check each, the ray
-            // fetch and the hit store took about 70 of mono's ~670 instructions a ray on
-            // zuk (callgrind).
+            // Through arrays cut once: fetched field by field with a bounds check each,
+            // each ray and its hit took about 60 of mono's ~670 instructions a ray on zuk
+            // (callgrind).
             let n = rays.len();
             let (r, mut h) = (RayArrays::first(rays, n), HitArrays::first(hits, n));
             for i in 0..n {

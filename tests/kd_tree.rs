@@ -308,8 +308,9 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
         assert!(!scene.intersect(&r).is_hit(), "{r:?}");
         assert!(!scene.occluded(&r), "{r:?}");
     }
-    // Every packet kernel: each bad ray in every lane of a packet whose other lanes hit,
-    // so that the lanes are told apart inside one packet, not by the packet's fallback.
+    // Every batch kernel, mono's loop and each packet width: each bad ray in every lane of
+    // a packet whose other lanes hit, so that the lanes are told apart inside one packet,
+    // not by the packet's fallback, and only the traceable rays are counted.
     let good = Ray::new(o, Vec3::NEG_Z, 0.0, f32::INFINITY);
     let bad = [
         Ray::new(Vec3::splat(f32::NAN), Vec3::NEG_Z, 0.0, f32::INFINITY),
@@ -337,10 +338,12 @@ fn rays_with_nan_or_inverted_intervals_hit_nothing() {
             for i in 0..n {
                 batch.set(i, if i == lane { r } else { &good });
             }
-            for k in Kernel::PACKETS {
+            for k in std::iter::once(Kernel::Mono).chain(Kernel::PACKETS) {
                 for sel in KernelSelection::every_backend(k) {
-                    intersect_batch(sel, &scene, &batch, &mut hits);
-                    occluded_batch(sel, &scene, &batch, &mut occ);
+                    let closest = intersect_batch(sel, &scene, &batch, &mut hits);
+                    let any = occluded_batch(sel, &scene, &batch, &mut occ);
+                    assert_eq!(closest.rays, n as u64 - 1, "{k:?} {r:?} lane {lane}");
+                    assert_eq!(any.rays, n as u64 - 1, "{k:?} {r:?} lane {lane} occluded");
                     for (i, &blocked) in occ.iter().enumerate().take(n) {
                         let want = i != lane;
                         assert_eq!(hits.get(i).is_hit(), want, "{k:?} {r:?} lane {i}");

@@ -635,8 +635,6 @@ pub(crate) struct RayArrays<'a> {
     tmax: &'a [f32],
     /// The length of every array above.
     n: usize,
-    /// The batch they are cut from, for the lanes that fall back to mono.
-    batch: &'a RayBatch,
 }
 
 impl<'a> RayArrays<'a> {
@@ -648,7 +646,6 @@ impl<'a> RayArrays<'a> {
             tmin: &rays.tmin[..n],
             tmax: &rays.tmax[..n],
             n,
-            batch: rays,
         }
     }
     /// Ray `i`, with one bounds check (panics beyond the arrays).
@@ -1071,7 +1068,7 @@ pub(crate) fn intersect_packet<L: Lanes>(
         // The seed's fallback: signs differ, so trace each lane alone.
         for i in 0..L::N {
             let h = if live & (1 << i) != 0 {
-                scene.intersect(&rays.batch.get(base + i))
+                scene.intersect(&rays.ray(base + i))
             } else {
                 crate::Hit::MISS
             };
@@ -1272,7 +1269,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
         let blocked = L::bits(cached);
         for i in 0..L::N {
             out[i] = blocked & (1 << i) != 0
-                || live & (1 << i) != 0 && scene.occluded(&rays.batch.get(base + i));
+                || live & (1 << i) != 0 && scene.occluded(&rays.ray(base + i));
         }
         return;
     };

@@ -3,6 +3,7 @@
 use base64::Engine;
 use quadray::gltf::{GltfErrorKind, LoadOptions, load, load_from_slice};
 use std::path::Path;
+use std::sync::Arc;
 
 fn default_glb() -> Vec<u8> {
     quadray::default_scene::default_scene_glb()
@@ -193,6 +194,12 @@ fn png_claiming(w: u32, h: u32) -> Vec<u8> {
 
 /// The triangle document with a textured material whose image is `png`.
 fn with_image(png: &[u8]) -> String {
+    with_images(&[png], &[0])
+}
+
+/// The triangle document with one image per entry of `pngs` and one texture per entry of
+/// `sources` (the image it reads); its material uses the first texture.
+fn with_images(pngs: &[&[u8]], sources: &[usize]) -> String {
     let mut bin = Vec::new();
     for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
         for c in v {
@@ -202,22 +209,61 @@ fn with_image(png: &[u8]) -> String {
     for i in [0u16, 1, 2, 0] {
         bin.extend_from_slice(&i.to_le_bytes());
     }
-    let img_off = bin.len();
-    bin.extend_from_slice(png);
+    let (mut views, mut images) = (Vec::new(), Vec::new());
+    for (i, png) in pngs.iter().enumerate() {
+        views.push(format!(
+            r#"{{"buffer":0,"byteOffset":{},"byteLength":{}}}"#,
+            bin.len(),
+            png.len()
+        ));
+        images.push(format!(
+            r#"{{"bufferView":{},"mimeType":"image/png"}}"#,
+            i + 2
+        ));
+        bin.extend_from_slice(png);
+    }
+    let textures: Vec<String> = sources
+        .iter()
+        .map(|s| format!(r#"{{"source":{s}}}"#))
+        .collect();
     let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
     format!(
         r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
         "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1,"material":0}}]}}],
         "materials":[{{"pbrMetallicRoughness":{{"baseColorTexture":{{"index":0}}}}}}],
-        "textures":[{{"source":0}}],"images":[{{"bufferView":2,"mimeType":"image/png"}}],
+        "textures":[{}],"images":[{}],
         "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
                      {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}],
-        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},
-                       {{"buffer":0,"byteOffset":{img_off},"byteLength":{}}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},{}],
         "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
-        png.len(),
+        textures.join(","),
+        images.join(","),
+        views.join(","),
         bin.len()
     )
+}
+
+#[test]
+fn images_decoded_side_by_side_fail_as_the_first_texture_in_order_meets_them() {
+    let good = png_claiming(1, 1);
+    let (bad, worse) = (png_claiming(0, 5), GIF_1X1);
+    // Three textures over two good images, sharing one: each image is decoded once.
+    let scene = from_bytes(with_images(&[&good, &good], &[0, 1, 0]).as_bytes()).unwrap();
+    assert_eq!(scene.textures.len(), 3);
+    assert!(Arc::ptr_eq(
+        &scene.textures[0].image,
+        &scene.textures[2].image
+    ));
+    assert!(!Arc::ptr_eq(
+        &scene.textures[0].image,
+        &scene.textures[1].image
+    ));
+    // Textures 1 and 2 read images 2 and 1, both undecodable: the error is texture 1's.
+    let e = from_bytes(with_images(&[&good, &bad, worse], &[0, 2, 1]).as_bytes()).unwrap_err();
+    assert!(matches!(e.kind, GltfErrorKind::Image(_)), "{e}");
+    assert!(e.to_string().contains("image 2"), "{e}");
+    let e = from_bytes(with_images(&[&good, &bad, worse], &[0, 1, 2]).as_bytes()).unwrap_err();
+    assert!(e.to_string().contains("image 1"), "{e}");
 }
 
 #[test]

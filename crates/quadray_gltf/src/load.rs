@@ -245,18 +245,23 @@ impl Loader<'_> {
             buffers.push(data);
         }
 
-        // Step 3: textures and materials.
+        // Step 3: textures and materials. Each image a texture uses is decoded once.
+        let mut used: Vec<gltf::Image> = Vec::new();
+        for t in doc.textures() {
+            if !used.iter().any(|i| i.index() == t.source().index()) {
+                used.push(t.source());
+            }
+        }
+        // `used` is in the order the textures first name them, so the first error in it
+        // is the one that the first failing texture would meet.
         let mut images: HashMap<usize, Arc<Image>> = HashMap::new();
+        for (img, decoded) in used.iter().zip(self.decode_images(&used, &buffers)) {
+            images.insert(img.index(), decoded?);
+        }
         let mut textures = Vec::new();
         for t in doc.textures() {
-            let img_index = t.source().index();
-            let image = match images.get(&img_index) {
-                Some(i) => i.clone(),
-                None => {
-                    let i = Arc::new(self.decode_image(&t.source(), &buffers)?);
-                    images.insert(img_index, i.clone());
-                    i
-                }
+            let Some(image) = images.get(&t.source().index()).cloned() else {
+                unreachable!("every texture's image is in `used`");
             };
             let s = t.sampler();
             let wrap = |w: gltf::texture::WrappingMode| match w {
@@ -438,6 +443,45 @@ impl Loader<'_> {
             }
         }
         Ok(path)
+    }
+
+    /// [`Self::decode_image`] of each of `images`, in order, on as many threads as the
+    /// machine has: decoding and the mip chains are most of a textured scene's load.
+    fn decode_images(
+        &self,
+        images: &[gltf::Image],
+        buffers: &[Vec<u8>],
+    ) -> Vec<Result<Arc<Image>, K>> {
+        let decode = |img: &gltf::Image| self.decode_image(img, buffers).map(Arc::new);
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(images.len());
+        if threads <= 1 {
+            return images.iter().map(decode).collect();
+        }
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let mut decoded: Vec<(usize, Result<Arc<Image>, K>)> = std::thread::scope(|s| {
+            let workers: Vec<_> = (0..threads)
+                .map(|_| {
+                    s.spawn(|| {
+                        let mut mine = Vec::new();
+                        loop {
+                            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(img) = images.get(k) else { break mine };
+                            mine.push((k, decode(img)));
+                        }
+                    })
+                })
+                .collect();
+            // A decoder's panic goes on in this thread, where `load_from_slice`'s catch
+            // turns it into an error for this file.
+            workers
+                .into_iter()
+                .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect()
+        });
+        decoded.sort_by_key(|(k, _)| *k);
+        decoded.into_iter().map(|(_, r)| r).collect()
     }
 
     fn decode_image(&self, img: &gltf::Image, buffers: &[Vec<u8>]) -> Result<Image, K> {

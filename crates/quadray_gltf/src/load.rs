@@ -460,25 +460,27 @@ impl Loader<'_> {
             return images.iter().map(decode).collect();
         }
         let next = std::sync::atomic::AtomicUsize::new(0);
+        let work = || {
+            let mut mine = Vec::new();
+            loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(img) = images.get(k) else { break mine };
+                mine.push((k, decode(img)));
+            }
+        };
         let mut decoded: Vec<(usize, Result<Arc<Image>, K>)> = std::thread::scope(|s| {
-            let workers: Vec<_> = (0..threads)
-                .map(|_| {
-                    s.spawn(|| {
-                        let mut mine = Vec::new();
-                        loop {
-                            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            let Some(img) = images.get(k) else { break mine };
-                            mine.push((k, decode(img)));
-                        }
-                    })
-                })
+            // This thread decodes too; a helper the system cannot start leaves its share
+            // to the others.
+            let helpers: Vec<_> = (1..threads)
+                .filter_map(|_| std::thread::Builder::new().spawn_scoped(s, work).ok())
                 .collect();
-            // A decoder's panic goes on in this thread, where `load_from_slice`'s catch
-            // turns it into an error for this file.
-            workers
-                .into_iter()
-                .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-                .collect()
+            let mut all = work();
+            for h in helpers {
+                // A decoder's panic goes on in this thread, where `load_from_slice`'s
+                // catch turns it into an error for this file.
+                all.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            }
+            all
         });
         decoded.sort_by_key(|(k, _)| *k);
         decoded.into_iter().map(|(_, r)| r).collect()

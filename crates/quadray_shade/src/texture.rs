@@ -448,33 +448,23 @@ fn box_halve(width: u32, height: u32, texel: impl Fn(usize) -> Vec4) -> Vec<Vec4
 }
 
 /// [`Image::black`] of a `width x height` level whose texel `i` (rows first) has some
-/// RGB when `lit(i)`: a lit texel clears its own block and, on a block's first row or
-/// column, the block before it (whose reads reach one texel on).
+/// RGB when `lit(i)`: a block is black when no texel it covers is lit, and it covers its
+/// own texels and the first row and column of the blocks after it (a read from its last
+/// texel reaches one on). Each block stops at its first lit texel, so a lit image costs a
+/// read or so a block instead of every texel clearing the blocks around it.
 fn black_blocks(width: u32, height: u32, lit: impl Fn(usize) -> bool) -> Vec<bool> {
-    let bw = width.div_ceil(BLACK_BLOCK);
-    let mut black = vec![true; (bw * height.div_ceil(BLACK_BLOCK)) as usize];
-    let reach = |c: u32| {
-        let b = c / BLACK_BLOCK;
-        (
-            b,
-            if c.is_multiple_of(BLACK_BLOCK) && b > 0 {
-                b - 1
-            } else {
-                b
-            },
-        )
-    };
-    for y in 0..height {
-        let (by0, by1) = reach(y);
-        for x in 0..width {
-            if !lit((y * width + x) as usize) {
-                continue;
-            }
-            let (bx0, bx1) = reach(x);
-            for by in [by0, by1] {
-                black[(by * bw + bx0) as usize] = false;
-                black[(by * bw + bx1) as usize] = false;
-            }
+    let (bw, bh) = (width.div_ceil(BLACK_BLOCK), height.div_ceil(BLACK_BLOCK));
+    let covered = |b: u32, n: u32| b * BLACK_BLOCK..((b + 1) * BLACK_BLOCK + 1).min(n);
+    let mut black = Vec::with_capacity(bw as usize * bh as usize);
+    for by in 0..bh {
+        let rows = covered(by, height);
+        for bx in 0..bw {
+            let cols = covered(bx, width);
+            let any_lit = rows.clone().any(|y| {
+                let row = (y * width) as usize;
+                cols.clone().any(|x| lit(row + x as usize))
+            });
+            black.push(!any_lit);
         }
     }
     black
@@ -764,6 +754,84 @@ pub(crate) mod tests {
         }
     }
 
+    /// Every level's flags are those of the rule: a lit texel clears its own block and,
+    /// on a block's first row or column, the block before it.
+    fn black_flags_follow_the_rule(top: &Image) {
+        for l in 0..top.levels() {
+            let img = top.level(l);
+            let bw = img.width().div_ceil(BLACK_BLOCK);
+            let bh = img.height().div_ceil(BLACK_BLOCK);
+            let mut expect = vec![true; (bw * bh) as usize];
+            let reach = |c: u32| {
+                let b = c / BLACK_BLOCK;
+                [
+                    b,
+                    if c.is_multiple_of(BLACK_BLOCK) {
+                        b.saturating_sub(1)
+                    } else {
+                        b
+                    },
+                ]
+            };
+            for y in 0..img.height() {
+                for x in 0..img.width() {
+                    if img.texel(x, y).truncate() != Vec3::ZERO {
+                        for by in reach(y) {
+                            for bx in reach(x) {
+                                expect[(by * bw + bx) as usize] = false;
+                            }
+                        }
+                    }
+                }
+            }
+            assert_eq!(img.black, expect, "level {l}");
+        }
+    }
+
+    #[test]
+    fn black_flags_follow_the_rule_on_patchy_images() {
+        let mut seed = 11u32;
+        let mut next = move || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            seed >> 8
+        };
+        for (w, h) in [
+            (1, 1),
+            (9, 1),
+            (1, 17),
+            (8, 8),
+            (17, 9),
+            (64, 40),
+            (37, 29),
+            (200, 130),
+        ] {
+            let n = (w * h) as usize;
+            // About one texel in 150 lit, in one channel: most blocks black, some only
+            // through a lit texel on the first row or column of the block after them.
+            let bytes: Vec<u8> = (0..n)
+                .flat_map(|_| {
+                    let r = next();
+                    let mut px = [0, 0, 0, 255];
+                    if r % 150 == 0 {
+                        px[(r / 150 % 3) as usize] = 1 + (r >> 4) as u8 % 255;
+                    }
+                    px
+                })
+                .collect();
+            let srgb = Image::from_srgb8(w, h, &bytes).unwrap();
+            let linear = Image::from_linear(
+                w,
+                h,
+                (0..n)
+                    .map(|i| Vec4::from_array(std::array::from_fn(|c| f32::from(bytes[4 * i + c]))))
+                    .collect(),
+            )
+            .unwrap();
+            black_flags_follow_the_rule(&srgb);
+            black_flags_follow_the_rule(&linear);
+        }
+    }
+
     fn check_black_blocks(top: &Image) {
         let (mut black, mut reads) = (0, 0);
         for l in 0..top.levels() {
@@ -781,6 +849,7 @@ pub(crate) mod tests {
                 }
             }
         }
+        black_flags_follow_the_rule(top);
         // The flags are of use: most reads of the sparse image are answered by them.
         assert!(black * 2 > reads, "{black} of {reads} reads black");
         // A read from the block before a lit texel on a block's first column or row reaches

@@ -623,14 +623,18 @@ pub(crate) mod tests {
         assert_eq!(two, [lut.encode_rgb(colors[0]), lut.encode_rgb(colors[1])]);
     }
 
-    #[test]
-    fn each_mip_level_holds_the_means_a_scan_of_the_level_above_adds_up() {
-        // Odd, thin and even sizes; bytes and floats from a small LCG.
-        let mut seed = 7u32;
-        let mut next = move || {
+    /// A small linear congruential generator's top 24 bits, for test images.
+    fn lcg(mut seed: u32) -> impl FnMut() -> u32 {
+        move || {
             seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             seed >> 8
-        };
+        }
+    }
+
+    #[test]
+    fn each_mip_level_holds_the_means_a_scan_of_the_level_above_adds_up() {
+        // Odd, thin and even sizes; bytes and floats from an LCG.
+        let mut next = lcg(7);
         for (w, h) in [
             (1, 1),
             (1, 7),
@@ -790,11 +794,7 @@ pub(crate) mod tests {
 
     #[test]
     fn black_flags_follow_the_rule_on_patchy_images() {
-        let mut seed = 11u32;
-        let mut next = move || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            seed >> 8
-        };
+        let mut next = lcg(11);
         for (w, h) in [
             (1, 1),
             (9, 1),
@@ -812,7 +812,7 @@ pub(crate) mod tests {
                 .flat_map(|_| {
                     let r = next();
                     let mut px = [0, 0, 0, 255];
-                    if r % 150 == 0 {
+                    if r.is_multiple_of(150) {
                         px[(r / 150 % 3) as usize] = 1 + (r >> 4) as u8 % 255;
                     }
                     px

@@ -456,9 +456,6 @@ impl Loader<'_> {
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .min(images.len());
-        if threads <= 1 {
-            return images.iter().map(decode).collect();
-        }
         let next = std::sync::atomic::AtomicUsize::new(0);
         let work = || {
             let mut mine = Vec::new();
@@ -469,8 +466,8 @@ impl Loader<'_> {
             }
         };
         let mut decoded: Vec<(usize, Result<Arc<Image>, K>)> = std::thread::scope(|s| {
-            // This thread decodes too; a helper the system cannot start leaves its share
-            // to the others.
+            // This thread decodes too (alone on one core or for one image); a helper the
+            // system cannot start leaves its share to the others.
             let helpers: Vec<_> = (1..threads)
                 .filter_map(|_| std::thread::Builder::new().spawn_scoped(s, work).ok())
                 .collect();

@@ -274,17 +274,13 @@ impl Image {
             return None;
         }
         let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
-        let avg = match &self.texels {
+        let texels = match &self.texels {
             Texels::Srgb8(t) => {
                 let lut = srgb_decode_table();
-                box_halve(self.width, self.height, |i| decode_with(lut, t[i]))
+                let means = box_halve(self.width, self.height, |i| decode_with(lut, t[i]));
+                Texels::Srgb8(means.into_iter().map(encode_srgb8).collect())
             }
-            Texels::Linear(t) => box_halve(self.width, self.height, |i| t[i]),
-        };
-        let avg = avg.into_iter();
-        let texels = match &self.texels {
-            Texels::Srgb8(_) => Texels::Srgb8(avg.map(encode_srgb8).collect()),
-            Texels::Linear(_) => Texels::Linear(avg.collect()),
+            Texels::Linear(t) => Texels::Linear(box_halve(self.width, self.height, |i| t[i])),
         };
         Some(
             Image {

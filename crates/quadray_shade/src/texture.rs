@@ -406,13 +406,81 @@ fn decode_with(lut: &[f32; 256], p: [u8; 4]) -> Vec4 {
 
 /// A mean in linear light stored as an 8-bit sRGB texel (alpha stays linear).
 fn encode_srgb8(c: Vec4) -> [u8; 4] {
-    let e = |v: f32| (linear_to_srgb(v) * 255.0 + 0.5) as u8;
+    let table = srgb8_exact_table();
     [
-        e(c.x),
-        e(c.y),
-        e(c.z),
+        table.encode(c.x),
+        table.encode(c.y),
+        table.encode(c.z),
         (c.w.clamp(0.0, 1.0) * 255.0 + 0.5) as u8,
     ]
+}
+
+/// The byte a mip level stores for a linear channel: [`linear_to_srgb`] rounded to 8 bits.
+/// [`Srgb8Exact`] gives the same byte without the `powf`.
+fn srgb8_by_powf(c: f32) -> u8 {
+    (linear_to_srgb(c) * 255.0 + 0.5) as u8
+}
+
+/// [`srgb8_by_powf`] from thresholds: the byte of `c` is the number of bytes `k > 0` whose
+/// least input `thresholds[k]` is at most `c`, since the byte never falls as `c` grows.
+/// Callgrind, zuk's mip chains: the encode took 1,059M of their 1,929M instructions with
+/// `powf`, 420M like this.
+struct Srgb8Exact {
+    /// `thresholds[k]`: the least `c` in 0..=1 whose byte is `k` or more (`[0]` is 0; `[256]`
+    /// is infinite, so the climb in `encode` stops without a bound check).
+    thresholds: [f32; 257],
+    /// `floor_byte[i]`: the byte of `i / 4096`, where `encode` starts to climb for inputs
+    /// in `[i / 4096, (i + 1) / 4096)`; the steepest part of the curve moves by under one
+    /// byte in such a step (12.92 * 255 / 4096), so the climb is one compare or two.
+    floor_byte: [u8; 4097],
+}
+
+fn srgb8_exact_table() -> &'static Srgb8Exact {
+    static T: std::sync::LazyLock<Srgb8Exact> = std::sync::LazyLock::new(Srgb8Exact::new);
+    &T
+}
+
+impl Srgb8Exact {
+    fn new() -> Srgb8Exact {
+        let mut thresholds = [f32::INFINITY; 257];
+        thresholds[0] = 0.0;
+        let top = 1.0f32.to_bits();
+        for (k, t) in thresholds.iter_mut().enumerate().take(256).skip(1) {
+            // Non-negative floats order as their bits: bisect the bits of 0..=1.
+            if (srgb8_by_powf(1.0) as usize) < k {
+                break;
+            }
+            let (mut lo, mut hi) = (0u32, top);
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if srgb8_by_powf(f32::from_bits(mid)) as usize >= k {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            *t = f32::from_bits(lo);
+        }
+        // `i / 4096` is exact in f32, and `c * 4096` below is exact too (a power of two).
+        let floor_byte = std::array::from_fn(|i| srgb8_by_powf(i as f32 / 4096.0));
+        Srgb8Exact {
+            thresholds,
+            floor_byte,
+        }
+    }
+
+    /// [`srgb8_by_powf`] of `c` (clamped to 0..1; NaN is 0).
+    #[inline]
+    fn encode(&self, c: f32) -> u8 {
+        let c = if c > 0.0 { c.min(1.0) } else { 0.0 };
+        // SAFETY: `c * 4096` is finite and in 0..=4096 here.
+        let i = unsafe { (c * 4096.0).to_int_unchecked::<u32>() } as usize;
+        let mut k = self.floor_byte[i] as usize;
+        while c >= self.thresholds[k + 1] {
+            k += 1;
+        }
+        k as u8
+    }
 }
 
 /// The 2x2 box filter of a `width x height` level: `max(width / 2, 1)` by
@@ -624,6 +692,50 @@ pub(crate) mod tests {
         move || {
             seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             seed >> 8
+        }
+    }
+
+    #[test]
+    fn thresholds_give_the_bytes_of_powf() {
+        let table = srgb8_exact_table();
+        let check = |c: f32| {
+            assert_eq!(
+                table.encode(c),
+                srgb8_by_powf(c),
+                "{c:e} ({:#x})",
+                c.to_bits()
+            );
+        };
+        // Every float of 0..=1 (a billion; 7 s on Zen 3), then the clamped and odd inputs.
+        for bits in 0..=1.0f32.to_bits() {
+            check(f32::from_bits(bits));
+        }
+        for c in [
+            0.0,
+            -0.0,
+            1.0,
+            0.0031308,
+            0.5,
+            -1e-30,
+            -2.0,
+            1.0000001,
+            7.5,
+            f32::MIN_POSITIVE,
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::from_bits(1),
+        ] {
+            check(c);
+        }
+        // Every byte is reached, and at its threshold first.
+        for k in 1..=255usize {
+            let t = table.thresholds[k];
+            assert_eq!(srgb8_by_powf(t) as usize, k, "byte {k}");
+            assert!(
+                (srgb8_by_powf(f32::from_bits(t.to_bits() - 1)) as usize) < k,
+                "byte {k}"
+            );
         }
     }
 

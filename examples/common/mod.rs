@@ -65,6 +65,10 @@ pub fn parse_vec3(s: &str) -> Result<Vec3, String> {
     if v.len() != 3 {
         return Err(format!("{s:?}: expected x,y,z"));
     }
+    if !v.iter().all(|x| x.is_finite()) {
+        // "inf" and "nan" parse as floats, but no position or direction is there.
+        return Err(format!("{s:?}: every component must be finite"));
+    }
     Ok(Vec3::new(v[0], v[1], v[2]))
 }
 

@@ -445,11 +445,10 @@ impl Srgb8Exact {
         let mut thresholds = [f32::INFINITY; 257];
         thresholds[0] = 0.0;
         let top = 1.0f32.to_bits();
-        for (k, t) in thresholds.iter_mut().enumerate().take(256).skip(1) {
+        // Bytes above that of 1.0 are never reached and keep their infinite threshold.
+        let top_byte = srgb8_by_powf(1.0) as usize;
+        for (k, t) in thresholds[..=top_byte].iter_mut().enumerate().skip(1) {
             // Non-negative floats order as their bits: bisect the bits of 0..=1.
-            if (srgb8_by_powf(1.0) as usize) < k {
-                break;
-            }
             let (mut lo, mut hi) = (0u32, top);
             while lo < hi {
                 let mid = lo + (hi - lo) / 2;

@@ -15,8 +15,8 @@ pub use quadray_accel::plugin::{
 };
 pub use quadray_kernel::plugin::{KernelCapabilities, KernelPlugin, TraceKernel};
 pub use quadray_sched::plugin::{
-    QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, TraceCamera,
-    resize_pool, trace_frames,
+    FrameError, QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, Skipped,
+    TraceCamera, resize_pool, trace_frames,
 };
 pub use quadray_shade::plugin::{ShadeEnvironment, ShadePlugin, TraceLight, TraceMaterials};
 

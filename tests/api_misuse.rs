@@ -3,12 +3,16 @@
 use std::sync::Arc;
 
 use bevy_app::App;
+use bevy_ecs::prelude::{Entity, With};
 use glam::Vec3;
 use quadray::accel::{KdTree, Mesh, MeshError};
 use quadray::kernel::{Camera, CameraError, Instance, Scene, SceneError};
-use quadray::plugin::{MeshInstance, QuadraySettings, RenderStatus, TreeCache};
+use quadray::plugin::{
+    FrameError, MeshInstance, QuadraySettings, RenderStatus, Skipped, TreeCache,
+};
 use quadray::prelude::*;
 use quadray::sched::{PoolError, WorkerPool};
+use quadray::shade::LightError;
 
 fn cam() -> Camera {
     Camera {
@@ -157,19 +161,29 @@ fn the_plugin_reports_misuse_in_render_status() {
     // Zero-size image: an error in RenderStatus, the app goes on.
     let mut app = app_with_camera(0, 10);
     app.update();
+    let error = app.world().resource::<RenderStatus>().error.clone();
     assert!(
-        app.world()
-            .resource::<RenderStatus>()
-            .error
-            .as_deref()
-            .unwrap_or("")
-            .contains("image size")
+        matches!(
+            error,
+            Some(FrameError::Camera {
+                error: CameraError::BadImageSize {
+                    width: 0,
+                    height: 10
+                },
+                ..
+            })
+        ),
+        "{error:?}"
     );
+    assert!(error.unwrap().to_string().contains("image size 0x10"));
     // Zero workers: an error, no panic, no hang.
     let mut app = app_with_camera(16, 16);
     app.world_mut().resource_mut::<QuadraySettings>().workers = 0;
     app.update();
-    assert!(app.world().resource::<RenderStatus>().error.is_some());
+    assert_eq!(
+        app.world().resource::<RenderStatus>().error,
+        Some(FrameError::Pool(PoolError::NoWorkers))
+    );
     // An empty scene and a mesh with no triangles render the background.
     let mut app = app_with_camera(16, 16);
     let m = app
@@ -188,17 +202,125 @@ fn the_plugin_reports_misuse_in_render_status() {
         img.chunks(4).all(|p| p == &img[..4]),
         "empty scene is not uniform background"
     );
-    // An instance whose mesh entity is despawned is skipped.
+    assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
+    // An instance whose mesh entity is despawned is skipped, and said to be.
+    let first = app
+        .world_mut()
+        .query_filtered::<Entity, With<MeshInstance>>()
+        .single(app.world())
+        .unwrap();
     app.world_mut().despawn(m);
     app.update();
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
     assert!(app.world().resource::<TreeCache>().trees.is_empty());
+    assert_eq!(
+        app.world().resource::<RenderStatus>().skipped,
+        [Skipped::InstanceWithoutTree {
+            instance: first,
+            mesh: m
+        }]
+    );
     // An instance pointing at an entity that never was a mesh is skipped too.
+    app.world_mut().despawn(first);
     let not_mesh = app.world_mut().spawn_empty().id();
-    app.world_mut().spawn((
-        MeshInstance(not_mesh),
-        bevy_transform::components::Transform::default(),
-    ));
+    let second = app
+        .world_mut()
+        .spawn((
+            MeshInstance(not_mesh),
+            bevy_transform::components::Transform::default(),
+        ))
+        .id();
     app.update();
     assert_eq!(app.world().resource::<RenderStatus>().error, None);
+    assert_eq!(
+        app.world().resource::<RenderStatus>().skipped,
+        [Skipped::InstanceWithoutTree {
+            instance: second,
+            mesh: not_mesh
+        }]
+    );
+}
+
+#[test]
+fn lights_and_instances_that_cannot_be_drawn_are_named_in_render_status() {
+    let mut app = app_with_camera(24, 24);
+    let mesh = Mesh::from_triangles(
+        vec![
+            Vec3::new(-1.0, -1.0, 0.0),
+            Vec3::new(1.0, -1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+        ],
+        vec![[0, 1, 2]],
+    )
+    .unwrap();
+    let m = app.world_mut().spawn(TraceMesh(Arc::new(mesh))).id();
+    app.world_mut().spawn((
+        MeshInstance(m),
+        bevy_transform::components::Transform::default(),
+    ));
+    let lit = |app: &mut App| {
+        app.update();
+        let mut q = app.world_mut().query::<&RenderedImage>();
+        q.single(app.world()).unwrap().rgba8.clone()
+    };
+    let unlit = lit(&mut app);
+    assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
+    // A good light changes the image; one whose transform puts it at infinity is left
+    // out and named, and the image is as if it were not there.
+    let good = app
+        .world_mut()
+        .spawn((
+            TraceLight(Light::point(Vec3::ZERO, 40.0)),
+            bevy_transform::components::Transform::from_xyz(0.0, 0.0, 3.0),
+        ))
+        .id();
+    let with_good = lit(&mut app);
+    assert_ne!(with_good, unlit);
+    let far = app
+        .world_mut()
+        .spawn((
+            TraceLight(Light::point(Vec3::ZERO, 40.0)),
+            bevy_transform::components::Transform::from_xyz(f32::INFINITY, 0.0, 3.0),
+        ))
+        .id();
+    let dark = app
+        .world_mut()
+        .spawn(TraceLight(Light {
+            intensity: f32::NAN,
+            ..Light::point(Vec3::new(0.0, 0.0, 3.0), 1.0)
+        }))
+        .id();
+    assert_eq!(lit(&mut app), with_good);
+    let status = app.world().resource::<RenderStatus>();
+    assert_eq!(status.error, None);
+    assert_eq!(status.skipped.len(), 2, "{:?}", status.skipped);
+    for named in [
+        Skipped::Light {
+            light: far,
+            error: LightError::NonFinitePosition,
+        },
+        Skipped::Light {
+            light: dark,
+            error: LightError::NonFiniteRadiance,
+        },
+    ] {
+        assert!(status.skipped.contains(&named), "{:?}", status.skipped);
+    }
+    assert_ne!(good, far);
+    // An instance scaled to nothing is left out and named; the frame still renders.
+    let flat = app
+        .world_mut()
+        .spawn((
+            MeshInstance(m),
+            bevy_transform::components::Transform::from_scale(Vec3::ZERO),
+        ))
+        .id();
+    assert_eq!(lit(&mut app), with_good);
+    let status = app.world().resource::<RenderStatus>();
+    assert!(
+        status.skipped.contains(&Skipped::InstanceTransform(flat)),
+        "{:?}",
+        status.skipped
+    );
+    assert_eq!(status.skipped.len(), 3);
 }

@@ -391,3 +391,62 @@ fn nan_and_infinite_positions_load_and_are_dropped_from_the_tree() {
     assert_eq!(p.build_stats[0].non_finite_triangles, 1);
     assert!(p.bounds.min.is_finite() && p.bounds.max.is_finite());
 }
+
+/// The triangle file with one punctual light (JSON `light`) on a second node whose
+/// own JSON fields are `node`.
+fn triangle_with_light(light: &str, node: &str) -> String {
+    let extra = format!(
+        r#""extensionsUsed":["KHR_lights_punctual"],"extensions":{{"KHR_lights_punctual":{{"lights":[{light}]}}}},"#
+    );
+    let s = triangle_gltf([0, 1, 2], &extra)
+        .replace(
+            r#""nodes":[{"mesh":0}]"#,
+            &format!(
+                r#""nodes":[{{"mesh":0}},{{{node}"extensions":{{"KHR_lights_punctual":{{"light":0}}}}}}]"#
+            ),
+        )
+        .replace(r#""scenes":[{"nodes":[0]}]"#, r#""scenes":[{"nodes":[0,1]}]"#);
+    assert!(s.contains(r#""nodes":[0,1]"#) && s.contains(r#""light":0"#));
+    s
+}
+
+#[test]
+fn lights_that_cannot_light_are_typed_errors_or_skipped_with_a_warning() {
+    let s = from_bytes(triangle_with_light(r#"{"type":"point","intensity":3}"#, "").as_bytes())
+        .unwrap();
+    assert_eq!(s.lights.len(), 1);
+    // An intensity past f32's range and a range that is not positive are refused.
+    for (light, want) in [
+        (
+            r#"{"type":"point","intensity":1e39}"#,
+            quadray::shade::LightError::NonFiniteRadiance,
+        ),
+        (
+            r#"{"type":"spot","spot":{},"color":[1,1e39,1]}"#,
+            quadray::shade::LightError::NonFiniteRadiance,
+        ),
+        (
+            r#"{"type":"point","range":0}"#,
+            quadray::shade::LightError::BadRange,
+        ),
+    ] {
+        let e = from_bytes(triangle_with_light(light, "").as_bytes()).unwrap_err();
+        match e.kind {
+            GltfErrorKind::BadLight { light: 0, error } => assert_eq!(error, want, "{light}"),
+            other => panic!("{light}: {other:?}"),
+        }
+        assert!(e.to_string().contains("light 0"), "{e}");
+    }
+    // A directional light on a zero-scale node has no direction: skipped with a warning,
+    // as a mesh there is; a point light there still has a position and loads.
+    let zero = r#""scale":[0,0,0],"#;
+    let s = from_bytes(triangle_with_light(r#"{"type":"directional"}"#, zero).as_bytes()).unwrap();
+    assert!(s.lights.is_empty());
+    assert!(
+        s.warnings.iter().any(|w| w.contains("light 0 skipped")),
+        "{:?}",
+        s.warnings
+    );
+    let s = from_bytes(triangle_with_light(r#"{"type":"point"}"#, zero).as_bytes()).unwrap();
+    assert_eq!(s.lights.len(), 1);
+}

@@ -34,6 +34,14 @@ pub enum GltfErrorKind {
     Image(String),
     /// The node hierarchy has a cycle or is deeper than the limit.
     NodeGraph(String),
+    /// A punctual light cannot light anything: an intensity or colour that overflows to
+    /// infinity, or a range that is not positive.
+    BadLight {
+        /// Index of the light in `KHR_lights_punctual`.
+        light: usize,
+        /// What is wrong with it.
+        error: quadray_shade::LightError,
+    },
 }
 
 /// A glTF file could not be loaded: which file, and why.
@@ -67,6 +75,7 @@ impl std::fmt::Display for GltfError {
             GltfErrorKind::RefusedUri(s) => write!(f, "{p}: refused uri: {s}"),
             GltfErrorKind::Image(s) => write!(f, "{p}: bad image: {s}"),
             GltfErrorKind::NodeGraph(s) => write!(f, "{p}: bad node graph: {s}"),
+            GltfErrorKind::BadLight { light, error } => write!(f, "{p}: light {light}: {error}"),
         }
     }
 }

@@ -10,7 +10,8 @@ use gltf::accessor::{DataType, Dimensions};
 use quadray_accel::{Aabb, Mesh};
 use quadray_kernel::Camera;
 use quadray_shade::{
-    AlphaMode, Filter, Image, Light, LightKind, MAX_TEXTURE_SIDE, Material, Sampler, Texture, Wrap,
+    AlphaMode, Filter, Image, Light, LightError, LightKind, MAX_TEXTURE_SIDE, Material, Sampler,
+    Texture, Wrap,
 };
 
 use crate::{GltfError, GltfErrorKind as K};
@@ -337,7 +338,22 @@ impl Loader<'_> {
                     }
                 }
                 if let Some(l) = node.light() {
-                    scene.lights.push(light(&l, &affine));
+                    let placed = light(&l, &affine);
+                    match placed.check() {
+                        Ok(()) => scene.lights.push(placed),
+                        // A zero-scale node leaves no direction: skipped, as its meshes are.
+                        Err(LightError::BadDirection) => self.warnings.push(format!(
+                            "node {}: zero-scale transform, light {} skipped",
+                            node.index(),
+                            l.index()
+                        )),
+                        Err(error) => {
+                            return Err(K::BadLight {
+                                light: l.index(),
+                                error,
+                            });
+                        }
+                    }
                 }
                 if let Some(c) = node.camera() {
                     match c.projection() {

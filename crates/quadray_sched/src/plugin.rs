@@ -9,11 +9,11 @@ use bevy_ecs::prelude::*;
 use bevy_transform::components::GlobalTransform;
 use quadray_accel::plugin::{MeshInstance, QuadraySystems, TraceMesh, TreeCache};
 use quadray_kernel::plugin::TraceKernel;
-use quadray_kernel::{Camera, Instance, KernelSelection, Scene};
+use quadray_kernel::{Camera, CameraError, Instance, KernelSelection, Scene, SceneError};
 use quadray_shade::plugin::{ShadeEnvironment, TraceLight, TraceMaterials};
-use quadray_shade::{Light, LightKind, ShadingScene};
+use quadray_shade::{Light, LightError, LightKind, ShadingScene};
 
-use crate::{Frame, RenderSettings, WorkerPool, WorkerTime, render_frame_into};
+use crate::{Frame, PoolError, RenderSettings, WorkerPool, WorkerTime, render_frame_into};
 
 /// A camera: looks down its `GlobalTransform`'s -Z with +Y up.
 #[derive(Component, Clone, Copy, Debug)]
@@ -69,11 +69,81 @@ impl Default for QuadraySettings {
 #[derive(Resource)]
 pub struct RenderPool(pub WorkerPool);
 
+/// Why the last frame, or one camera's image in it, was not rendered.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FrameError {
+    /// The pool could not start, or a tile job panicked (that camera keeps its last image).
+    Pool(PoolError),
+    /// The top level was refused.
+    Scene(SceneError),
+    /// A camera's image size, field of view or transform cannot make rays (it keeps its
+    /// last image).
+    Camera {
+        /// The camera's entity.
+        camera: Entity,
+        /// Why.
+        error: CameraError,
+    },
+    /// Kd-tree builds panicked (a bug in the builder); each such mesh keeps its previous
+    /// tree, if it had one.
+    TreeBuildPanicked {
+        /// How many meshes' builds panicked.
+        meshes: usize,
+        /// The first of them.
+        first: Entity,
+        /// Its panic's message.
+        message: String,
+    },
+}
+
+impl std::fmt::Display for FrameError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FrameError::Pool(e) => e.fmt(f),
+            FrameError::Scene(e) => e.fmt(f),
+            FrameError::Camera { camera, error } => write!(f, "camera {camera}: {error}"),
+            FrameError::TreeBuildPanicked {
+                meshes,
+                first,
+                message,
+            } => write!(
+                f,
+                "the kd-tree build of {meshes} mesh(es) panicked (mesh {first}: {message}); each keeps its previous tree, if it had one"
+            ),
+        }
+    }
+}
+impl std::error::Error for FrameError {}
+
+/// An entity the last frame left out, and why; the frame itself rendered.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Skipped {
+    /// A [`MeshInstance`] whose mesh entity has no [`TraceMesh`] (despawned, or never one)
+    /// or no tree (its first build panicked).
+    InstanceWithoutTree {
+        /// The instance.
+        instance: Entity,
+        /// The entity it names as its mesh.
+        mesh: Entity,
+    },
+    /// A [`MeshInstance`] whose `GlobalTransform` is not finite or not invertible.
+    InstanceTransform(Entity),
+    /// A [`TraceLight`] that cannot light anything (see [`Light::check`]).
+    Light {
+        /// The light.
+        light: Entity,
+        /// Why.
+        error: LightError,
+    },
+}
+
 /// The last frame's outcome (a failed job ends the frame; the app sees it here).
 #[derive(Resource, Default, Debug)]
 pub struct RenderStatus {
     /// Error of the last frame.
-    pub error: Option<String>,
+    pub error: Option<FrameError>,
+    /// Entities the last frame left out, in query order.
+    pub skipped: Vec<Skipped>,
     /// Frames rendered.
     pub frames: u64,
     /// Time to gather the top level (instances, lights, shading data) last frame, ms.
@@ -97,7 +167,7 @@ pub fn resize_pool(
     }
     match WorkerPool::new(want) {
         Ok(p) => commands.insert_resource(RenderPool(p)),
-        Err(e) => status.error = Some(e.to_string()),
+        Err(e) => status.error = Some(FrameError::Pool(e)),
     }
 }
 
@@ -105,9 +175,10 @@ pub fn resize_pool(
 #[allow(clippy::type_complexity, clippy::too_many_arguments)]
 pub fn trace_frames(
     meshes: Query<&TraceMesh>,
-    instances: Query<(&MeshInstance, &GlobalTransform)>,
-    lights: Query<(&TraceLight, Option<&GlobalTransform>)>,
+    instances: Query<(Entity, &MeshInstance, &GlobalTransform)>,
+    lights: Query<(Entity, &TraceLight, Option<&GlobalTransform>)>,
     mut cameras: Query<(
+        Entity,
         &TraceCamera,
         &GlobalTransform,
         Option<&TraceKernel>,
@@ -125,13 +196,18 @@ pub fn trace_frames(
 ) {
     let Some(pool) = pool else { return };
     let t0 = Instant::now();
+    let mut skipped = Vec::new();
     // Top level: one instance per entity whose mesh has a tree.
     let mut index: HashMap<Entity, usize> = HashMap::new();
     let mut trees = Vec::new();
     let mut mesh_data = Vec::new();
     let mut placed = Vec::new();
-    for (inst, xf) in &instances {
+    for (entity, inst, xf) in &instances {
         let (Some(tree), Ok(mesh)) = (cache.trees.get(&inst.0), meshes.get(inst.0)) else {
+            skipped.push(Skipped::InstanceWithoutTree {
+                instance: entity,
+                mesh: inst.0,
+            });
             continue;
         };
         let m = *index.entry(inst.0).or_insert_with(|| {
@@ -145,18 +221,21 @@ pub fn trace_frames(
                 mesh: m,
                 world_from_object: w,
             });
+        } else {
+            skipped.push(Skipped::InstanceTransform(entity));
         }
     }
     let scene = match Scene::new(trees, &placed) {
         Ok(s) => s,
         Err(e) => {
-            status.error = Some(e.to_string());
+            status.error = Some(FrameError::Scene(e));
+            status.skipped = skipped;
             return;
         }
     };
     let lights: Vec<Light> = lights
         .iter()
-        .map(|(l, xf)| {
+        .filter_map(|(entity, l, xf)| {
             let mut l = l.0;
             if let Some(xf) = xf {
                 let p = xf.translation();
@@ -167,9 +246,19 @@ pub fn trace_frames(
                     LightKind::Directional { .. } => {}
                 }
             }
-            l
+            match l.check() {
+                Ok(()) => Some(l),
+                Err(error) => {
+                    skipped.push(Skipped::Light {
+                        light: entity,
+                        error,
+                    });
+                    None
+                }
+            }
         })
         .collect();
+    status.skipped = skipped;
     let shading = ShadingScene {
         meshes: mesh_data,
         materials: materials.materials.clone(),
@@ -181,16 +270,19 @@ pub fn trace_frames(
     let mut render = settings.render;
     render.depth = settings.depth;
     render.shade.scene_diagonal = scene.bounds().diagonal().max(1e-3);
-    status.error = cache.failed_builds.first().map(|(e, msg)| {
-        format!(
-            "the kd-tree build of {} mesh(es) panicked (mesh {e}: {msg}); each keeps its previous tree, if it had one",
-            cache.failed_builds.len()
-        )
-    });
+    status.error =
+        cache
+            .failed_builds
+            .first()
+            .map(|(first, message)| FrameError::TreeBuildPanicked {
+                meshes: cache.failed_builds.len(),
+                first: *first,
+                message: message.clone(),
+            });
     status.top_level_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     status.worker_time = WorkerTime::default();
-    for (cam, xf, kernel, mut image) in &mut cameras {
+    for (entity, cam, xf, kernel, mut image) in &mut cameras {
         let eye = xf.translation();
         let camera = Camera {
             eye,
@@ -200,8 +292,11 @@ pub fn trace_frames(
         };
         let rays = match camera.primary_rays(cam.width, cam.height) {
             Ok(r) => r,
-            Err(e) => {
-                status.error = Some(e.to_string());
+            Err(error) => {
+                status.error = Some(FrameError::Camera {
+                    camera: entity,
+                    error,
+                });
                 continue;
             }
         };
@@ -225,7 +320,7 @@ pub fn trace_frames(
                 f.rgba8 = last.rgba8;
                 f.depth = last.depth;
             }
-            Err(e) => status.error = Some(e.to_string()),
+            Err(e) => status.error = Some(FrameError::Pool(e)),
         }
         spares.push(f);
     }

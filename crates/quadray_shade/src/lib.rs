@@ -15,7 +15,7 @@ mod shade;
 mod simd4;
 mod texture;
 
-pub use material::{AlphaMode, Light, LightKind, Material};
+pub use material::{AlphaMode, Light, LightError, LightKind, Material};
 pub use shade::{
     ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint, refract, shade_batch,
 };

@@ -108,7 +108,76 @@ pub struct Light {
     pub range: Option<f32>,
 }
 
+/// Why a [`Light`] cannot light anything: [`Light::check`]'s answer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LightError {
+    /// A point or spot light's position has a component that is not finite.
+    NonFinitePosition,
+    /// A spot or directional light's direction is zero or not finite.
+    BadDirection,
+    /// A spot light's cone angle is not finite.
+    NonFiniteCone,
+    /// The colour or the intensity has a component that is not finite.
+    NonFiniteRadiance,
+    /// The range is zero, negative or NaN (glTF requires it positive).
+    BadRange,
+}
+
+impl std::fmt::Display for LightError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LightError::NonFinitePosition => "its position is not finite",
+            LightError::BadDirection => "its direction is zero or not finite",
+            LightError::NonFiniteCone => "its cone angle is not finite",
+            LightError::NonFiniteRadiance => "its colour or intensity is not finite",
+            LightError::BadRange => "its range is not positive",
+        })
+    }
+}
+impl std::error::Error for LightError {}
+
 impl Light {
+    /// Checks that the light can light something: shading a light that fails gives no
+    /// light at all (or NaN radiance), which the ECS glue reports instead of drawing.
+    ///
+    /// # Errors
+    /// The first [`LightError`] found.
+    pub fn check(&self) -> Result<(), LightError> {
+        let usable_direction = |d: Vec3| d.is_finite() && d != Vec3::ZERO;
+        match self.kind {
+            LightKind::Point { position } if !position.is_finite() => {
+                return Err(LightError::NonFinitePosition);
+            }
+            LightKind::Spot {
+                position,
+                direction,
+                inner_cone,
+                outer_cone,
+            } => {
+                if !position.is_finite() {
+                    return Err(LightError::NonFinitePosition);
+                }
+                if !usable_direction(direction) {
+                    return Err(LightError::BadDirection);
+                }
+                if !(inner_cone.is_finite() && outer_cone.is_finite()) {
+                    return Err(LightError::NonFiniteCone);
+                }
+            }
+            LightKind::Directional { direction } if !usable_direction(direction) => {
+                return Err(LightError::BadDirection);
+            }
+            _ => {}
+        }
+        if !(self.color.is_finite() && self.intensity.is_finite()) {
+            return Err(LightError::NonFiniteRadiance);
+        }
+        if self.range.is_some_and(|r| !(r > 0.0)) {
+            return Err(LightError::BadRange);
+        }
+        Ok(())
+    }
+
     /// A white point light.
     pub fn point(position: Vec3, intensity: f32) -> Light {
         Light {
@@ -162,6 +231,93 @@ impl Light {
                 }
                 Some((l, d, self.color * (self.intensity * atten)))
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn check_names_what_makes_a_light_unusable() {
+        let spot = Light {
+            kind: LightKind::Spot {
+                position: Vec3::ONE,
+                direction: Vec3::NEG_Y,
+                inner_cone: 0.2,
+                outer_cone: 0.5,
+            },
+            range: Some(10.0),
+            ..Light::point(Vec3::ZERO, 5.0)
+        };
+        let sun = Light {
+            kind: LightKind::Directional {
+                direction: Vec3::new(0.0, -1.0, 0.5),
+            },
+            ..Light::point(Vec3::ZERO, 1.0)
+        };
+        for ok in [Light::point(Vec3::new(1.0, 2.0, 3.0), 0.0), spot, sun] {
+            assert_eq!(ok.check(), Ok(()), "{ok:?}");
+        }
+        let with_kind = |kind| Light { kind, ..spot };
+        let spot_kind = |position, direction, outer_cone| LightKind::Spot {
+            position,
+            direction,
+            inner_cone: 0.2,
+            outer_cone,
+        };
+        let cases = [
+            (
+                Light::point(Vec3::new(f32::INFINITY, 0.0, 0.0), 1.0),
+                LightError::NonFinitePosition,
+            ),
+            (
+                with_kind(spot_kind(Vec3::NAN, Vec3::Y, 0.5)),
+                LightError::NonFinitePosition,
+            ),
+            (
+                with_kind(spot_kind(Vec3::ONE, Vec3::ZERO, 0.5)),
+                LightError::BadDirection,
+            ),
+            (
+                with_kind(spot_kind(Vec3::ONE, Vec3::Y, f32::NAN)),
+                LightError::NonFiniteCone,
+            ),
+            (
+                with_kind(LightKind::Directional {
+                    direction: Vec3::new(0.0, f32::NAN, 1.0),
+                }),
+                LightError::BadDirection,
+            ),
+            (
+                Light::point(Vec3::ZERO, f32::INFINITY),
+                LightError::NonFiniteRadiance,
+            ),
+            (
+                Light {
+                    color: Vec3::new(1.0, f32::NAN, 1.0),
+                    ..spot
+                },
+                LightError::NonFiniteRadiance,
+            ),
+            (
+                Light {
+                    range: Some(0.0),
+                    ..spot
+                },
+                LightError::BadRange,
+            ),
+            (
+                Light {
+                    range: Some(f32::NAN),
+                    ..spot
+                },
+                LightError::BadRange,
+            ),
+        ];
+        for (light, want) in cases {
+            assert_eq!(light.check(), Err(want), "{light:?}");
         }
     }
 }

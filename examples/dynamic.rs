@@ -116,6 +116,7 @@ fn main() {
     };
     let mut buf = vec![0u32; (w * h) as usize];
     let base_rebuilds = app.world().resource::<TreeCache>().rebuilds;
+    let mut skipped = Vec::new();
     for f in 0..args.frames {
         let t = f as f32 * 0.05;
         let frame_start = Instant::now();
@@ -155,9 +156,11 @@ fn main() {
         }
         app.update();
         let total_ms = frame_start.elapsed().as_secs_f64() * 1e3;
-        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+        let status = app.world().resource::<RenderStatus>();
+        if let Some(e) = &status.error {
             common::die(format!("frame {f}: {e}"));
         }
+        common::warn_skipped(status, &mut skipped);
         let world = app.world_mut();
         let (img, kernel) = world
             .query::<(&RenderedImage, &TraceKernel)>()

@@ -68,6 +68,7 @@ fn main() {
         None
     };
     let mut buf = vec![0u32; (w * h) as usize];
+    let mut skipped = Vec::new();
     for f in 0..args.frames {
         let a = f as f32 * 0.05;
         let mut q = app.world_mut().query_filtered::<&mut bevy_transform::components::Transform, bevy_ecs::query::With<TraceLight>>();
@@ -76,9 +77,11 @@ fn main() {
             t.translation = c + glam::Vec3::new(r * ph.cos(), r * 0.8, r * ph.sin());
         }
         app.update();
-        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+        let status = app.world().resource::<RenderStatus>();
+        if let Some(e) = &status.error {
             common::die(format!("frame {f}: {e}"));
         }
+        common::warn_skipped(status, &mut skipped);
         let img = app
             .world_mut()
             .query::<&RenderedImage>()

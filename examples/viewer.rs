@@ -67,6 +67,7 @@ fn main() {
         .map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0))
         .collect();
     let mut f = 0u32;
+    let mut skipped = Vec::new();
     let mut saved = 0;
     loop {
         if headless && f >= args.frames.max(1) {
@@ -149,9 +150,11 @@ fn main() {
                 .jitter = jitter;
         }
         app.update();
-        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+        let status = app.world().resource::<RenderStatus>();
+        if let Some(e) = &status.error {
             common::die(format!("frame {f}: {e}"));
         }
+        common::warn_skipped(status, &mut skipped);
         let world = app.world_mut();
         let (mut img, kernel) = world
             .query::<(&RenderedImage, &TraceKernel)>()

@@ -306,6 +306,15 @@ fn lights_and_instances_that_cannot_be_drawn_are_named_in_render_status() {
     ] {
         assert!(status.skipped.contains(&named), "{:?}", status.skipped);
     }
+    let said = Skipped::Light {
+        light: far,
+        error: LightError::NonFinitePosition,
+    }
+    .to_string();
+    assert_eq!(
+        said,
+        format!("light {far} left out: its position is not finite")
+    );
     assert_ne!(good, far);
     // An instance scaled to nothing is left out and named; the frame still renders.
     let flat = app

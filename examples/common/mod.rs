@@ -114,6 +114,20 @@ pub fn die(msg: impl std::fmt::Display) -> ! {
     std::process::exit(1);
 }
 
+/// Prints what the last frame left out (`RenderStatus::skipped`) when it differs from the
+/// frame before, so that a warning shows once rather than every frame.
+pub fn warn_skipped(
+    status: &quadray::plugin::RenderStatus,
+    last: &mut Vec<quadray::plugin::Skipped>,
+) {
+    if status.skipped != *last {
+        for s in &status.skipped {
+            eprintln!("warning: {s}");
+        }
+        last.clone_from(&status.skipped);
+    }
+}
+
 /// Loads a glTF file or ends with its error.
 pub fn load_or_exit(path: &Path) -> quadray::gltf::GltfScene {
     quadray::gltf::load(path).unwrap_or_else(|e| die(e))

@@ -137,6 +137,21 @@ pub enum Skipped {
     },
 }
 
+impl std::fmt::Display for Skipped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Skipped::InstanceWithoutTree { instance, mesh } => {
+                write!(f, "instance {instance} left out: mesh {mesh} has no tree")
+            }
+            Skipped::InstanceTransform(instance) => write!(
+                f,
+                "instance {instance} left out: its transform is not finite or not invertible"
+            ),
+            Skipped::Light { light, error } => write!(f, "light {light} left out: {error}"),
+        }
+    }
+}
+
 /// The last frame's outcome (a failed job ends the frame; the app sees it here).
 #[derive(Resource, Default, Debug)]
 pub struct RenderStatus {

@@ -9,6 +9,7 @@ mod common;
 
 use std::path::PathBuf;
 
+use bevy_ecs::query::With;
 use bevy_transform::components::Transform;
 use clap::Parser;
 use quadray::plugin::{QuadraySettings, RenderStatus};
@@ -76,7 +77,10 @@ fn main() {
         // Input moves the camera entity; the kernel component cycles on K.
         {
             let world = app.world_mut();
-            let mut q = world.query::<(&mut Transform, &mut TraceKernel)>();
+            // The camera that renders: the one with an image (spawn_gltf gives only the
+            // file's first camera one).
+            let mut q =
+                world.query_filtered::<(&mut Transform, &mut TraceKernel), With<RenderedImage>>();
             if let Ok((mut t, mut k)) = q.single_mut(world) {
                 if let Some(win) = window.as_ref() {
                     use minifb::Key;
@@ -125,9 +129,9 @@ fn main() {
         let view = {
             let world = app.world_mut();
             world
-                .query::<(&Transform, &TraceCamera)>()
+                .query_filtered::<&Transform, (With<TraceCamera>, With<RenderedImage>)>()
                 .single(world)
-                .map(|(t, _)| *t)
+                .copied()
                 .unwrap_or_default()
         };
         if view != last_view {

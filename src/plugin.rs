@@ -33,8 +33,11 @@ impl PluginGroup for QuadrayPlugins {
     }
 }
 
-/// Spawns a loaded glTF scene: one entity per mesh, one per instance, lights and the first
-/// camera (if any, with the given image size); materials go into [`TraceMaterials`].
+/// Spawns a loaded glTF scene: one entity per mesh, one per instance, one per light and one
+/// per camera (each with the given image size), named as the file names them; materials
+/// go into [`TraceMaterials`]. Only the first camera renders: a [`TraceCamera`] renders
+/// while it has a [`RenderedImage`], so the others are there to switch to (insert one).
+/// Returns the entities spawned: meshes, instances, lights, then cameras in file order.
 pub fn spawn_gltf(
     world: &mut World,
     data: quadray_gltf::GltfScene,
@@ -51,32 +54,34 @@ pub fn spawn_gltf(
         let t = bevy_transform::components::Transform::from_matrix(glam::Mat4::from(
             inst.world_from_object,
         ));
-        out.push(
-            world
-                .spawn((MeshInstance(mesh_entities[inst.mesh]), t))
-                .id(),
-        );
+        let mut e = world.spawn((MeshInstance(mesh_entities[inst.mesh]), t));
+        if let Some(name) = &inst.name {
+            e.insert(Name::new(name.clone()));
+        }
+        out.push(e.id());
     }
     for l in data.lights {
         out.push(world.spawn(TraceLight(l)).id());
     }
-    if let Some(c) = data.cameras.first() {
+    for (i, c) in data.cameras.iter().enumerate() {
         let t = bevy_transform::components::Transform::from_translation(c.camera.eye)
             .looking_at(c.camera.target, c.camera.up);
-        out.push(
-            world
-                .spawn((
-                    TraceCamera {
-                        vfov_deg: c.camera.vfov_deg,
-                        width,
-                        height,
-                    },
-                    TraceKernel::default(),
-                    RenderedImage::default(),
-                    t,
-                ))
-                .id(),
-        );
+        let mut e = world.spawn((
+            TraceCamera {
+                vfov_deg: c.camera.vfov_deg,
+                width,
+                height,
+            },
+            TraceKernel::default(),
+            t,
+        ));
+        if i == 0 {
+            e.insert(RenderedImage::default());
+        }
+        if let Some(name) = &c.name {
+            e.insert(Name::new(name.clone()));
+        }
+        out.push(e.id());
     }
     let mut mats = world.get_resource_or_insert_with(TraceMaterials::default);
     mats.materials = data.materials;

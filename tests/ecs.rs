@@ -197,3 +197,51 @@ fn two_cameras_keep_their_own_images_across_frames_and_a_despawn() {
         assert!(image(&mut app) == alone);
     }
 }
+
+/// Every camera of a file is spawned, named; only the first renders until the app gives
+/// another a `RenderedImage`.
+#[test]
+fn every_gltf_camera_is_spawned_and_the_first_renders() {
+    let mut data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    assert_eq!(data.cameras.len(), 1, "the default scene's own camera");
+    let mut side = data.cameras[0].clone();
+    side.camera.eye = side.camera.target + glam::Vec3::new(6.0, 2.0, 0.0);
+    side.name = Some("side".into());
+    data.cameras.push(side);
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    let spawned = spawn_gltf(app.world_mut(), data, 96, 72);
+    let cameras: Vec<Entity> = spawned
+        .iter()
+        .copied()
+        .filter(|&e| app.world().get::<TraceCamera>(e).is_some())
+        .collect();
+    assert_eq!(cameras.len(), 2);
+    assert_eq!(
+        app.world().get::<Name>(cameras[1]).map(|n| n.as_str()),
+        Some("side")
+    );
+    assert!(app.world().get::<RenderedImage>(cameras[1]).is_none());
+    app.update();
+    assert_eq!(app.world().resource::<RenderStatus>().error, None);
+    let front = app
+        .world()
+        .get::<RenderedImage>(cameras[0])
+        .unwrap()
+        .rgba8
+        .clone();
+    assert_eq!(front.len(), 96 * 72 * 4);
+    // Switching the side camera on renders its own view.
+    app.world_mut()
+        .entity_mut(cameras[1])
+        .insert(RenderedImage::default());
+    app.update();
+    let side = &app.world().get::<RenderedImage>(cameras[1]).unwrap().rgba8;
+    assert_eq!(side.len(), 96 * 72 * 4);
+    assert_ne!(*side, front);
+    assert_eq!(
+        app.world().get::<RenderedImage>(cameras[0]).unwrap().rgba8,
+        front
+    );
+}

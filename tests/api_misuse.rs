@@ -333,3 +333,62 @@ fn lights_and_instances_that_cannot_be_drawn_are_named_in_render_status() {
     );
     assert_eq!(status.skipped.len(), 3);
 }
+
+#[test]
+fn materials_and_textures_named_past_the_end_are_reported() {
+    use quadray::plugin::TraceMaterials;
+    let mut app = app_with_camera(16, 16);
+    let tri = |material: u32| {
+        Mesh::try_new(
+            vec![
+                Vec3::new(-1.0, -1.0, 0.0),
+                Vec3::new(1.0, -1.0, 0.0),
+                Vec3::new(0.0, 1.0, 0.0),
+            ],
+            vec![[0, 1, 2]],
+            None,
+            None,
+            vec![material],
+        )
+        .unwrap()
+    };
+    let m = app.world_mut().spawn(TraceMesh(Arc::new(tri(3)))).id();
+    app.world_mut().spawn((
+        MeshInstance(m),
+        bevy_transform::components::Transform::default(),
+    ));
+    // No materials at all: every mesh has the default material, as documented.
+    app.update();
+    assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
+    // One material, whose texture is missing: both references are named.
+    app.world_mut().resource_mut::<TraceMaterials>().materials = vec![Material {
+        base_color_texture: Some(5),
+        ..Material::default()
+    }];
+    app.update();
+    let status = app.world().resource::<RenderStatus>();
+    assert_eq!(status.error, None);
+    assert_eq!(
+        status.skipped,
+        [
+            Skipped::MaterialOutOfRange {
+                mesh: m,
+                material: 3,
+                materials: 1
+            },
+            Skipped::TextureOutOfRange {
+                material: 0,
+                texture: 5,
+                textures: 0
+            }
+        ]
+    );
+    assert!(status.skipped[1].to_string().contains("texture 5 of 0"));
+    // The mesh changed to material 0: the largest id is found again.
+    app.world_mut()
+        .entity_mut(m)
+        .insert(TraceMesh(Arc::new(tri(0))));
+    app.world_mut().resource_mut::<TraceMaterials>().materials[0].base_color_texture = None;
+    app.update();
+    assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
+}

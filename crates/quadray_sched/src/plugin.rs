@@ -135,6 +135,27 @@ pub enum Skipped {
         /// Why.
         error: LightError,
     },
+    /// A drawn mesh names a material past the end of a non-empty [`TraceMaterials`]; its
+    /// triangles of that id are shaded with the default material. (With no materials at
+    /// all, the default material is every mesh's, as documented, and nothing is named.)
+    MaterialOutOfRange {
+        /// The mesh entity.
+        mesh: Entity,
+        /// Its largest material id.
+        material: u32,
+        /// Materials in [`TraceMaterials`].
+        materials: usize,
+    },
+    /// A material names a texture past the end of [`TraceMaterials::textures`]; it is
+    /// shaded without that texture.
+    TextureOutOfRange {
+        /// Index of the material.
+        material: usize,
+        /// The texture index it names.
+        texture: usize,
+        /// Textures in [`TraceMaterials`].
+        textures: usize,
+    },
 }
 
 impl std::fmt::Display for Skipped {
@@ -148,6 +169,22 @@ impl std::fmt::Display for Skipped {
                 "instance {instance} left out: its transform is not finite or not invertible"
             ),
             Skipped::Light { light, error } => write!(f, "light {light} left out: {error}"),
+            Skipped::MaterialOutOfRange {
+                mesh,
+                material,
+                materials,
+            } => write!(
+                f,
+                "mesh {mesh} names material {material} of {materials}: those triangles have the default material"
+            ),
+            Skipped::TextureOutOfRange {
+                material,
+                texture,
+                textures,
+            } => write!(
+                f,
+                "material {material} names texture {texture} of {textures}: shaded without it"
+            ),
         }
     }
 }
@@ -189,7 +226,7 @@ pub fn resize_pool(
 /// Builds the top level from instances and renders every camera.
 #[allow(clippy::type_complexity, clippy::too_many_arguments)]
 pub fn trace_frames(
-    meshes: Query<&TraceMesh>,
+    meshes: Query<Ref<TraceMesh>>,
     instances: Query<(Entity, &MeshInstance, &GlobalTransform)>,
     lights: Query<(Entity, &TraceLight, Option<&GlobalTransform>)>,
     mut cameras: Query<(
@@ -208,6 +245,8 @@ pub fn trace_frames(
     // Frames whose buffers the next renders reuse: each camera's image and one spare,
     // so a frame that fails leaves the last image as it was.
     mut spares: Local<Vec<Frame>>,
+    // The largest material id of each drawn mesh, found again only when the mesh changes.
+    mut largest_material: Local<HashMap<Entity, u32>>,
 ) {
     let Some(pool) = pool else { return };
     let t0 = Instant::now();
@@ -216,6 +255,7 @@ pub fn trace_frames(
     let mut index: HashMap<Entity, usize> = HashMap::new();
     let mut trees = Vec::new();
     let mut mesh_data = Vec::new();
+    let mut drawn = Vec::new();
     let mut placed = Vec::new();
     for (entity, inst, xf) in &instances {
         let (Some(tree), Ok(mesh)) = (cache.trees.get(&inst.0), meshes.get(inst.0)) else {
@@ -228,6 +268,11 @@ pub fn trace_frames(
         let m = *index.entry(inst.0).or_insert_with(|| {
             trees.push(tree.clone());
             mesh_data.push(mesh.0.clone());
+            drawn.push(inst.0);
+            if mesh.is_changed() || !largest_material.contains_key(&inst.0) {
+                let top = mesh.0.material_ids.iter().copied().max().unwrap_or(0);
+                largest_material.insert(inst.0, top);
+            }
             trees.len() - 1
         });
         let w = xf.affine();
@@ -240,6 +285,8 @@ pub fn trace_frames(
             skipped.push(Skipped::InstanceTransform(entity));
         }
     }
+    largest_material.retain(|e, _| index.contains_key(e));
+    skipped.extend(missing_references(&drawn, &largest_material, &materials));
     let scene = match Scene::new(trees, &placed) {
         Ok(s) => s,
         Err(e) => {
@@ -343,6 +390,41 @@ pub fn trace_frames(
     spares.truncate(cameras.iter().count());
     status.render_ms = t1.elapsed().as_secs_f64() * 1e3;
     status.frames += 1;
+}
+
+/// The materials the `drawn` meshes name past the end of `materials` (in `drawn`'s order),
+/// then the textures materials name past the end of its textures.
+fn missing_references<'a>(
+    drawn: &'a [Entity],
+    largest_material: &'a HashMap<Entity, u32>,
+    materials: &'a TraceMaterials,
+) -> impl Iterator<Item = Skipped> + 'a {
+    let count = materials.materials.len();
+    let meshes = drawn.iter().filter_map(move |mesh| {
+        let top = *largest_material.get(mesh)?;
+        (count > 0 && top as usize >= count).then_some(Skipped::MaterialOutOfRange {
+            mesh: *mesh,
+            material: top,
+            materials: count,
+        })
+    });
+    let textures = materials.textures.len();
+    let maps = materials
+        .materials
+        .iter()
+        .enumerate()
+        .flat_map(move |(i, m)| {
+            [m.base_color_texture, m.emissive_texture]
+                .into_iter()
+                .flatten()
+                .filter(move |t| *t >= textures)
+                .map(move |t| Skipped::TextureOutOfRange {
+                    material: i,
+                    texture: t,
+                    textures,
+                })
+        });
+    meshes.chain(maps)
 }
 
 /// Cameras, images, the pool and the [`QuadraySystems::Render`] systems.

@@ -156,11 +156,7 @@ fn main() {
         }
         app.update();
         let total_ms = frame_start.elapsed().as_secs_f64() * 1e3;
-        let status = app.world().resource::<RenderStatus>();
-        if let Some(e) = &status.error {
-            common::die(format!("frame {f}: {e}"));
-        }
-        common::warn_skipped(status, &mut skipped);
+        common::check_frame(app.world().resource::<RenderStatus>(), f, &mut skipped);
         let world = app.world_mut();
         let (img, kernel) = world
             .query::<(&RenderedImage, &TraceKernel)>()

@@ -77,11 +77,7 @@ fn main() {
             t.translation = c + glam::Vec3::new(r * ph.cos(), r * 0.8, r * ph.sin());
         }
         app.update();
-        let status = app.world().resource::<RenderStatus>();
-        if let Some(e) = &status.error {
-            common::die(format!("frame {f}: {e}"));
-        }
-        common::warn_skipped(status, &mut skipped);
+        common::check_frame(app.world().resource::<RenderStatus>(), f, &mut skipped);
         let img = app
             .world_mut()
             .query::<&RenderedImage>()

@@ -154,11 +154,7 @@ fn main() {
                 .jitter = jitter;
         }
         app.update();
-        let status = app.world().resource::<RenderStatus>();
-        if let Some(e) = &status.error {
-            common::die(format!("frame {f}: {e}"));
-        }
-        common::warn_skipped(status, &mut skipped);
+        common::check_frame(app.world().resource::<RenderStatus>(), f, &mut skipped);
         let world = app.world_mut();
         let (mut img, kernel) = world
             .query::<(&RenderedImage, &TraceKernel)>()

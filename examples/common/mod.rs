@@ -114,17 +114,22 @@ pub fn die(msg: impl std::fmt::Display) -> ! {
     std::process::exit(1);
 }
 
-/// Prints what the last frame left out (`RenderStatus::skipped`) when it differs from the
-/// frame before, so that a warning shows once rather than every frame.
-pub fn warn_skipped(
+/// Ends the run with the error of frame `f`, if it had one; else prints what it left out
+/// (`RenderStatus::skipped`) when that differs from the frame before, so that a warning
+/// shows once rather than every frame.
+pub fn check_frame(
     status: &quadray::plugin::RenderStatus,
-    last: &mut Vec<quadray::plugin::Skipped>,
+    f: impl std::fmt::Display,
+    last_skipped: &mut Vec<quadray::plugin::Skipped>,
 ) {
-    if status.skipped != *last {
+    if let Some(e) = &status.error {
+        die(format!("frame {f}: {e}"));
+    }
+    if status.skipped != *last_skipped {
         for s in &status.skipped {
             eprintln!("warning: {s}");
         }
-        last.clone_from(&status.skipped);
+        last_skipped.clone_from(&status.skipped);
     }
 }
 

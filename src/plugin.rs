@@ -34,20 +34,47 @@ impl PluginGroup for QuadrayPlugins {
 }
 
 /// Spawns a loaded glTF scene: one entity per mesh, one per instance, one per light and one
-/// per camera (each with the given image size), named as the file names them; materials
-/// go into [`TraceMaterials`]. Only the first camera renders: a [`TraceCamera`] renders
-/// while it has a [`RenderedImage`], so the others are there to switch to (insert one).
-/// Returns the entities spawned: meshes, instances, lights, then cameras in file order.
+/// per camera (each with the given image size), named as the file names them.
+///
+/// The file's materials and textures are appended to [`TraceMaterials`], and its meshes'
+/// material ids and its materials' texture indices are moved past what was there, so a
+/// second file (or materials the app set itself) keeps its own: nothing already in the
+/// table changes. Entries stay in the table when the file's entities are despawned.
+///
+/// A [`TraceCamera`] renders while it has a [`RenderedImage`]. The file's first camera is
+/// given one when no camera of the world renders yet; the others are there to switch to
+/// (insert one). Returns the entities spawned: meshes, instances, lights, then cameras in
+/// file order.
 pub fn spawn_gltf(
     world: &mut World,
     data: quadray_gltf::GltfScene,
     width: u32,
     height: u32,
 ) -> Vec<Entity> {
+    let mut table = world.get_resource_or_insert_with(TraceMaterials::default);
+    let (material_base, texture_base) = (table.materials.len(), table.textures.len());
+    table
+        .materials
+        .extend(data.materials.into_iter().map(|mut m| {
+            for t in [&mut m.base_color_texture, &mut m.emissive_texture] {
+                *t = t.map(|i| i + texture_base);
+            }
+            m
+        }));
+    table.textures.extend(data.textures);
+    let renders_already = world
+        .query_filtered::<(), (With<TraceCamera>, With<RenderedImage>)>()
+        .iter(world)
+        .next()
+        .is_some();
     let mesh_entities: Vec<Entity> = data
         .meshes
         .into_iter()
-        .map(|m| world.spawn(TraceMesh(Arc::new(m))).id())
+        .map(|m| {
+            world
+                .spawn(TraceMesh(Arc::new(after_materials(m, material_base))))
+                .id()
+        })
         .collect();
     let mut out = mesh_entities.clone();
     for inst in &data.instances {
@@ -75,7 +102,7 @@ pub fn spawn_gltf(
             TraceKernel::default(),
             t,
         ));
-        if i == 0 {
+        if i == 0 && !renders_already {
             e.insert(RenderedImage::default());
         }
         if let Some(name) = &c.name {
@@ -83,8 +110,23 @@ pub fn spawn_gltf(
         }
         out.push(e.id());
     }
-    let mut mats = world.get_resource_or_insert_with(TraceMaterials::default);
-    mats.materials = data.materials;
-    mats.textures = data.textures;
     out
+}
+
+/// `mesh` with its material ids moved `base` places on, into a table where its file's
+/// materials start at `base`. (A mesh without ids has material 0 of its file throughout.)
+fn after_materials(mut mesh: quadray_accel::Mesh, base: usize) -> quadray_accel::Mesh {
+    if base == 0 {
+        return mesh;
+    }
+    // Past u32's range the ids saturate, and the render status names them as out of range.
+    let base = u32::try_from(base).unwrap_or(u32::MAX);
+    if mesh.material_ids.is_empty() {
+        mesh.material_ids = vec![base; mesh.triangle_count()];
+    } else {
+        for id in &mut mesh.material_ids {
+            *id = id.saturating_add(base);
+        }
+    }
+    mesh
 }

@@ -6,7 +6,9 @@ use bevy_app::App;
 use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use quadray::kernel::Kernel;
-use quadray::plugin::{MeshInstance, QuadraySettings, RenderStatus, TreeCache, spawn_gltf};
+use quadray::plugin::{
+    MeshInstance, QuadraySettings, RenderStatus, TraceMaterials, TreeCache, spawn_gltf,
+};
 use quadray::prelude::*;
 
 fn app() -> App {
@@ -244,4 +246,94 @@ fn every_gltf_camera_is_spawned_and_the_first_renders() {
         app.world().get::<RenderedImage>(cameras[0]).unwrap().rgba8,
         front
     );
+}
+
+/// A second file's materials and textures are added to the first's, not put in their
+/// place: each file's meshes keep their own look, and the second file's camera waits while
+/// the first's renders.
+#[test]
+fn a_second_gltf_file_keeps_the_materials_of_the_first() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb");
+    let load = |red: bool| {
+        let mut data = quadray::gltf::load(path).unwrap();
+        if red {
+            // Red materials, and a green texture in front of the file's own, so that a
+            // texture index read in the wrong file's table shows.
+            let green = quadray::shade::Image::from_srgb8(1, 1, &[0, 255, 0, 255]).unwrap();
+            data.textures.insert(
+                0,
+                quadray::shade::Texture {
+                    image: Arc::new(green),
+                    sampler: Default::default(),
+                },
+            );
+            for m in &mut data.materials {
+                m.base_color = glam::Vec4::new(0.9, 0.1, 0.1, 1.0);
+                for t in [&mut m.base_color_texture, &mut m.emissive_texture] {
+                    *t = t.map(|i| i + 1);
+                }
+            }
+        }
+        data
+    };
+    let textured = load(false).materials.iter().any(|m| m.textured());
+    assert!(textured, "the default scene has a texture to offset");
+    let camera_of = |app: &App, spawned: &[Entity]| {
+        spawned
+            .iter()
+            .copied()
+            .find(|&e| app.world().get::<TraceCamera>(e).is_some())
+            .unwrap()
+    };
+    let alone = |red: bool| {
+        let mut app = App::new();
+        app.add_plugins(QuadrayPlugins);
+        spawn_gltf(app.world_mut(), load(red), 96, 72);
+        app.update();
+        assert_eq!(app.world().resource::<RenderStatus>().error, None);
+        image(&mut app)
+    };
+    let (plain, red) = (alone(false), alone(true));
+    assert_ne!(plain, red);
+    // Both files in one world, then one file's entities despawned: the other's image is
+    // the one it gives alone.
+    for keep_first in [true, false] {
+        let mut app = App::new();
+        app.add_plugins(QuadrayPlugins);
+        let first = spawn_gltf(app.world_mut(), load(false), 96, 72);
+        let second = spawn_gltf(app.world_mut(), load(true), 96, 72);
+        let materials = app.world().resource::<TraceMaterials>().materials.len();
+        assert_eq!(materials, 2 * load(false).materials.len());
+        let second_camera = camera_of(&app, &second);
+        assert!(
+            app.world().get::<RenderedImage>(second_camera).is_none(),
+            "a camera of the first file renders already"
+        );
+        for e in if keep_first { second } else { first } {
+            app.world_mut().despawn(e);
+        }
+        if !keep_first {
+            app.world_mut()
+                .entity_mut(second_camera)
+                .insert(RenderedImage::default());
+        }
+        app.update();
+        let status = app.world().resource::<RenderStatus>();
+        assert_eq!(status.error, None);
+        assert!(status.skipped.is_empty(), "{:?}", status.skipped);
+        let img = image(&mut app);
+        assert!(
+            img == if keep_first {
+                plain.clone()
+            } else {
+                red.clone()
+            },
+            "keeping {} file: its image differs from its image alone",
+            if keep_first {
+                "the first"
+            } else {
+                "the second"
+            }
+        );
+    }
 }

@@ -392,3 +392,92 @@ fn materials_and_textures_named_past_the_end_are_reported() {
     app.update();
     assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
 }
+
+/// A `TraceMesh` edited through its public fields into a broken mesh is named with its
+/// `MeshError` and left out, with neither a panic nor a tree of the mesh it was before;
+/// made valid again, it is drawn again.
+#[test]
+fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
+    let mut app = app_with_camera(32, 32);
+    let good = Mesh::from_triangles(
+        vec![Vec3::new(-1.0, -1.0, 0.0), Vec3::new(1.0, -1.0, 0.0), Vec3::Y],
+        vec![[0, 1, 2]],
+    )
+    .unwrap();
+    let m = app.world_mut().spawn(TraceMesh(Arc::new(good.clone()))).id();
+    let inst = app
+        .world_mut()
+        .spawn((
+            MeshInstance(m),
+            bevy_transform::components::Transform::default(),
+        ))
+        .id();
+    let image = |app: &mut App| {
+        let mut q = app.world_mut().query::<&RenderedImage>();
+        q.single(app.world()).unwrap().rgba8.clone()
+    };
+    app.update();
+    let drawn = image(&mut app);
+    assert!(drawn.chunks(4).any(|p| p != &drawn[..4]), "the triangle is not drawn");
+    type Edit = fn(&mut Mesh);
+    let broken: [(Edit, MeshError); 3] = [
+        (
+            |m| m.indices[0][2] = 7,
+            MeshError::IndexOutOfRange {
+                triangle: 0,
+                index: 7,
+                vertices: 3,
+            },
+        ),
+        (
+            |m| m.normals = Some(vec![Vec3::Z]),
+            MeshError::AttributeLength {
+                attribute: "normals",
+                len: 1,
+                vertices: 3,
+            },
+        ),
+        (
+            |m| m.material_ids = vec![0, 0],
+            MeshError::MaterialIdsLength {
+                len: 2,
+                triangles: 1,
+            },
+        ),
+    ];
+    for (edit, error) in broken {
+        let mut mesh = good.clone();
+        edit(&mut mesh);
+        app.world_mut().get_mut::<TraceMesh>(m).unwrap().0 = Arc::new(mesh);
+        app.update();
+        let status = app.world().resource::<RenderStatus>();
+        assert_eq!(status.error, None);
+        assert_eq!(
+            status.skipped,
+            [Skipped::InvalidMesh {
+                instance: inst,
+                mesh: m,
+                error
+            }]
+        );
+        let cache = app.world().resource::<TreeCache>();
+        assert!(!cache.trees.contains_key(&m), "the tree of the valid mesh is kept");
+        assert_eq!(cache.invalid_meshes.get(&m), Some(&error));
+        let img = image(&mut app);
+        assert!(img.chunks(4).all(|p| p == &img[..4]), "a broken mesh is drawn");
+        // Made valid again, it is drawn as before.
+        app.world_mut().get_mut::<TraceMesh>(m).unwrap().0 = Arc::new(good.clone());
+        app.update();
+        assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
+        assert!(app.world().resource::<TreeCache>().invalid_meshes.is_empty());
+        assert_eq!(image(&mut app), drawn);
+    }
+    // A despawned invalid mesh is forgotten.
+    let mut mesh = good.clone();
+    mesh.indices[0][0] = 9;
+    app.world_mut().get_mut::<TraceMesh>(m).unwrap().0 = Arc::new(mesh);
+    app.update();
+    app.world_mut().despawn(m);
+    app.update();
+    assert!(app.world().resource::<TreeCache>().invalid_meshes.is_empty());
+}

@@ -354,6 +354,9 @@ impl KdTree {
     /// [`BuildStats::dropped_triangles`]; they are never traversed. An empty mesh gives a tree
     /// of one empty leaf. Invalid settings are clamped into range.
     ///
+    /// Panics when a triangle names a vertex past `positions`: a mesh whose public fields
+    /// were edited is checked first with [`Mesh::check`] (the ECS systems do).
+    ///
     /// The thread keeps the build's work buffers for its next build when they total at most
     /// 32 MB (a mesh of up to about 200k triangles), so that rebuilding a mesh every frame
     /// does not fault in fresh memory each time.

@@ -6,7 +6,7 @@
 use glam::{Vec2, Vec3};
 
 /// Why a mesh was refused.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MeshError {
     /// A triangle names a vertex that does not exist.
     IndexOutOfRange {

@@ -9,7 +9,7 @@ use bevy_app::{App, Plugin, PostUpdate};
 use bevy_ecs::prelude::*;
 use bevy_transform::{TransformPlugin, TransformSystems};
 
-use crate::{KdSettings, KdTree, Mesh};
+use crate::{KdSettings, KdTree, Mesh, MeshError};
 
 /// System sets of all quadray plugins, in the order they run (all in `PostUpdate`, after
 /// transform propagation, so `GlobalTransform`s are current).
@@ -70,8 +70,12 @@ pub struct TreeCache {
     /// Build time of the last frame's rebuilds, milliseconds.
     pub last_rebuild_ms: f64,
     /// Meshes whose build panicked in the last frame's rebuilds, with the panic's message:
-    /// a bug in the builder. Each keeps its previous tree, or has none (and is not drawn).
+    /// a bug in the builder. Each has no tree (and is not drawn) until it changes again.
     pub failed_builds: Vec<(Entity, String)>,
+    /// Meshes that fail [`Mesh::check`] (a [`TraceMesh`] whose public fields were edited
+    /// into an index past the vertices, or attributes of the wrong length), with why. Each
+    /// has no tree and is not drawn until it changes into a valid mesh or is removed.
+    pub invalid_meshes: HashMap<Entity, MeshError>,
 }
 
 /// Frees the trees of removed meshes. Runs before rebuilds, so re-adding in the same
@@ -79,6 +83,7 @@ pub struct TreeCache {
 pub fn drop_removed_trees(mut removed: RemovedComponents<TraceMesh>, mut cache: ResMut<TreeCache>) {
     for e in removed.read() {
         cache.trees.remove(&e);
+        cache.invalid_meshes.remove(&e);
     }
 }
 
@@ -88,16 +93,22 @@ pub fn rebuild_dirty_trees(
     settings: Res<AccelSettings>,
     mut cache: ResMut<TreeCache>,
 ) {
-    let dirty: Vec<(Entity, Arc<Mesh>, KdSettings)> = meshes
-        .iter()
-        .map(|(e, m, d)| {
-            (
-                e,
-                m.0.clone(),
-                if d { settings.rebuild } else { settings.build },
-            )
-        })
-        .collect();
+    let mut dirty: Vec<(Entity, Arc<Mesh>, KdSettings)> = Vec::new();
+    for (e, m, d) in &meshes {
+        // A tree is only ever paired with the mesh it was built over: the old tree of a
+        // mesh that changed goes whether or not the new one builds.
+        cache.trees.remove(&e);
+        match m.0.check() {
+            Ok(()) => {
+                cache.invalid_meshes.remove(&e);
+                let preset = if d { settings.rebuild } else { settings.build };
+                dirty.push((e, m.0.clone(), preset));
+            }
+            Err(error) => {
+                cache.invalid_meshes.insert(e, error);
+            }
+        }
+    }
     cache.failed_builds.clear();
     if dirty.is_empty() {
         cache.last_rebuild_ms = 0.0;

@@ -7,6 +7,7 @@ use std::time::Instant;
 use bevy_app::{App, Plugin, PostUpdate};
 use bevy_ecs::prelude::*;
 use bevy_transform::components::GlobalTransform;
+use quadray_accel::MeshError;
 use quadray_accel::plugin::{MeshInstance, QuadraySystems, TraceMesh, TreeCache};
 use quadray_kernel::plugin::TraceKernel;
 use quadray_kernel::{Camera, CameraError, Instance, KernelSelection, Scene, SceneError};
@@ -108,7 +109,7 @@ impl std::fmt::Display for FrameError {
                 message,
             } => write!(
                 f,
-                "the kd-tree build of {meshes} mesh(es) panicked (mesh {first}: {message}); each keeps its previous tree, if it had one"
+                "the kd-tree build of {meshes} mesh(es) panicked (mesh {first}: {message}); each has no tree until it changes again"
             ),
         }
     }
@@ -119,12 +120,22 @@ impl std::error::Error for FrameError {}
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Skipped {
     /// A [`MeshInstance`] whose mesh entity has no [`TraceMesh`] (despawned, or never one)
-    /// or no tree (its first build panicked).
+    /// or no tree (its last build panicked).
     InstanceWithoutTree {
         /// The instance.
         instance: Entity,
         /// The entity it names as its mesh.
         mesh: Entity,
+    },
+    /// A [`MeshInstance`] whose mesh fails [`quadray_accel::Mesh::check`]
+    /// ([`TreeCache::invalid_meshes`]): it has no tree until it changes into a valid mesh.
+    InvalidMesh {
+        /// The instance.
+        instance: Entity,
+        /// Its mesh entity.
+        mesh: Entity,
+        /// Why the mesh was refused.
+        error: MeshError,
     },
     /// A [`MeshInstance`] whose `GlobalTransform` is not finite or not invertible.
     InstanceTransform(Entity),
@@ -164,6 +175,14 @@ impl std::fmt::Display for Skipped {
             Skipped::InstanceWithoutTree { instance, mesh } => {
                 write!(f, "instance {instance} left out: mesh {mesh} has no tree")
             }
+            Skipped::InvalidMesh {
+                instance,
+                mesh,
+                error,
+            } => write!(
+                f,
+                "instance {instance} left out: mesh {mesh} is invalid: {error}"
+            ),
             Skipped::InstanceTransform(instance) => write!(
                 f,
                 "instance {instance} left out: its transform is not finite or not invertible"
@@ -259,9 +278,16 @@ pub fn trace_frames(
     let mut placed = Vec::new();
     for (entity, inst, xf) in &instances {
         let (Some(tree), Ok(mesh)) = (cache.trees.get(&inst.0), meshes.get(inst.0)) else {
-            skipped.push(Skipped::InstanceWithoutTree {
-                instance: entity,
-                mesh: inst.0,
+            skipped.push(match cache.invalid_meshes.get(&inst.0) {
+                Some(&error) => Skipped::InvalidMesh {
+                    instance: entity,
+                    mesh: inst.0,
+                    error,
+                },
+                None => Skipped::InstanceWithoutTree {
+                    instance: entity,
+                    mesh: inst.0,
+                },
             });
             continue;
         };

@@ -40,13 +40,32 @@ pub struct PreparedScene {
 /// Builds the trees of `data`, on every core, and gathers its shading data.
 ///
 /// # Errors
-/// [`SceneError`] if an instance has a transform that is not invertible.
+/// [`SceneError`] if an instance has a transform that is not invertible or names a mesh
+/// that does not exist, or a mesh fails [`Mesh::check`] (the loader gives neither; data
+/// edited after loading can).
 pub fn prepare(
     data: GltfScene,
     layout: Layout,
     settings: &KdSettings,
 ) -> Result<PreparedScene, SceneError> {
     let start = Instant::now();
+    for (mesh, m) in data.meshes.iter().enumerate() {
+        m.check()
+            .map_err(|error| SceneError::BadMesh { mesh, error })?;
+    }
+    let meshes = data.meshes.len();
+    if let Some((instance, i)) = data
+        .instances
+        .iter()
+        .enumerate()
+        .find(|(_, i)| i.mesh >= meshes)
+    {
+        return Err(SceneError::MeshOutOfRange {
+            instance,
+            mesh: i.mesh,
+            meshes,
+        });
+    }
     let bounds = data.bounds();
     let camera = data.cameras.first().map(|c| c.camera);
     let (meshes, instances): (Vec<Mesh>, Vec<Instance>) = match layout {

@@ -400,11 +400,18 @@ fn materials_and_textures_named_past_the_end_are_reported() {
 fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
     let mut app = app_with_camera(32, 32);
     let good = Mesh::from_triangles(
-        vec![Vec3::new(-1.0, -1.0, 0.0), Vec3::new(1.0, -1.0, 0.0), Vec3::Y],
+        vec![
+            Vec3::new(-1.0, -1.0, 0.0),
+            Vec3::new(1.0, -1.0, 0.0),
+            Vec3::Y,
+        ],
         vec![[0, 1, 2]],
     )
     .unwrap();
-    let m = app.world_mut().spawn(TraceMesh(Arc::new(good.clone()))).id();
+    let m = app
+        .world_mut()
+        .spawn(TraceMesh(Arc::new(good.clone())))
+        .id();
     let inst = app
         .world_mut()
         .spawn((
@@ -418,7 +425,10 @@ fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
     };
     app.update();
     let drawn = image(&mut app);
-    assert!(drawn.chunks(4).any(|p| p != &drawn[..4]), "the triangle is not drawn");
+    assert!(
+        drawn.chunks(4).any(|p| p != &drawn[..4]),
+        "the triangle is not drawn"
+    );
     type Edit = fn(&mut Mesh);
     let broken: [(Edit, MeshError); 3] = [
         (
@@ -461,15 +471,26 @@ fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
             }]
         );
         let cache = app.world().resource::<TreeCache>();
-        assert!(!cache.trees.contains_key(&m), "the tree of the valid mesh is kept");
+        assert!(
+            !cache.trees.contains_key(&m),
+            "the tree of the valid mesh is kept"
+        );
         assert_eq!(cache.invalid_meshes.get(&m), Some(&error));
         let img = image(&mut app);
-        assert!(img.chunks(4).all(|p| p == &img[..4]), "a broken mesh is drawn");
+        assert!(
+            img.chunks(4).all(|p| p == &img[..4]),
+            "a broken mesh is drawn"
+        );
         // Made valid again, it is drawn as before.
         app.world_mut().get_mut::<TraceMesh>(m).unwrap().0 = Arc::new(good.clone());
         app.update();
         assert_eq!(app.world().resource::<RenderStatus>().skipped, []);
-        assert!(app.world().resource::<TreeCache>().invalid_meshes.is_empty());
+        assert!(
+            app.world()
+                .resource::<TreeCache>()
+                .invalid_meshes
+                .is_empty()
+        );
         assert_eq!(image(&mut app), drawn);
     }
     // A despawned invalid mesh is forgotten.
@@ -479,5 +500,48 @@ fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
     app.update();
     app.world_mut().despawn(m);
     app.update();
-    assert!(app.world().resource::<TreeCache>().invalid_meshes.is_empty());
+    assert!(
+        app.world()
+            .resource::<TreeCache>()
+            .invalid_meshes
+            .is_empty()
+    );
+}
+
+/// `prepare` refuses scene data edited after loading into a broken mesh or an instance of a
+/// mesh that does not exist, with the mesh or instance named, instead of panicking in the
+/// build or the flattening.
+#[test]
+fn prepare_names_broken_meshes_and_instances() {
+    let load = || {
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap()
+    };
+    for layout in [quadray::Layout::Flatten, quadray::Layout::Instanced] {
+        let mut data = load();
+        let last = data.meshes.len() - 1;
+        let vertices = data.meshes[last].positions.len();
+        data.meshes[last].indices[0][1] = vertices as u32;
+        assert_eq!(
+            quadray::prepare(data, layout, &Default::default()).err(),
+            Some(SceneError::BadMesh {
+                mesh: last,
+                error: MeshError::IndexOutOfRange {
+                    triangle: 0,
+                    index: vertices as u32,
+                    vertices
+                }
+            })
+        );
+        let mut data = load();
+        let meshes = data.meshes.len();
+        data.instances[0].mesh = meshes;
+        assert_eq!(
+            quadray::prepare(data, layout, &Default::default()).err(),
+            Some(SceneError::MeshOutOfRange {
+                instance: 0,
+                mesh: meshes,
+                meshes
+            })
+        );
+    }
 }

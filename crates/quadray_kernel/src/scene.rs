@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use glam::{Affine3A, Mat3A};
-use quadray_accel::{Aabb, KdTree};
+use quadray_accel::{Aabb, KdTree, MeshError};
 
 use crate::mono::{self, MonoRay};
 use crate::{Hit, Ray};
@@ -26,6 +26,13 @@ pub enum SceneError {
     BadTransform {
         /// Instance number.
         instance: usize,
+    },
+    /// A mesh fails [`quadray_accel::Mesh::check`] (scene data edited after loading).
+    BadMesh {
+        /// Mesh number.
+        mesh: usize,
+        /// Why.
+        error: MeshError,
     },
 }
 
@@ -48,6 +55,7 @@ impl std::fmt::Display for SceneError {
                     "instance {instance} has a transform that is not finite or not invertible"
                 )
             }
+            SceneError::BadMesh { mesh, error } => write!(f, "mesh {mesh}: {error}"),
         }
     }
 }

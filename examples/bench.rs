@@ -134,13 +134,6 @@ struct Args {
     reference: Option<PathBuf>,
 }
 
-struct Job {
-    name: String,
-    file: PathBuf,
-    camera: Camera,
-    light: glam::Vec3,
-}
-
 /// One kernel at one thread count, with its buffers, reused frame after frame.
 struct Run {
     kernel: Kernel,
@@ -172,48 +165,6 @@ fn cpu_model() -> String {
                 .map(|m| m.trim().to_string())
         })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
-}
-
-fn manifest_jobs(path: &Path, only: Option<&str>) -> Result<Vec<Job>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let json: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let v3 = |v: &serde_json::Value| -> Result<glam::Vec3, String> {
-        let a = v
-            .as_array()
-            .filter(|a| a.len() == 3)
-            .ok_or("bad vector in manifest")?;
-        let f = |i: usize| {
-            a[i].as_f64()
-                .map(|x| x as f32)
-                .ok_or("bad number in manifest")
-        };
-        Ok(glam::Vec3::new(f(0)?, f(1)?, f(2)?))
-    };
-    let mut jobs = Vec::new();
-    for s in json.as_array().ok_or("manifest is not a list")? {
-        let name = s["name"].as_str().ok_or("scene without name")?.to_string();
-        if only.is_some_and(|o| o != name) {
-            continue;
-        }
-        let c = &s["camera"];
-        jobs.push(Job {
-            file: dir.join(s["file"].as_str().ok_or("scene without file")?),
-            camera: Camera {
-                eye: v3(&c["eye"])?,
-                target: v3(&c["target"])?,
-                up: v3(&c["up"])?,
-                vfov_deg: c["vfov_deg"].as_f64().ok_or("no vfov")? as f32,
-            },
-            light: v3(&s["light"]["position"])?,
-            name,
-        });
-    }
-    if jobs.is_empty() {
-        return Err("no scene selected".into());
-    }
-    Ok(jobs)
 }
 
 /// Timed frames stop here even if --min-time is not reached.
@@ -390,7 +341,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 fn run(args: Args) -> Result<(), String> {
     let jobs = if let Some(m) = &args.manifest {
-        manifest_jobs(m, args.only.as_deref())?
+        common::manifest_scenes(m, args.only.as_deref())?
     } else {
         let file = args
             .scene
@@ -398,7 +349,7 @@ fn run(args: Args) -> Result<(), String> {
             .ok_or("give --scene FILE --camera ... --light ..., or --manifest")?;
         let camera = args.camera.ok_or("--camera is required with --scene")?;
         let light = args.light.ok_or("--light is required with --scene")?;
-        vec![Job {
+        vec![common::ManifestScene {
             name: file
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())

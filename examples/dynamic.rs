@@ -64,7 +64,13 @@ fn main() {
     let (w, h) = args.size;
     let common::SceneApp {
         mut app, bounds, ..
-    } = common::scene_app(args.scene.as_deref(), w, h, None);
+    } = common::scene_app(
+        args.scene.as_deref(),
+        w,
+        h,
+        None,
+        quadray::Layout::Instanced,
+    );
     if let Some(n) = args.rebuild_threads {
         app.world_mut()
             .resource_mut::<quadray::plugin::AccelSettings>()

@@ -23,6 +23,10 @@ struct Args {
     out: Option<PathBuf>,
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
+    /// instanced: one tree per mesh, one entity per node; flatten: the file baked into one
+    /// static mesh (one tree, faster to trace; its parts cannot move)
+    #[arg(long, default_value = "instanced", value_parser = common::parse_layout)]
+    layout: quadray::Layout,
 }
 
 fn main() {
@@ -30,7 +34,7 @@ fn main() {
     let (w, h) = args.size;
     let common::SceneApp {
         mut app, bounds, ..
-    } = common::scene_app(args.scene.as_deref(), w, h, None);
+    } = common::scene_app(args.scene.as_deref(), w, h, None, args.layout);
     // Two orbiting lights replace the file's.
     let lights: Vec<_> = app
         .world_mut()

@@ -23,6 +23,10 @@ struct Args {
     workers: usize,
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
+    /// instanced: one tree per mesh, one entity per node; flatten: the file baked into one
+    /// static mesh (one tree, faster to trace; its parts cannot move)
+    #[arg(long, default_value = "instanced", value_parser = common::parse_layout)]
+    layout: quadray::Layout,
     /// Headless: render this many frames (the camera circles) and write them to --out
     #[arg(long, default_value_t = 0)]
     frames: u32,
@@ -38,7 +42,7 @@ fn main() {
         bounds,
         framing: c,
         had_lights,
-    } = common::scene_app(args.scene.as_deref(), w, h, Some(args.workers));
+    } = common::scene_app(args.scene.as_deref(), w, h, Some(args.workers), args.layout);
     if !had_lights {
         app.world_mut().spawn(TraceLight(quadray::scene_light(
             c.eye + glam::Vec3::Y * bounds.diagonal() * 0.3,

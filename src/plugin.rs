@@ -8,6 +8,9 @@ use std::sync::Arc;
 
 use bevy_app::{PluginGroup, PluginGroupBuilder};
 use bevy_ecs::prelude::*;
+use quadray_kernel::SceneError;
+
+use crate::Layout;
 
 pub use quadray_accel::plugin::{
     AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, TraceMesh, TreeCache,
@@ -45,12 +48,44 @@ impl PluginGroup for QuadrayPlugins {
 /// given one when no camera of the world renders yet; the others are there to switch to
 /// (insert one). Returns the entities spawned: meshes, instances, lights, then cameras in
 /// file order.
+///
+/// `layout` is [`Layout::Instanced`] for one tree per mesh, placed by one entity per node
+/// (what an app that moves parts of the file needs), or [`Layout::Flatten`] for the whole
+/// file baked into one world-space mesh at one unnamed instance (static batching: one tree
+/// to walk instead of the top level and every overlapping instance's, so a static scene of
+/// several meshes traces faster, as `render` and `bench` trace it).
+///
+/// # Errors
+/// [`SceneError::MeshOutOfRange`] when an instance names a mesh the file does not have
+/// (data edited after loading; the loader never gives one). Nothing is spawned then.
 pub fn spawn_gltf(
     world: &mut World,
-    data: quadray_gltf::GltfScene,
+    mut data: quadray_gltf::GltfScene,
     width: u32,
     height: u32,
-) -> Vec<Entity> {
+    layout: Layout,
+) -> Result<Vec<Entity>, SceneError> {
+    let meshes = data.meshes.len();
+    if let Some((instance, i)) = data
+        .instances
+        .iter()
+        .enumerate()
+        .find(|(_, i)| i.mesh >= meshes)
+    {
+        return Err(SceneError::MeshOutOfRange {
+            instance,
+            mesh: i.mesh,
+            meshes,
+        });
+    }
+    if layout == Layout::Flatten {
+        data.meshes = vec![data.flatten()];
+        data.instances = vec![quadray_gltf::MeshInstance {
+            mesh: 0,
+            world_from_object: glam::Affine3A::IDENTITY,
+            name: None,
+        }];
+    }
     let mut table = world.get_resource_or_insert_with(TraceMaterials::default);
     let (material_base, texture_base) = (table.materials.len(), table.textures.len());
     table
@@ -110,7 +145,7 @@ pub fn spawn_gltf(
         }
         out.push(e.id());
     }
-    out
+    Ok(out)
 }
 
 /// `mesh` with its material ids moved `base` places on, into a table where its file's

@@ -513,9 +513,8 @@ fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
 /// build or the flattening.
 #[test]
 fn prepare_names_broken_meshes_and_instances() {
-    let load = || {
-        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap()
-    };
+    let load =
+        || quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     for layout in [quadray::Layout::Flatten, quadray::Layout::Instanced] {
         let mut data = load();
         let last = data.meshes.len() - 1;

@@ -17,7 +17,7 @@ fn app() -> App {
     app.world_mut().resource_mut::<QuadraySettings>().workers = 2;
     let data =
         quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
-    spawn_gltf(app.world_mut(), data, 160, 120);
+    spawn_gltf(app.world_mut(), data, 160, 120, Layout::Instanced).unwrap();
     app
 }
 
@@ -213,7 +213,7 @@ fn every_gltf_camera_is_spawned_and_the_first_renders() {
     data.cameras.push(side);
     let mut app = App::new();
     app.add_plugins(QuadrayPlugins);
-    let spawned = spawn_gltf(app.world_mut(), data, 96, 72);
+    let spawned = spawn_gltf(app.world_mut(), data, 96, 72, Layout::Instanced).unwrap();
     let cameras: Vec<Entity> = spawned
         .iter()
         .copied()
@@ -288,7 +288,7 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
     let alone = |red: bool| {
         let mut app = App::new();
         app.add_plugins(QuadrayPlugins);
-        spawn_gltf(app.world_mut(), load(red), 96, 72);
+        spawn_gltf(app.world_mut(), load(red), 96, 72, Layout::Instanced).unwrap();
         app.update();
         assert_eq!(app.world().resource::<RenderStatus>().error, None);
         image(&mut app)
@@ -300,8 +300,8 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
     for keep_first in [true, false] {
         let mut app = App::new();
         app.add_plugins(QuadrayPlugins);
-        let first = spawn_gltf(app.world_mut(), load(false), 96, 72);
-        let second = spawn_gltf(app.world_mut(), load(true), 96, 72);
+        let first = spawn_gltf(app.world_mut(), load(false), 96, 72, Layout::Instanced).unwrap();
+        let second = spawn_gltf(app.world_mut(), load(true), 96, 72, Layout::Instanced).unwrap();
         let materials = app.world().resource::<TraceMaterials>().materials.len();
         assert_eq!(materials, 2 * load(false).materials.len());
         let second_camera = camera_of(&app, &second);
@@ -336,4 +336,60 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
             }
         );
     }
+}
+
+/// `Layout::Flatten` bakes a file into one static mesh at one instance, drawn as the
+/// instanced file is; a file whose instance names a missing mesh spawns nothing.
+#[test]
+fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
+    let load = || {
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap()
+    };
+    let meshes = load().meshes.len();
+    assert!(meshes > 1, "the default scene has several meshes to flatten");
+    let mut images = Vec::new();
+    for layout in [Layout::Instanced, Layout::Flatten] {
+        let mut app = App::new();
+        app.add_plugins(QuadrayPlugins);
+        spawn_gltf(app.world_mut(), load(), 160, 120, layout).unwrap();
+        let count = |app: &mut App, meshes: bool| {
+            if meshes {
+                app.world_mut().query::<&TraceMesh>().iter(app.world()).count()
+            } else {
+                app.world_mut()
+                    .query::<&MeshInstance>()
+                    .iter(app.world())
+                    .count()
+            }
+        };
+        let (m, i) = (count(&mut app, true), count(&mut app, false));
+        match layout {
+            Layout::Flatten => assert_eq!((m, i), (1, 1)),
+            Layout::Instanced => assert_eq!(m, meshes),
+        }
+        app.update();
+        assert_eq!(app.world().resource::<RenderStatus>().error, None);
+        images.push(image(&mut app));
+    }
+    // World-space vertices round differently from object-space ones taken through the
+    // instance transforms, so a few edge pixels may change; the picture may not.
+    let differ = images[0]
+        .chunks(4)
+        .zip(images[1].chunks(4))
+        .filter(|(a, b)| a.iter().zip(b.iter()).any(|(x, y)| x.abs_diff(*y) > 2))
+        .count();
+    assert!(
+        differ * 200 < 160 * 120,
+        "{differ} pixels differ between the layouts"
+    );
+    let mut data = load();
+    data.instances[0].mesh = meshes;
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    let before = app.world().entities().len();
+    for layout in [Layout::Instanced, Layout::Flatten] {
+        assert!(spawn_gltf(app.world_mut(), data.clone(), 16, 16, layout).is_err());
+    }
+    assert_eq!(app.world().entities().len(), before, "something was spawned");
+    assert!(app.world().resource::<TraceMaterials>().materials.is_empty());
 }

@@ -39,7 +39,7 @@ fn frames_run_without_error_and_memory_stays_flat() {
     app.add_plugins(QuadrayPlugins);
     let data =
         quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
-    spawn_gltf(app.world_mut(), data, 64, 48);
+    spawn_gltf(app.world_mut(), data, 64, 48, quadray::Layout::Instanced).unwrap();
     let blob = app
         .world_mut()
         .spawn((TraceMesh(Arc::new(wobble(0.0))), quadray::plugin::Deforming))

@@ -18,9 +18,15 @@ pub struct SceneApp {
 }
 
 /// Loads the scene at `scene` (default: the built-in one; exits on an error), adds
-/// `QuadrayPlugins` (with `workers` workers when given), spawns the scene's entities and, when the file
-/// has no camera, a `w` x `h` camera framing it.
-pub fn scene_app(scene: Option<&Path>, w: u32, h: u32, workers: Option<usize>) -> SceneApp {
+/// `QuadrayPlugins` (with `workers` workers when given), spawns the scene's entities in
+/// `layout` and, when the file has no camera, a `w` x `h` camera framing it.
+pub fn scene_app(
+    scene: Option<&Path>,
+    w: u32,
+    h: u32,
+    workers: Option<usize>,
+    layout: quadray::Layout,
+) -> SceneApp {
     use quadray::prelude::*;
     let data = load_or_exit(&scene_path(scene));
     let bounds = data.bounds();
@@ -33,7 +39,9 @@ pub fn scene_app(scene: Option<&Path>, w: u32, h: u32, workers: Option<usize>) -
     }
     let had_camera = !data.cameras.is_empty();
     let had_lights = !data.lights.is_empty();
-    quadray::plugin::spawn_gltf(app.world_mut(), data, w, h);
+    if let Err(e) = quadray::plugin::spawn_gltf(app.world_mut(), data, w, h, layout) {
+        die(e);
+    }
     let framing = quadray::framing_camera(&bounds, 45.0);
     if !had_camera {
         app.world_mut().spawn((
@@ -84,6 +92,23 @@ pub fn parse_camera(s: &str) -> Result<Camera, String> {
         up: parse_vec3(p[2])?,
         vfov_deg: p[3].parse().map_err(|e| format!("{s:?}: vfov: {e}"))?,
     })
+}
+
+/// Parses `instanced` or `flatten` (how `spawn_gltf` lays a file out).
+pub fn parse_layout(s: &str) -> Result<quadray::Layout, String> {
+    match s {
+        "instanced" => Ok(quadray::Layout::Instanced),
+        "flatten" => Ok(quadray::Layout::Flatten),
+        _ => Err(format!("{s:?}: expected instanced or flatten")),
+    }
+}
+
+/// The name `parse_layout` reads.
+pub fn layout_name(l: quadray::Layout) -> &'static str {
+    match l {
+        quadray::Layout::Instanced => "instanced",
+        quadray::Layout::Flatten => "flatten",
+    }
 }
 
 /// Parses `WxH`.
@@ -195,4 +220,56 @@ pub fn to_window_pixels(buf: &mut [u32], rgba8: &[u8]) {
     for (d, p) in buf.iter_mut().zip(rgba8.chunks_exact(4)) {
         *d = (p[0] as u32) << 16 | (p[1] as u32) << 8 | p[2] as u32;
     }
+}
+
+/// A scene of `../shared/scenes/scenes.json` (CONVENTIONS.md): its file, camera and light.
+pub struct ManifestScene {
+    pub name: String,
+    pub file: PathBuf,
+    pub camera: Camera,
+    pub light: Vec3,
+}
+
+/// The scenes of the manifest at `path` (only the one named `only`, when given), files
+/// resolved beside it.
+pub fn manifest_scenes(path: &Path, only: Option<&str>) -> Result<Vec<ManifestScene>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let v3 = |v: &serde_json::Value| -> Result<Vec3, String> {
+        let a = v
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .ok_or("bad vector in manifest")?;
+        let f = |i: usize| {
+            a[i].as_f64()
+                .map(|x| x as f32)
+                .ok_or("bad number in manifest")
+        };
+        Ok(Vec3::new(f(0)?, f(1)?, f(2)?))
+    };
+    let mut scenes = Vec::new();
+    for s in json.as_array().ok_or("manifest is not a list")? {
+        let name = s["name"].as_str().ok_or("scene without name")?.to_string();
+        if only.is_some_and(|o| o != name) {
+            continue;
+        }
+        let c = &s["camera"];
+        scenes.push(ManifestScene {
+            file: dir.join(s["file"].as_str().ok_or("scene without file")?),
+            camera: Camera {
+                eye: v3(&c["eye"])?,
+                target: v3(&c["target"])?,
+                up: v3(&c["up"])?,
+                vfov_deg: c["vfov_deg"].as_f64().ok_or("no vfov")? as f32,
+            },
+            light: v3(&s["light"]["position"])?,
+            name,
+        });
+    }
+    if scenes.is_empty() {
+        return Err("no scene selected".into());
+    }
+    Ok(scenes)
 }

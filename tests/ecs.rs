@@ -265,6 +265,7 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
                 quadray::shade::Texture {
                     image: Arc::new(green),
                     sampler: Default::default(),
+                    uv_transform: None,
                 },
             );
             for m in &mut data.materials {
@@ -342,11 +343,13 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
 /// instanced file is; a file whose instance names a missing mesh spawns nothing.
 #[test]
 fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
-    let load = || {
-        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap()
-    };
+    let load =
+        || quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
     let meshes = load().meshes.len();
-    assert!(meshes > 1, "the default scene has several meshes to flatten");
+    assert!(
+        meshes > 1,
+        "the default scene has several meshes to flatten"
+    );
     let mut images = Vec::new();
     for layout in [Layout::Instanced, Layout::Flatten] {
         let mut app = App::new();
@@ -354,7 +357,10 @@ fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
         spawn_gltf(app.world_mut(), load(), 160, 120, layout).unwrap();
         let count = |app: &mut App, meshes: bool| {
             if meshes {
-                app.world_mut().query::<&TraceMesh>().iter(app.world()).count()
+                app.world_mut()
+                    .query::<&TraceMesh>()
+                    .iter(app.world())
+                    .count()
             } else {
                 app.world_mut()
                     .query::<&MeshInstance>()
@@ -390,6 +396,15 @@ fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
     for layout in [Layout::Instanced, Layout::Flatten] {
         assert!(spawn_gltf(app.world_mut(), data.clone(), 16, 16, layout).is_err());
     }
-    assert_eq!(app.world().entities().len(), before, "something was spawned");
-    assert!(app.world().resource::<TraceMaterials>().materials.is_empty());
+    assert_eq!(
+        app.world().entities().len(),
+        before,
+        "something was spawned"
+    );
+    assert!(
+        app.world()
+            .resource::<TraceMaterials>()
+            .materials
+            .is_empty()
+    );
 }

@@ -450,3 +450,52 @@ fn lights_that_cannot_light_are_typed_errors_or_skipped_with_a_warning() {
     let s = from_bytes(triangle_with_light(r#"{"type":"point"}"#, zero).as_bytes()).unwrap();
     assert_eq!(s.lights.len(), 1);
 }
+
+/// KHR_texture_transform (required here) is applied: each texture read through a
+/// transform is a texture of its own sharing the image, made once per transform, and a
+/// reference without one reads the texture as it is.
+#[test]
+fn texture_transforms_load_as_textures_of_their_own() {
+    let png = png_claiming(1, 1);
+    let doc = with_images(&[&png], &[0]);
+    let xf = |offset: &str, rotation: f32, scale: &str| {
+        format!(
+            r#""extensions":{{"KHR_texture_transform":{{"offset":{offset},"rotation":{rotation},"scale":{scale}}}}}"#
+        )
+    };
+    let tiled = xf("[0.5,0]", std::f32::consts::FRAC_PI_2, "[2,1]");
+    let other = xf("[0,0]", 0.0, "[3,3]");
+    let materials = format!(
+        r#""materials":[{{"pbrMetallicRoughness":{{"baseColorTexture":{{"index":0,{tiled}}}}}}},
+            {{"pbrMetallicRoughness":{{"baseColorTexture":{{"index":0,{tiled}}}}}}},
+            {{"pbrMetallicRoughness":{{"baseColorTexture":{{"index":0,{other}}}}},
+              "emissiveFactor":[1,1,1],"emissiveTexture":{{"index":0}}}}],"#
+    );
+    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
+    assert!(doc.contains(old));
+    let doc = doc.replace(old, &materials).replace(
+        r#"{"asset":{"version":"2.0"},"#,
+        r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"extensionsRequired":["KHR_texture_transform"],"#,
+    );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    assert_eq!(
+        s.textures.len(),
+        3,
+        "the texture and one copy per transform"
+    );
+    assert_eq!(s.materials[0].base_color_texture, Some(1));
+    assert_eq!(s.materials[1].base_color_texture, Some(1));
+    assert_eq!(s.materials[2].base_color_texture, Some(2));
+    assert_eq!(s.materials[2].emissive_texture, Some(0));
+    assert_eq!(s.textures[0].uv_transform, None);
+    let expected = quadray::shade::UvTransform::from_offset_rotation_scale(
+        glam::Vec2::new(0.5, 0.0),
+        std::f32::consts::FRAC_PI_2,
+        glam::Vec2::new(2.0, 1.0),
+    );
+    assert_eq!(s.textures[1].uv_transform, Some(expected));
+    assert!(Arc::ptr_eq(&s.textures[1].image, &s.textures[0].image));
+    assert_eq!(s.textures[1].sampler, s.textures[0].sampler);
+    let scale3 = s.textures[2].uv_transform.unwrap();
+    assert_eq!(scale3.area_scale(), 9.0);
+}

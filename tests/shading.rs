@@ -264,6 +264,7 @@ fn checker_texture_samples_bilinearly_with_each_wrap_mode() {
             wrap_v: wrap,
             filter,
         },
+        uv_transform: None,
     };
     let lin = tex(Wrap::Repeat, Filter::Linear);
     // Texel centres read the texel; the image centre averages all four.
@@ -337,6 +338,7 @@ fn an_alpha_masked_quad_casts_shadow_only_where_it_is_opaque() {
             wrap_v: Wrap::ClampToEdge,
             filter: Filter::Nearest,
         },
+        uv_transform: None,
     };
     let ground = Material {
         base_color: Vec4::splat(0.8),
@@ -681,6 +683,7 @@ fn a_minified_texture_is_read_at_the_mip_level_of_each_ray_cone() {
     let tex = Texture {
         image: fine_checker(),
         sampler: Sampler::default(),
+        uv_transform: None,
     };
     let mat = Material {
         base_color_texture: Some(0),
@@ -781,6 +784,75 @@ fn rgb_encoding_matches_the_channel_encoding_on_every_kind_of_input() {
             got,
             [lut.encode(r), lut.encode(g), lut.encode(b), 255],
             "{r} {g} {b}"
+        );
+    }
+}
+
+/// A texture scaled by its KHR_texture_transform tiles the surface as UVs scaled by the
+/// same factor do, pixel for pixel, under SIMD and one-by-one shading: the mapping and the
+/// mip level both follow the transform.
+#[test]
+fn a_uv_transform_tiles_a_texture_as_scaled_uvs_do() {
+    // An 8x8 checker shows where texels land; the 256x256 one, which mip levels turn grey,
+    // shows which level is read.
+    let coarse = {
+        let p: Vec<u8> = (0..64u32)
+            .flat_map(|i| {
+                let c = if (i % 8 + i / 8) % 2 == 0 { 20 } else { 235 };
+                [c, c, c, 255]
+            })
+            .collect();
+        Arc::new(Image::from_srgb8(8, 8, &p).unwrap())
+    };
+    for image in [coarse, fine_checker()] {
+        uv_transform_case(image);
+    }
+}
+
+fn uv_transform_case(image: Arc<Image>) {
+    let checker = |uv_transform| Texture {
+        image: image.clone(),
+        sampler: Sampler::default(),
+        uv_transform,
+    };
+    let mat = Material {
+        base_color_texture: Some(0),
+        ..Material::default()
+    };
+    let twice =
+        quadray::shade::UvTransform::from_offset_rotation_scale(Vec2::ZERO, 0.0, Vec2::splat(2.0));
+    let scene = |uv_scale: f32, tex: Texture| {
+        let mut quad = quad_y(0.0, 1.0, 0);
+        for uv in quad.uvs.as_mut().unwrap() {
+            *uv *= uv_scale;
+        }
+        let mut s = setup(vec![quad], vec![mat.clone()], vec![tex], vec![], Vec3::ZERO);
+        s.shading.ambient = Vec3::ONE;
+        s
+    };
+    let cam = Camera {
+        // Close enough that texels cover several pixels (the fine checker is a flat grey
+        // at the levels a far view reads), tilted so that the levels vary over the image.
+        eye: Vec3::new(0.1, 0.5, 0.4),
+        target: Vec3::new(-0.2, 0.0, -0.3),
+        up: Vec3::Z,
+        vfov_deg: 60.0,
+    };
+    let (w, h) = (96, 72);
+    for simd in [true, false] {
+        let mut settings = RenderSettings::default();
+        settings.shade.simd = simd;
+        let img = |s: &Setup| render_with(s, &cam, w, h, settings);
+        let transformed = img(&scene(1.0, checker(Some(twice))));
+        let scaled_uvs = img(&scene(2.0, checker(None)));
+        let plain = img(&scene(1.0, checker(None)));
+        assert!(
+            transformed == scaled_uvs,
+            "simd {simd}: the transform is not the scaled UVs"
+        );
+        assert!(
+            transformed != plain,
+            "simd {simd}: the transform changed nothing"
         );
     }
 }

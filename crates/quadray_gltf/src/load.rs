@@ -11,7 +11,7 @@ use quadray_accel::{Aabb, Mesh};
 use quadray_kernel::Camera;
 use quadray_shade::{
     AlphaMode, Filter, Image, Light, LightError, LightKind, MAX_TEXTURE_SIDE, Material, Sampler,
-    Texture, Wrap,
+    Texture, UvTransform, Wrap,
 };
 
 use crate::{GltfError, GltfErrorKind as K};
@@ -281,9 +281,16 @@ impl Loader<'_> {
                     wrap_v: wrap(s.wrap_t()),
                     filter,
                 },
+                uv_transform: None,
             });
         }
-        let mut materials: Vec<Material> = doc.materials().map(|m| self.material(&m)).collect();
+        // A texture read through a KHR_texture_transform is an entry of its own (the image
+        // shared), one per texture and transform.
+        let mut transformed = HashMap::new();
+        let mut materials: Vec<Material> = doc
+            .materials()
+            .map(|m| self.material(&m, &mut textures, &mut transformed))
+            .collect();
         let default_material = materials.len() as u32;
         materials.push(Material {
             name: "default".into(),
@@ -527,18 +534,19 @@ impl Loader<'_> {
             .map_err(|e| K::Image(format!("image {}: {e}", img.index())))
     }
 
-    fn material(&mut self, m: &gltf::Material) -> Material {
+    fn material(
+        &mut self,
+        m: &gltf::Material,
+        textures: &mut Vec<Texture>,
+        transformed: &mut HashMap<(usize, [u32; 6]), usize>,
+    ) -> Material {
         let pbr = m.pbr_metallic_roughness();
-        let base_color_texture = pbr.base_color_texture().map(|info| {
-            if info.tex_coord() != 0 {
-                self.warnings.push(format!(
-                    "material {:?}: texture uses TEXCOORD_{}, read as TEXCOORD_0",
-                    m.name(),
-                    info.tex_coord()
-                ));
-            }
-            info.texture().index()
-        });
+        let base_color_texture = pbr
+            .base_color_texture()
+            .map(|info| self.texture_ref(m, &info, textures, transformed));
+        let emissive_texture = m
+            .emissive_texture()
+            .map(|info| self.texture_ref(m, &info, textures, transformed));
         let alpha_mode = match m.alpha_mode() {
             gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
             gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
@@ -551,7 +559,7 @@ impl Loader<'_> {
             metallic: pbr.metallic_factor(),
             roughness: pbr.roughness_factor(),
             emissive: Vec3::from_array(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
-            emissive_texture: m.emissive_texture().map(|info| info.texture().index()),
+            emissive_texture,
             alpha_mode,
             transmission: m
                 .transmission()
@@ -560,6 +568,57 @@ impl Loader<'_> {
             ior: m.ior().unwrap_or(1.5),
             double_sided: m.double_sided(),
         }
+    }
+
+    /// The index in `textures` of what `info` reads: its texture, or a copy of it with
+    /// the KHR_texture_transform of `info` (made once per texture and transform).
+    fn texture_ref(
+        &mut self,
+        m: &gltf::Material,
+        info: &gltf::texture::Info,
+        textures: &mut Vec<Texture>,
+        transformed: &mut HashMap<(usize, [u32; 6]), usize>,
+    ) -> usize {
+        let index = info.texture().index();
+        let transform = info.texture_transform();
+        let tex_coord = transform
+            .as_ref()
+            .and_then(|t| t.tex_coord())
+            .unwrap_or(info.tex_coord());
+        if tex_coord != 0 {
+            self.warnings.push(format!(
+                "material {:?}: texture uses TEXCOORD_{tex_coord}, read as TEXCOORD_0",
+                m.name()
+            ));
+        }
+        let Some(t) = transform else {
+            return index;
+        };
+        let uv = UvTransform::from_offset_rotation_scale(
+            Vec2::from_array(t.offset()),
+            t.rotation(),
+            Vec2::from_array(t.scale()),
+        );
+        if !uv.rows.iter().flatten().all(|x| x.is_finite()) {
+            self.warnings.push(format!(
+                "material {:?}: texture {index} has a non-finite KHR_texture_transform, ignored",
+                m.name()
+            ));
+            return index;
+        }
+        let Some(mut copy) = textures.get(index).cloned() else {
+            return index;
+        };
+        let [r0, r1] = uv.rows;
+        let key = (
+            index,
+            [r0[0], r0[1], r0[2], r1[0], r1[1], r1[2]].map(f32::to_bits),
+        );
+        *transformed.entry(key).or_insert_with(|| {
+            copy.uv_transform = Some(uv);
+            textures.push(copy);
+            textures.len() - 1
+        })
     }
 
     fn mesh(

@@ -20,7 +20,7 @@ pub use shade::{
     ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint, refract, shade_batch,
 };
 pub use texture::{
-    Filter, Image, MAX_TEXTURE_SIDE, Sampler, Srgb8Table, Texture, TextureError, Wrap,
+    Filter, Image, MAX_TEXTURE_SIDE, Sampler, Srgb8Table, Texture, TextureError, UvTransform, Wrap,
     linear_to_srgb, linear_to_srgb8, srgb_to_linear, srgb8_table,
 };
 

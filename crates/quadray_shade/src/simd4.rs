@@ -125,6 +125,17 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
     };
     let w = Vec4::from_array(imgs.map(|i| i.width() as f32));
     let h = Vec4::from_array(imgs.map(|i| i.height() as f32));
+    // As `Texture::sample_level`: the transform first, in the same steps per lane.
+    let (u, v) = match &t.uv_transform {
+        Some(m) => {
+            let [r0, r1] = m.rows;
+            (
+                (Vec4::splat(r0[0]) * u + Vec4::splat(r0[1]) * v) + Vec4::splat(r0[2]),
+                (Vec4::splat(r1[0]) * u + Vec4::splat(r1[1]) * v) + Vec4::splat(r1[2]),
+            )
+        }
+        None => (u, v),
+    };
     let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
     let (u, v) = (fin(u), fin(v));
     let x = u * w;
@@ -788,6 +799,7 @@ mod tests {
                             wrap_v: wrap,
                             filter,
                         },
+                        uv_transform: None,
                     })
             })
     }
@@ -852,6 +864,37 @@ mod tests {
             }
         }
         assert!(edge_lanes > 1000, "only {edge_lanes} lanes read at an edge");
+    }
+
+    /// A four-lane read through a texture's UV transform is the read of the mapped
+    /// coordinates without it, bit for bit: the lanes map them in the steps of
+    /// `UvTransform::apply`.
+    #[test]
+    fn four_lanes_map_coordinates_as_one_by_one_does() {
+        let image = Arc::new(crate::texture::tests::sparse_image(37, 29));
+        let map = crate::UvTransform::from_offset_rotation_scale(
+            Vec2::new(0.3, -1.2),
+            0.7,
+            Vec2::new(1.7, -2.4),
+        );
+        let mut unit = uniform(0x1234_5678);
+        for plain in every_sampler(&image) {
+            let moved = Texture {
+                uv_transform: Some(map),
+                ..plain.clone()
+            };
+            for _ in 0..500 {
+                let uv: [Vec2; 4] =
+                    std::array::from_fn(|_| Vec2::new(unit() * 3.0 - 1.0, unit() * 3.0 - 1.0));
+                let level = std::array::from_fn(|_| (unit() * 4.0) as u32);
+                let mapped = uv.map(|q| map.apply(q));
+                let lanes = |t: &Texture, q: &[Vec2; 4]| {
+                    let (u, v) = (q.map(|q| q.x), q.map(|q| q.y));
+                    sample4(t, Vec4::from_array(u), Vec4::from_array(v), level, false)
+                };
+                assert_eq!(lanes(&moved, &uv), lanes(&plain, &mapped));
+            }
+        }
     }
 
     /// Skipping black blocks changes no RGB a read would give, at any level, wrap mode,

@@ -584,6 +584,50 @@ pub struct Texture {
     pub image: Arc<Image>,
     /// How to read them.
     pub sampler: Sampler,
+    /// Where texture coordinates are taken before the image is read (glTF's
+    /// KHR_texture_transform); `None` reads them as they are.
+    pub uv_transform: Option<UvTransform>,
+}
+
+/// An affine map of texture coordinates, `uv' = M (u, v, 1)`: KHR_texture_transform's
+/// translation times rotation times scale.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UvTransform {
+    /// The two rows of `M`.
+    pub rows: [[f32; 3]; 2],
+}
+
+impl UvTransform {
+    /// KHR_texture_transform's map: `offset`, then `rotation` (radians, counter-clockwise
+    /// in UV space), then `scale`, in the order the extension composes them.
+    pub fn from_offset_rotation_scale(offset: Vec2, rotation: f32, scale: Vec2) -> UvTransform {
+        let (sin, cos) = rotation.sin_cos();
+        UvTransform {
+            rows: [
+                [cos * scale.x, sin * scale.y, offset.x],
+                [-sin * scale.x, cos * scale.y, offset.y],
+            ],
+        }
+    }
+
+    /// `uv` mapped, each component as `(a u + b v) + c` (the four-lane reads in
+    /// `simd4.rs` take the same steps, so both read the same texels).
+    #[inline(always)]
+    pub fn apply(&self, uv: Vec2) -> Vec2 {
+        let [r0, r1] = self.rows;
+        Vec2::new(
+            (r0[0] * uv.x + r0[1] * uv.y) + r0[2],
+            (r1[0] * uv.x + r1[1] * uv.y) + r1[2],
+        )
+    }
+
+    /// How much the map scales areas, `|det M|`: a footprint of `a` UV units squared
+    /// covers `a |det M|` of the image's.
+    #[inline]
+    pub fn area_scale(&self) -> f32 {
+        let [r0, r1] = self.rows;
+        (r0[0] * r1[1] - r0[1] * r1[0]).abs()
+    }
 }
 
 #[inline]
@@ -605,7 +649,8 @@ pub(crate) fn wrap_index(i: i64, n: u32, mode: Wrap) -> u32 {
 
 impl Texture {
     /// The filtered texel at `uv` (glTF convention: (0, 0) is the top-left of the image,
-    /// texel centres at half-integers) of level 0. A non-finite `uv` reads texel (0, 0).
+    /// texel centres at half-integers) of level 0, after [`Texture::uv_transform`]. A
+    /// non-finite `uv` reads texel (0, 0).
     pub fn sample(&self, uv: Vec2) -> Vec4 {
         self.sample_level(uv, 0)
     }
@@ -616,6 +661,11 @@ impl Texture {
     /// exponent: `floor(log2(2 y) / 2)`.
     #[inline]
     pub fn level_for(&self, footprint: f32) -> u32 {
+        // The footprint is in the mesh's UV units; the image is read in transformed ones.
+        let footprint = match &self.uv_transform {
+            Some(t) => footprint * t.area_scale(),
+            None => footprint,
+        };
         let y = 2.0 * footprint * (self.image.width() as f32 * self.image.height() as f32);
         if !(y >= 4.0) {
             return 0;
@@ -632,6 +682,10 @@ impl Texture {
     /// [`Texture::sample`] at mip level `level` (clamped to the smallest).
     pub fn sample_level(&self, uv: Vec2, level: u32) -> Vec4 {
         let img = self.image.level(level);
+        let uv = match &self.uv_transform {
+            Some(t) => t.apply(uv),
+            None => uv,
+        };
         let uv = if uv.is_finite() { uv } else { Vec2::ZERO };
         let x = uv.x as f64 * img.width as f64;
         let y = uv.y as f64 * img.height as f64;
@@ -695,6 +749,54 @@ pub(crate) mod tests {
         let mut two = [[7u8; 4]; 2];
         lut.encode_rgb_run(&colors, &mut two);
         assert_eq!(two, [lut.encode_rgb(colors[0]), lut.encode_rgb(colors[1])]);
+    }
+
+    /// KHR_texture_transform's matrix: translation times rotation times scale, with the
+    /// extension's sense of rotation; a read through it is the plain read of the mapped
+    /// coordinates, and the mip level follows the scale of areas.
+    #[test]
+    fn a_uv_transform_maps_as_the_extension_composes_it() {
+        use std::f32::consts::FRAC_PI_2;
+        let t = UvTransform::from_offset_rotation_scale(
+            Vec2::new(0.5, 0.0),
+            FRAC_PI_2,
+            Vec2::new(2.0, 1.0),
+        );
+        // Scale (2, 1), then a quarter turn: (u, v) to (v, -2u); then the offset.
+        let q = t.apply(Vec2::new(0.25, 0.1));
+        assert!((q - Vec2::new(0.6, -0.5)).abs().max_element() < 1e-6, "{q}");
+        assert!((t.area_scale() - 2.0).abs() < 1e-6);
+        let image = Arc::new(sparse_image(37, 29));
+        let plain = Texture {
+            image: image.clone(),
+            sampler: Sampler::default(),
+            uv_transform: None,
+        };
+        let moved = Texture {
+            uv_transform: Some(t),
+            ..plain.clone()
+        };
+        let mut rnd = lcg(7);
+        for _ in 0..500 {
+            let uv = Vec2::new(rnd() as f32 / 16_777_216.0, rnd() as f32 / 16_777_216.0);
+            let level = rnd() % 4;
+            assert_eq!(
+                moved.sample_level(uv, level),
+                plain.sample_level(t.apply(uv), level)
+            );
+        }
+        // Four times the area a texel: one level further down the chain.
+        let big = Texture {
+            uv_transform: Some(UvTransform::from_offset_rotation_scale(
+                Vec2::ZERO,
+                0.0,
+                Vec2::splat(2.0),
+            )),
+            ..plain.clone()
+        };
+        let footprint = 64.0 / (37.0 * 29.0);
+        assert_eq!(big.level_for(footprint), plain.level_for(footprint) + 1);
+        assert_eq!(big.level_for(footprint / 4.0), plain.level_for(footprint));
     }
 
     /// A small linear congruential generator's top 24 bits, for test images.

@@ -56,8 +56,9 @@ impl PluginGroup for QuadrayPlugins {
 /// several meshes traces faster, as `render` and `bench` trace it).
 ///
 /// # Errors
-/// [`SceneError::MeshOutOfRange`] when an instance names a mesh the file does not have
-/// (data edited after loading; the loader never gives one). Nothing is spawned then.
+/// What [`quadray_gltf::GltfScene::check`] finds: a mesh that fails `Mesh::check` or an
+/// instance of a mesh the file does not have (data edited after loading; the loader never
+/// gives either). Nothing is spawned then.
 pub fn spawn_gltf(
     world: &mut World,
     mut data: quadray_gltf::GltfScene,
@@ -65,19 +66,7 @@ pub fn spawn_gltf(
     height: u32,
     layout: Layout,
 ) -> Result<Vec<Entity>, SceneError> {
-    let meshes = data.meshes.len();
-    if let Some((instance, i)) = data
-        .instances
-        .iter()
-        .enumerate()
-        .find(|(_, i)| i.mesh >= meshes)
-    {
-        return Err(SceneError::MeshOutOfRange {
-            instance,
-            mesh: i.mesh,
-            meshes,
-        });
-    }
+    data.check()?;
     if layout == Layout::Flatten {
         data.meshes = vec![data.flatten()];
         data.instances = vec![quadray_gltf::MeshInstance {

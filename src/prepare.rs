@@ -49,23 +49,7 @@ pub fn prepare(
     settings: &KdSettings,
 ) -> Result<PreparedScene, SceneError> {
     let start = Instant::now();
-    for (mesh, m) in data.meshes.iter().enumerate() {
-        m.check()
-            .map_err(|error| SceneError::BadMesh { mesh, error })?;
-    }
-    let meshes = data.meshes.len();
-    if let Some((instance, i)) = data
-        .instances
-        .iter()
-        .enumerate()
-        .find(|(_, i)| i.mesh >= meshes)
-    {
-        return Err(SceneError::MeshOutOfRange {
-            instance,
-            mesh: i.mesh,
-            meshes,
-        });
-    }
+    data.check()?;
     let bounds = data.bounds();
     let camera = data.cameras.first().map(|c| c.camera);
     let (meshes, instances): (Vec<Mesh>, Vec<Instance>) = match layout {

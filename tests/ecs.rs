@@ -340,7 +340,8 @@ fn a_second_gltf_file_keeps_the_materials_of_the_first() {
 }
 
 /// `Layout::Flatten` bakes a file into one static mesh at one instance, drawn as the
-/// instanced file is; a file whose instance names a missing mesh spawns nothing.
+/// instanced file is; a file whose instance names a missing mesh, or whose mesh is
+/// broken, spawns nothing.
 #[test]
 fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
     let load =
@@ -388,13 +389,22 @@ fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
         differ * 200 < 160 * 120,
         "{differ} pixels differ between the layouts"
     );
-    let mut data = load();
-    data.instances[0].mesh = meshes;
+    let mut missing_mesh = load();
+    missing_mesh.instances[0].mesh = meshes;
+    let mut broken_mesh = load();
+    broken_mesh.meshes[0].indices[0][0] = u32::MAX;
     let mut app = App::new();
     app.add_plugins(QuadrayPlugins);
     let before = app.world().entities().len();
     for layout in [Layout::Instanced, Layout::Flatten] {
-        assert!(spawn_gltf(app.world_mut(), data.clone(), 16, 16, layout).is_err());
+        assert!(matches!(
+            spawn_gltf(app.world_mut(), missing_mesh.clone(), 16, 16, layout),
+            Err(quadray::kernel::SceneError::MeshOutOfRange { instance: 0, .. })
+        ));
+        assert!(matches!(
+            spawn_gltf(app.world_mut(), broken_mesh.clone(), 16, 16, layout),
+            Err(quadray::kernel::SceneError::BadMesh { mesh: 0, .. })
+        ));
     }
     assert_eq!(
         app.world().entities().len(),

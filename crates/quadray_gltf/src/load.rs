@@ -8,7 +8,7 @@ use base64::Engine;
 use glam::{Affine3A, Mat4, Vec2, Vec3, Vec4};
 use gltf::accessor::{DataType, Dimensions};
 use quadray_accel::{Aabb, Mesh};
-use quadray_kernel::Camera;
+use quadray_kernel::{Camera, SceneError};
 use quadray_shade::{
     AlphaMode, Filter, Image, Light, LightError, LightKind, MAX_TEXTURE_SIDE, Material, Sampler,
     Texture, UvTransform, Wrap,
@@ -93,6 +93,28 @@ pub struct GltfScene {
 }
 
 impl GltfScene {
+    /// Checks what the loader guarantees and edits of the public fields can break: every
+    /// mesh passes [`Mesh::check`] and every instance names a mesh of the scene. The
+    /// other methods assume both (they index meshes by instance).
+    ///
+    /// # Errors
+    /// [`SceneError::BadMesh`] or [`SceneError::MeshOutOfRange`], the first found.
+    pub fn check(&self) -> Result<(), SceneError> {
+        for (mesh, m) in self.meshes.iter().enumerate() {
+            m.check()
+                .map_err(|error| SceneError::BadMesh { mesh, error })?;
+        }
+        let meshes = self.meshes.len();
+        match self.instances.iter().position(|i| i.mesh >= meshes) {
+            Some(instance) => Err(SceneError::MeshOutOfRange {
+                instance,
+                mesh: self.instances[instance].mesh,
+                meshes,
+            }),
+            None => Ok(()),
+        }
+    }
+
     /// Triangles of every instance.
     pub fn triangle_count(&self) -> usize {
         self.instances

@@ -499,3 +499,73 @@ fn texture_transforms_load_as_textures_of_their_own() {
     let scale3 = s.textures[2].uv_transform.unwrap();
     assert_eq!(scale3.area_scale(), 9.0);
 }
+
+/// A triangle whose POSITION is non-normalized i16 (stride 8), NORMAL normalized i8 (stride
+/// 4) and TEXCOORD_0 non-normalized u16, with `extensions` (the JSON members naming them).
+fn quantized_triangle(extensions: &str) -> String {
+    let mut bin = Vec::new();
+    for p in [[0i16, 0, 0], [100, 0, 0], [0, -200, 50]] {
+        for c in p {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+        bin.extend_from_slice(&[0, 0]);
+    }
+    for n in [[0i8, 0, 127], [0, 127, 0], [-128, 0, 0]] {
+        bin.extend(n.map(|c| c as u8));
+        bin.push(0);
+    }
+    for t in [[0u16, 0], [3, 0], [0, 7]] {
+        for c in t {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for i in [0u16, 1, 2, 0] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},{extensions}"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0,"NORMAL":1,"TEXCOORD_0":2}},"indices":3}}]}}],
+        "accessors":[{{"bufferView":0,"componentType":5122,"count":3,"type":"VEC3","min":[0,-200,0],"max":[100,0,50]}},
+                     {{"bufferView":1,"componentType":5120,"normalized":true,"count":3,"type":"VEC3"}},
+                     {{"bufferView":2,"componentType":5123,"count":3,"type":"VEC2"}},
+                     {{"bufferView":3,"componentType":5123,"count":3,"type":"SCALAR"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":24,"byteStride":8}},
+                       {{"buffer":0,"byteOffset":24,"byteLength":12,"byteStride":4}},
+                       {{"buffer":0,"byteOffset":36,"byteLength":12}},
+                       {{"buffer":0,"byteOffset":48,"byteLength":6}}],
+        "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
+        bin.len()
+    )
+}
+
+/// KHR_mesh_quantization's integer attributes load as the spec maps them; without the
+/// extension the same integers are a typed error naming the accessor.
+#[test]
+fn quantized_attributes_load_and_need_their_extension() {
+    use glam::{Vec2, Vec3};
+    let ext = r#""extensionsUsed":["KHR_mesh_quantization"],"extensionsRequired":["KHR_mesh_quantization"],"#;
+    let s = from_bytes(quantized_triangle(ext).as_bytes()).unwrap();
+    let m = &s.meshes[0];
+    assert_eq!(
+        m.positions,
+        [
+            Vec3::ZERO,
+            Vec3::new(100.0, 0.0, 0.0),
+            Vec3::new(0.0, -200.0, 50.0)
+        ]
+    );
+    assert_eq!(
+        m.normals.as_deref(),
+        Some(&[Vec3::Z, Vec3::Y, -Vec3::X][..])
+    );
+    assert_eq!(
+        m.uvs.as_deref(),
+        Some(&[Vec2::ZERO, Vec2::new(3.0, 0.0), Vec2::new(0.0, 7.0)][..])
+    );
+    let e = from_bytes(quantized_triangle("").as_bytes()).unwrap_err();
+    assert!(
+        matches!(e.kind, GltfErrorKind::Unsupported(ref m) if m.contains("POSITION accessor 0") && m.contains("KHR_mesh_quantization")),
+        "{e}"
+    );
+}

@@ -23,6 +23,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_ior",
     "KHR_materials_emissive_strength",
     "KHR_texture_transform",
+    "KHR_mesh_quantization",
 ];
 
 /// Deepest node hierarchy accepted; deeper (or cyclic) graphs are refused.
@@ -193,6 +194,7 @@ pub fn load_from_slice(
             base,
             opts,
             warnings: Vec::new(),
+            quantized: false,
         }
         .run(bytes)
     })) {
@@ -212,6 +214,8 @@ struct Loader<'a> {
     base: Option<&'a Path>,
     opts: &'a LoadOptions,
     warnings: Vec<String>,
+    /// The file uses KHR_mesh_quantization: vertex attributes may be integers.
+    quantized: bool,
 }
 
 fn malformed(e: gltf::Error) -> K {
@@ -231,9 +235,18 @@ impl Loader<'_> {
                 return Err(K::UnsupportedExtension(ext.to_string()));
             }
         }
-        drop(unchecked);
-        let gltf = gltf::Gltf::from_slice(bytes).map_err(malformed)?;
+        // KHR_mesh_quantization has no JSON of its own for gltf-json to parse, which
+        // refuses it as required: it is checked above and taken off the list validated.
+        let gltf::Gltf { document, blob } = unchecked;
+        let mut json = document.into_json();
+        json.extensions_required
+            .retain(|e| e != "KHR_mesh_quantization");
+        let gltf = gltf::Gltf {
+            document: gltf::Document::from_json(json).map_err(malformed)?,
+            blob,
+        };
         let doc = &gltf.document;
+        self.quantized = doc.extensions_used().any(|e| e == "KHR_mesh_quantization");
         check_what_the_parser_unwraps(doc.as_json())?;
 
         // Step 2: buffers.
@@ -676,14 +689,14 @@ impl Loader<'_> {
                 ));
                 continue;
             };
-            let positions = read_vec3(&pos_acc, buffers, "POSITION")?;
+            let positions = read_vec3(&pos_acc, buffers, "POSITION", self.quantized)?;
             let nv = positions.len();
             let prim_normals = match p.get(&gltf::Semantic::Normals) {
-                Some(a) => Some(read_vec3(&a, buffers, "NORMAL")?),
+                Some(a) => Some(read_vec3(&a, buffers, "NORMAL", self.quantized)?),
                 None => None,
             };
             let prim_uvs = match p.get(&gltf::Semantic::TexCoords(0)) {
-                Some(a) => Some(read_vec2(&a, buffers)?),
+                Some(a) => Some(read_vec2(&a, buffers, self.quantized)?),
                 None => None,
             };
             for (attr, len) in [
@@ -887,25 +900,74 @@ fn f32_at(b: &[u8], o: usize) -> f32 {
     f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
 }
 
-fn read_vec3(a: &gltf::Accessor, buffers: &[Vec<u8>], what: &str) -> Result<Vec<Vec3>, K> {
-    if a.dimensions() != Dimensions::Vec3 || a.data_type() != DataType::F32 {
+/// How to read one component of an attribute accessor as f32, or `None` for a component
+/// type the attribute may not have. Floats always, and for UVs unsigned bytes and shorts
+/// read as normalized (core glTF's only integer UVs). With KHR_mesh_quantization
+/// (`quantized`), every attribute may also be a signed or unsigned 8- or 16-bit integer:
+/// normalized ones map as the spec says (unsigned `c / MAX`, signed `max(c / MAX, -1)`),
+/// others convert as they are (the node's transform scales them).
+fn component_reader(
+    a: &gltf::Accessor,
+    quantized: bool,
+    uv: bool,
+) -> Option<fn(&[u8], usize) -> f32> {
+    let t = a.data_type();
+    if t == DataType::F32 {
+        return Some(f32_at);
+    }
+    let core_uv = uv && matches!(t, DataType::U8 | DataType::U16);
+    if !quantized && !core_uv {
+        return None;
+    }
+    Some(match (t, a.normalized() || (core_uv && !quantized)) {
+        (DataType::U8, true) => |b, o| b[o] as f32 / 255.0,
+        (DataType::U16, true) => |b, o| u16_at(b, o) as f32 / 65535.0,
+        (DataType::I8, true) => |b, o| (b[o] as i8 as f32 / 127.0).max(-1.0),
+        (DataType::I16, true) => |b, o| (u16_at(b, o) as i16 as f32 / 32767.0).max(-1.0),
+        (DataType::U8, false) => |b, o| b[o] as f32,
+        (DataType::U16, false) => |b, o| u16_at(b, o) as f32,
+        (DataType::I8, false) => |b, o| b[o] as i8 as f32,
+        (DataType::I16, false) => |b, o| u16_at(b, o) as i16 as f32,
+        _ => return None,
+    })
+}
+
+fn u16_at(b: &[u8], o: usize) -> u16 {
+    u16::from_le_bytes([b[o], b[o + 1]])
+}
+
+fn read_vec3(
+    a: &gltf::Accessor,
+    buffers: &[Vec<u8>],
+    what: &str,
+    quantized: bool,
+) -> Result<Vec<Vec3>, K> {
+    let read = component_reader(a, quantized, false).filter(|_| a.dimensions() == Dimensions::Vec3);
+    let Some(read) = read else {
         return Err(K::Unsupported(format!(
-            "{what} accessor {} is {:?} {:?}, not float VEC3",
+            "{what} accessor {} is {:?} {:?}{}, not float VEC3{}",
             a.index(),
             a.data_type(),
-            a.dimensions()
+            a.dimensions(),
+            if a.normalized() { " normalized" } else { "" },
+            if quantized {
+                " or 8- or 16-bit integer VEC3"
+            } else {
+                " (integers need KHR_mesh_quantization)"
+            }
         )));
-    }
+    };
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
+    let cs = a.data_type().size();
     Ok((0..a.count())
         .map(|i| {
             let o = off + i * stride;
-            Vec3::new(f32_at(b, o), f32_at(b, o + 4), f32_at(b, o + 8))
+            Vec3::new(read(b, o), read(b, o + cs), read(b, o + 2 * cs))
         })
         .collect())
 }
 
-fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec2>, K> {
+fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result<Vec<Vec2>, K> {
     if a.dimensions() != Dimensions::Vec2 {
         return Err(K::Unsupported(format!(
             "TEXCOORD_0 accessor {} is {:?}, not VEC2",
@@ -913,18 +975,15 @@ fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec2>, K> {
             a.dimensions()
         )));
     }
-    let (b, off, stride, _) = accessor_layout(a, buffers)?;
-    let read: fn(&[u8], usize) -> f32 = match a.data_type() {
-        DataType::F32 => f32_at,
-        DataType::U8 => |b, o| b[o] as f32 / 255.0,
-        DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as f32 / 65535.0,
-        t => {
-            return Err(K::Unsupported(format!(
-                "TEXCOORD_0 accessor {} has component type {t:?}",
-                a.index()
-            )));
-        }
+    let Some(read) = component_reader(a, quantized, true) else {
+        return Err(K::Unsupported(format!(
+            "TEXCOORD_0 accessor {} has component type {:?}{}",
+            a.index(),
+            a.data_type(),
+            if a.normalized() { " normalized" } else { "" }
+        )));
     };
+    let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let cs = a.data_type().size();
     Ok((0..a.count())
         .map(|i| {

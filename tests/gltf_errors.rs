@@ -569,3 +569,23 @@ fn quantized_attributes_load_and_need_their_extension() {
         "{e}"
     );
 }
+
+/// An extension a file uses without requiring it, and that quadray does not read, loads
+/// with a warning naming it; one quadray reads gives none.
+#[test]
+fn used_extensions_that_are_ignored_are_named_in_a_warning() {
+    let doc = triangle_gltf(
+        [0, 1, 2],
+        r#""extensionsUsed":["KHR_materials_volume","KHR_texture_transform"],"#,
+    );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    let named: Vec<&String> = s
+        .warnings
+        .iter()
+        .filter(|w| w.contains("extension"))
+        .collect();
+    assert_eq!(
+        named,
+        ["extension KHR_materials_volume is used by the file but ignored"]
+    );
+}

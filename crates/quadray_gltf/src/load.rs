@@ -16,7 +16,8 @@ use quadray_shade::{
 
 use crate::{GltfError, GltfErrorKind as K};
 
-/// Extensions a file may require and still load.
+/// Extensions quadray reads: a file may require them and still load. Others a file only
+/// uses are ignored with a warning.
 const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_lights_punctual",
     "KHR_materials_transmission",
@@ -247,6 +248,14 @@ impl Loader<'_> {
         };
         let doc = &gltf.document;
         self.quantized = doc.extensions_used().any(|e| e == "KHR_mesh_quantization");
+        // An extension the file uses but does not require loads without it: say so, since
+        // the scene then looks other than its author meant.
+        for ext in doc.extensions_used() {
+            if !SUPPORTED_REQUIRED.contains(&ext) {
+                self.warnings
+                    .push(format!("extension {ext} is used by the file but ignored"));
+            }
+        }
         check_what_the_parser_unwraps(doc.as_json())?;
 
         // Step 2: buffers.

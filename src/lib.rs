@@ -30,7 +30,7 @@ pub mod prelude {
     pub use crate::kernel::prelude::*;
     pub use crate::plugin::{
         MeshInstance, QuadraySettings, QuadraySystems, RenderedImage, TraceCamera, TraceKernel,
-        TraceLight, TraceMesh,
+        TraceLight, TraceMaterial, TraceMesh,
     };
     pub use crate::sched::prelude::*;
     pub use crate::shade::prelude::*;

@@ -21,7 +21,9 @@ pub use quadray_sched::plugin::{
     FrameError, QuadraySettings, RenderPool, RenderStatus, RenderedImage, SchedPlugin, Skipped,
     TraceCamera, resize_pool, trace_frames,
 };
-pub use quadray_shade::plugin::{ShadeEnvironment, ShadePlugin, TraceLight, TraceMaterials};
+pub use quadray_shade::plugin::{
+    ShadeEnvironment, ShadePlugin, TraceLight, TraceMaterial, TraceMaterials, sync_materials,
+};
 
 /// Everything quadray adds to an app: one plugin per crate with ECS work.
 pub struct QuadrayPlugins;
@@ -36,18 +38,20 @@ impl PluginGroup for QuadrayPlugins {
     }
 }
 
-/// Spawns a loaded glTF scene: one entity per mesh, one per instance, one per light and one
-/// per camera (each with the given image size), named as the file names them.
+/// Spawns a loaded glTF scene: one entity per mesh, one per instance, one per light, one
+/// per camera (each with the given image size) and one per material ([`TraceMaterial`]),
+/// named as the file names them.
 ///
 /// The file's materials and textures are appended to [`TraceMaterials`], and its meshes'
 /// material ids and its materials' texture indices are moved past what was there, so a
 /// second file (or materials the app set itself) keeps its own: nothing already in the
-/// table changes. Entries stay in the table when the file's entities are despawned.
+/// table changes. Each material entity names its slot there; editing it changes the
+/// slot. Entries stay in the table when the file's entities are despawned.
 ///
 /// A [`TraceCamera`] renders while it has a [`RenderedImage`]. The file's first camera is
 /// given one when no camera of the world renders yet; the others are there to switch to
-/// (insert one). Returns the entities spawned: meshes, instances, lights, then cameras in
-/// file order.
+/// (insert one). Returns the entities spawned: meshes, instances, lights, cameras, then
+/// materials, in file order.
 ///
 /// `layout` is [`Layout::Instanced`] for one tree per mesh, placed by one entity per node
 /// (what an app that moves parts of the file needs), or [`Layout::Flatten`] for the whole
@@ -77,14 +81,19 @@ pub fn spawn_gltf(
     }
     let mut table = world.get_resource_or_insert_with(TraceMaterials::default);
     let (material_base, texture_base) = (table.materials.len(), table.textures.len());
-    table
+    let materials: Vec<_> = data
         .materials
-        .extend(data.materials.into_iter().map(|mut m| {
+        .into_iter()
+        .map(|mut m| {
             for t in [&mut m.base_color_texture, &mut m.emissive_texture] {
                 *t = t.map(|i| i + texture_base);
             }
             m
-        }));
+        })
+        .collect();
+    // The slots are taken now, so that a second file spawned before the next frame starts
+    // after them; the entities are what the app edits.
+    table.materials.extend(materials.iter().cloned());
     table.textures.extend(data.textures);
     let renders_already = world
         .query_filtered::<(), (With<TraceCamera>, With<RenderedImage>)>()
@@ -131,6 +140,17 @@ pub fn spawn_gltf(
         }
         if let Some(name) = &c.name {
             e.insert(Name::new(name.clone()));
+        }
+        out.push(e.id());
+    }
+    for (k, material) in materials.into_iter().enumerate() {
+        let name = (!material.name.is_empty()).then(|| Name::new(material.name.clone()));
+        let mut e = world.spawn(TraceMaterial {
+            slot: material_base + k,
+            material,
+        });
+        if let Some(name) = name {
+            e.insert(name);
         }
         out.push(e.id());
     }

@@ -491,7 +491,10 @@ fn a_mesh_edited_into_an_invalid_one_is_named_and_left_out() {
                 .invalid_meshes
                 .is_empty()
         );
-        assert_eq!(image(&mut app), drawn);
+        assert!(
+            image(&mut app) == drawn,
+            "the mesh made valid again draws another image"
+        );
     }
     // A despawned invalid mesh is forgotten.
     let mut mesh = good.clone();

@@ -418,3 +418,48 @@ fn a_flattened_file_is_one_mesh_drawn_as_the_instanced_one() {
             .is_empty()
     );
 }
+
+/// Every material of a file is an entity, named as the file names it, holding its slot of
+/// `TraceMaterials`: editing it changes the surfaces that name the slot; despawning it
+/// leaves the slot as it was.
+#[test]
+fn gltf_materials_are_entities_that_edit_their_slot() {
+    let data =
+        quadray::gltf::load(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/default.glb")).unwrap();
+    let names: Vec<String> = data.materials.iter().map(|m| m.name.clone()).collect();
+    let used = data.meshes[0].material_of(0) as usize;
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    let spawned = spawn_gltf(app.world_mut(), data, 96, 72, Layout::Instanced).unwrap();
+    let materials: Vec<Entity> = spawned
+        .iter()
+        .copied()
+        .filter(|&e| app.world().get::<TraceMaterial>(e).is_some())
+        .collect();
+    assert_eq!(materials.len(), names.len());
+    for (k, &e) in materials.iter().enumerate() {
+        assert_eq!(app.world().get::<TraceMaterial>(e).unwrap().slot, k);
+        let name = app.world().get::<Name>(e).map(|n| n.as_str().to_string());
+        assert_eq!(name, (!names[k].is_empty()).then(|| names[k].clone()));
+    }
+    app.update();
+    let before = image(&mut app);
+    let green = glam::Vec4::new(0.1, 0.9, 0.1, 1.0);
+    app.world_mut()
+        .get_mut::<TraceMaterial>(materials[used])
+        .unwrap()
+        .material
+        .base_color = green;
+    app.update();
+    let after = image(&mut app);
+    assert!(before != after, "editing a used material changed nothing");
+    let table = app.world().resource::<TraceMaterials>();
+    assert_eq!(table.materials[used].base_color, green);
+    assert_eq!(table.materials.len(), names.len());
+    app.world_mut().despawn(materials[used]);
+    app.update();
+    assert!(
+        image(&mut app) == after,
+        "despawning the material changed its slot"
+    );
+}

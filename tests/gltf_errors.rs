@@ -589,3 +589,75 @@ fn used_extensions_that_are_ignored_are_named_in_a_warning() {
         ["extension KHR_materials_volume is used by the file but ignored"]
     );
 }
+
+/// The triangle with a COLOR_0 accessor of `component_type` (5121 unsigned byte, 5126
+/// float), `normalized` or not, VEC4, three vertices: red, green, half-transparent blue.
+fn coloured_triangle(component_type: u32, normalized: bool) -> String {
+    let mut bin = Vec::new();
+    for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        for c in v {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for i in [0u16, 1, 2, 0] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let colors = [
+        [1.0f32, 0.0, 0.0, 1.0],
+        [0.0, 1.0, 0.0, 1.0],
+        [0.0, 0.0, 1.0, 0.5],
+    ];
+    let start = bin.len();
+    for c in colors {
+        for x in c {
+            if component_type == 5126 {
+                bin.extend_from_slice(&x.to_le_bytes());
+            } else {
+                bin.push((x * 255.0).round() as u8);
+            }
+        }
+    }
+    let len = bin.len() - start;
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0,"COLOR_0":2}},"indices":1}}]}}],
+        "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+                     {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}},
+                     {{"bufferView":2,"componentType":{component_type},"normalized":{normalized},"count":3,"type":"VEC4"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},
+                       {{"buffer":0,"byteOffset":{start},"byteLength":{len}}}],
+        "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
+        bin.len()
+    )
+}
+
+/// COLOR_0 loads as linear RGBA from floats and from normalized bytes; bytes that are not
+/// normalized, which glTF does not allow there, are a typed error.
+#[test]
+fn vertex_colours_load_from_floats_and_normalized_bytes() {
+    use glam::Vec4;
+    let expected = [
+        Vec4::new(1.0, 0.0, 0.0, 1.0),
+        Vec4::new(0.0, 1.0, 0.0, 1.0),
+        Vec4::new(0.0, 0.0, 1.0, 0.5),
+    ];
+    let floats = from_bytes(coloured_triangle(5126, false).as_bytes()).unwrap();
+    assert_eq!(floats.meshes[0].colors.as_deref(), Some(&expected[..]));
+    let bytes = from_bytes(coloured_triangle(5121, true).as_bytes()).unwrap();
+    let got = bytes.meshes[0].colors.clone().unwrap();
+    for (g, e) in got.iter().zip(expected) {
+        assert!(
+            (*g - e).abs().max_element() <= 0.5 / 255.0 + 1e-6,
+            "{g} against {e}"
+        );
+    }
+    let e = from_bytes(coloured_triangle(5121, false).as_bytes()).unwrap_err();
+    assert!(
+        matches!(e.kind, GltfErrorKind::Unsupported(ref m) if m.contains("COLOR_0 accessor 2")),
+        "{e}"
+    );
+    // A triangle without colours has none.
+    let plain = from_bytes(triangle_gltf([0, 1, 2], "").as_bytes()).unwrap();
+    assert_eq!(plain.meshes[0].colors, None);
+}

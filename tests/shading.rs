@@ -856,3 +856,43 @@ fn uv_transform_case(image: Arc<Image>) {
         );
     }
 }
+
+/// Vertex colours multiply the base colour, interpolated over each triangle, and the SIMD
+/// surfaces give the one-by-one surfaces' pixels exactly.
+#[test]
+fn vertex_colours_tint_the_surface_alike_in_simd_and_one_by_one() {
+    let red = Vec4::new(1.0, 0.05, 0.05, 1.0);
+    let blue = Vec4::new(0.05, 0.05, 1.0, 1.0);
+    // Corners in quad_y's order: (-h, -h), (h, -h), (h, h), (-h, h) in x and z.
+    let quad = quad_y(0.0, 1.0, 0)
+        .with_colors(vec![red, blue, blue, blue])
+        .unwrap();
+    let mut s = setup(
+        vec![quad],
+        vec![Material::default()],
+        vec![],
+        vec![],
+        Vec3::ZERO,
+    );
+    s.shading.ambient = Vec3::ONE;
+    let cam = Camera {
+        eye: Vec3::new(0.0, 2.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 50.0,
+    };
+    let (w, h) = (64, 64);
+    let img = |simd: bool| {
+        let mut settings = RenderSettings::default();
+        settings.shade.simd = simd;
+        render_with(&s, &cam, w, h, settings)
+    };
+    let (simd, scalar) = (img(true), img(false));
+    assert!(simd == scalar, "SIMD and one-by-one vertex colours differ");
+    // Which image corner shows the red vertex depends on the camera's axes; one corner is
+    // red, the opposite one blue.
+    let corners = [(4, 4), (w - 5, 4), (4, h - 5), (w - 5, h - 5)].map(|(x, y)| px(&simd, w, x, y));
+    let reddest = corners.iter().filter(|p| p[0] > 200 && p[2] < 120).count();
+    let bluest = corners.iter().filter(|p| p[2] > 200 && p[0] < 120).count();
+    assert_eq!((reddest, bluest), (1, 3), "corners {corners:?}");
+}

@@ -3,7 +3,7 @@
 //! A mesh carries its shading attributes (normals, UVs, material per triangle) along so one
 //! value travels from the loader to shading; the builder reads only positions and indices.
 
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec4};
 
 /// Why a mesh was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,7 +19,7 @@ pub enum MeshError {
     },
     /// A per-vertex attribute has a different length from the positions.
     AttributeLength {
-        /// `"normals"` or `"uvs"`.
+        /// `"normals"`, `"uvs"` or `"colors"`.
         attribute: &'static str,
         /// Its length.
         len: usize,
@@ -89,6 +89,9 @@ pub struct Mesh {
     pub uvs: Option<Vec<Vec2>>,
     /// Material index per triangle; empty means material 0 everywhere.
     pub material_ids: Vec<u32>,
+    /// Per-vertex linear RGBA colours that multiply the material's base colour (glTF
+    /// COLOR_0), if any.
+    pub colors: Option<Vec<Vec4>>,
 }
 
 impl Mesh {
@@ -109,9 +112,20 @@ impl Mesh {
             normals,
             uvs,
             material_ids,
+            colors: None,
         };
         mesh.check()?;
         Ok(mesh)
+    }
+
+    /// The mesh with per-vertex colours.
+    ///
+    /// # Errors
+    /// [`MeshError::AttributeLength`] when there is not one colour per vertex.
+    pub fn with_colors(mut self, colors: Vec<Vec4>) -> Result<Mesh, MeshError> {
+        self.colors = Some(colors);
+        self.check()?;
+        Ok(self)
     }
 
     /// A mesh with positions and triangles only.
@@ -158,6 +172,7 @@ impl Mesh {
         for (attribute, len) in [
             ("normals", self.normals.as_ref().map(Vec::len)),
             ("uvs", self.uvs.as_ref().map(Vec::len)),
+            ("colors", self.colors.as_ref().map(Vec::len)),
         ] {
             if let Some(len) = len
                 && len != n
@@ -265,6 +280,17 @@ impl Mesh {
             }
             (None, None) => {}
         }
+        // A mesh without colours is white: the base colour as it is.
+        match (&mut self.colors, &other.colors) {
+            (Some(dst), Some(src)) => dst.extend_from_slice(src),
+            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec4::ONE, other.positions.len())),
+            (None, Some(src)) => {
+                let mut v = vec![Vec4::ONE; had_verts];
+                v.extend_from_slice(src);
+                self.colors = Some(v);
+            }
+            (None, None) => {}
+        }
         if !other.material_ids.is_empty() || material_offset != 0 || !self.material_ids.is_empty() {
             if self.material_ids.is_empty() {
                 self.material_ids = vec![0; had_tris];
@@ -274,5 +300,43 @@ impl Mesh {
                     .push(other.material_of(i) + material_offset);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn triangle() -> Mesh {
+        Mesh::from_triangles(vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 2]]).unwrap()
+    }
+
+    /// Colours must give one entry per vertex, and a mesh appended without colours to one
+    /// with them (or the other way round) is white where it had none.
+    #[test]
+    fn colours_are_per_vertex_and_white_where_a_part_had_none() {
+        assert_eq!(
+            triangle().with_colors(vec![Vec4::ONE; 2]),
+            Err(MeshError::AttributeLength {
+                attribute: "colors",
+                len: 2,
+                vertices: 3
+            })
+        );
+        let red = Vec4::new(1.0, 0.0, 0.0, 1.0);
+        let coloured = triangle().with_colors(vec![red; 3]).unwrap();
+        let mut a = triangle();
+        a.append_transformed(&coloured, &glam::Affine3A::IDENTITY, 0);
+        assert_eq!(
+            a.colors,
+            Some(vec![Vec4::ONE, Vec4::ONE, Vec4::ONE, red, red, red])
+        );
+        let mut b = coloured.clone();
+        b.append_transformed(&triangle(), &glam::Affine3A::IDENTITY, 0);
+        assert_eq!(
+            b.colors,
+            Some(vec![red, red, red, Vec4::ONE, Vec4::ONE, Vec4::ONE])
+        );
+        assert!(a.check().is_ok() && b.check().is_ok());
     }
 }

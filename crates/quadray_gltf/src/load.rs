@@ -678,7 +678,8 @@ impl Loader<'_> {
         let mut out = Mesh::default();
         let mut normals: Vec<Vec3> = Vec::new();
         let mut uvs: Vec<Vec2> = Vec::new();
-        let (mut any_normals, mut any_uvs) = (false, false);
+        let mut colors: Vec<Vec4> = Vec::new();
+        let (mut any_normals, mut any_uvs, mut any_colors) = (false, false, false);
         for p in m.primitives() {
             let mode = p.mode();
             if !matches!(
@@ -708,9 +709,14 @@ impl Loader<'_> {
                 Some(a) => Some(read_vec2(&a, buffers, self.quantized)?),
                 None => None,
             };
+            let prim_colors = match p.get(&gltf::Semantic::Colors(0)) {
+                Some(a) => Some(read_color(&a, buffers)?),
+                None => None,
+            };
             for (attr, len) in [
                 ("NORMAL", prim_normals.as_ref().map(Vec::len)),
                 ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len)),
+                ("COLOR_0", prim_colors.as_ref().map(Vec::len)),
             ] {
                 if let Some(len) = len
                     && len != nv
@@ -749,12 +755,16 @@ impl Loader<'_> {
                 .extend(std::iter::repeat_n(material, tris.len()));
             any_normals |= prim_normals.is_some();
             any_uvs |= prim_uvs.is_some();
+            any_colors |= prim_colors.is_some();
             normals.extend(prim_normals.unwrap_or_else(|| vec![Vec3::ZERO; nv]));
             uvs.extend(prim_uvs.unwrap_or_else(|| vec![Vec2::ZERO; nv]));
+            // A primitive without colours is white: its base colour as it is.
+            colors.extend(prim_colors.unwrap_or_else(|| vec![Vec4::ONE; nv]));
         }
         // A zero normal means "none here": shading uses the flat normal.
         out.normals = any_normals.then_some(normals);
         out.uvs = any_uvs.then_some(uvs);
+        out.colors = any_colors.then_some(colors);
         out.check()
             .map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
         Ok(out)
@@ -998,6 +1008,40 @@ fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result
         .map(|i| {
             let o = off + i * stride;
             Vec2::new(read(b, o), read(b, o + cs))
+        })
+        .collect())
+}
+
+/// COLOR_0 as linear RGBA: VEC3 (alpha 1) or VEC4, float or normalized unsigned byte or
+/// short, the types core glTF allows it.
+fn read_color(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec4>, K> {
+    let read: Option<fn(&[u8], usize) -> f32> = match (a.data_type(), a.normalized()) {
+        (DataType::F32, _) => Some(f32_at),
+        (DataType::U8, true) => Some(|b, o| b[o] as f32 / 255.0),
+        (DataType::U16, true) => Some(|b, o| u16_at(b, o) as f32 / 65535.0),
+        _ => None,
+    };
+    let n = match a.dimensions() {
+        Dimensions::Vec3 => 3,
+        Dimensions::Vec4 => 4,
+        _ => 0,
+    };
+    let (Some(read), 3..) = (read, n) else {
+        return Err(K::Unsupported(format!(
+            "COLOR_0 accessor {} is {:?} {:?}{}, not VEC3 or VEC4 of floats or normalized unsigned bytes or shorts",
+            a.index(),
+            a.data_type(),
+            a.dimensions(),
+            if a.normalized() { " normalized" } else { "" }
+        )));
+    };
+    let (b, off, stride, _) = accessor_layout(a, buffers)?;
+    let cs = a.data_type().size();
+    Ok((0..a.count())
+        .map(|i| {
+            let o = off + i * stride;
+            let c = |k: usize| read(b, o + k * cs);
+            Vec4::new(c(0), c(1), c(2), if n == 4 { c(3) } else { 1.0 })
         })
         .collect())
 }

@@ -190,6 +190,9 @@ impl ShadingScene {
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);
         }
+        if let Some(cs) = &mesh.colors {
+            albedo *= vertex_color(cs, tri, wa, u, v);
+        }
         let mut emissive = mat.emissive;
         if emissive != Vec3::ZERO
             && let Some(t) = mat.emissive_texture.and_then(|i| self.textures.get(i))
@@ -215,6 +218,14 @@ impl ShadingScene {
             emissive,
         })
     }
+}
+
+/// The vertex colour at barycentrics `(wa, u, v)` of triangle `tri`, as
+/// `(a wa + b u) + c v` (the four-lane surfaces take the same steps).
+#[inline(always)]
+pub(crate) fn vertex_color(colors: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f32) -> Vec4 {
+    let [a, b, c] = tri.map(|i| colors[i as usize]);
+    a * wa + b * u + c * v
 }
 
 /// The area of a ray cone's footprint in texture space (UV units squared) on triangle

@@ -512,6 +512,14 @@ pub(crate) fn surfaces4(
         }
         (albedo, emissive)
     };
+    // Vertex colours multiply the base colour, lane by lane as the one-by-one surface does.
+    let mut albedo = albedo;
+    if let Some(cs) = &mesh.colors {
+        let (wa, u, v) = (wa.to_array(), u.to_array(), v.to_array());
+        for k in 0..4 {
+            albedo[k] *= crate::shade::vertex_color(cs, tris[k], wa[k], u[k], v[k]);
+        }
+    }
     // Face both normals toward the viewer.
     let front = ng.dot(&dir).cmplt(Vec4::ZERO);
     ng = V3x4::select(front, &ng, &ng.neg());

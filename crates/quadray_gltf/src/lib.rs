@@ -4,8 +4,8 @@
 //! object space with their instances (node transforms composed down the hierarchy),
 //! materials (with KHR_materials_transmission, _ior and _emissive_strength), textures
 //! (with KHR_texture_transform), vertex attributes (COLOR_0 colours, and
-//! KHR_mesh_quantization's integers), KHR_lights_punctual lights and cameras, and [`GltfError`] for everything
-//! that can be wrong with a file.
+//! KHR_mesh_quantization's integers), KHR_lights_punctual lights and cameras, and
+//! [`GltfError`] for everything that can be wrong with a file.
 //!
 //! Leaves to other crates: building trees, tracing and shading. It reads only the file and
 //! the files its URIs name inside the file's folder; it never follows a URI outside it.

@@ -192,14 +192,9 @@ fn png_claiming(w: u32, h: u32) -> Vec<u8> {
     png
 }
 
-/// The triangle document with a textured material whose image is `png`.
-fn with_image(png: &[u8]) -> String {
-    with_images(&[png], &[0])
-}
-
-/// The triangle document with one image per entry of `pngs` and one texture per entry of
-/// `sources` (the image it reads); its material uses the first texture.
-fn with_images(pngs: &[&[u8]], sources: &[usize]) -> String {
+/// The buffer start of the triangle documents below: three float positions (bytes
+/// 0..36), then the indices 0, 1, 2 and two bytes of padding (36..44).
+fn triangle_bin() -> Vec<u8> {
     let mut bin = Vec::new();
     for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
         for c in v {
@@ -209,6 +204,18 @@ fn with_images(pngs: &[&[u8]], sources: &[usize]) -> String {
     for i in [0u16, 1, 2, 0] {
         bin.extend_from_slice(&i.to_le_bytes());
     }
+    bin
+}
+
+/// The triangle document with a textured material whose image is `png`.
+fn with_image(png: &[u8]) -> String {
+    with_images(&[png], &[0])
+}
+
+/// The triangle document with one image per entry of `pngs` and one texture per entry of
+/// `sources` (the image it reads); its material uses the first texture.
+fn with_images(pngs: &[&[u8]], sources: &[usize]) -> String {
+    let mut bin = triangle_bin();
     let (mut views, mut images) = (Vec::new(), Vec::new());
     for (i, png) in pngs.iter().enumerate() {
         views.push(format!(
@@ -593,15 +600,7 @@ fn used_extensions_that_are_ignored_are_named_in_a_warning() {
 /// The triangle with a COLOR_0 accessor of `component_type` (5121 unsigned byte, 5126
 /// float), `normalized` or not, VEC4, three vertices: red, green, half-transparent blue.
 fn coloured_triangle(component_type: u32, normalized: bool) -> String {
-    let mut bin = Vec::new();
-    for v in [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
-        for c in v {
-            bin.extend_from_slice(&c.to_le_bytes());
-        }
-    }
-    for i in [0u16, 1, 2, 0] {
-        bin.extend_from_slice(&i.to_le_bytes());
-    }
+    let mut bin = triangle_bin();
     let colors = [
         [1.0f32, 0.0, 0.0, 1.0],
         [0.0, 1.0, 0.0, 1.0],

@@ -976,14 +976,7 @@ fn read_vec3(
             }
         )));
     };
-    let (b, off, stride, _) = accessor_layout(a, buffers)?;
-    let cs = a.data_type().size();
-    Ok((0..a.count())
-        .map(|i| {
-            let o = off + i * stride;
-            Vec3::new(read(b, o), read(b, o + cs), read(b, o + 2 * cs))
-        })
-        .collect())
+    read_each(a, buffers, read, |c| Vec3::new(c(0), c(1), c(2)))
 }
 
 fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result<Vec<Vec2>, K> {
@@ -1002,14 +995,7 @@ fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result
             if a.normalized() { " normalized" } else { "" }
         )));
     };
-    let (b, off, stride, _) = accessor_layout(a, buffers)?;
-    let cs = a.data_type().size();
-    Ok((0..a.count())
-        .map(|i| {
-            let o = off + i * stride;
-            Vec2::new(read(b, o), read(b, o + cs))
-        })
-        .collect())
+    read_each(a, buffers, read, |c| Vec2::new(c(0), c(1)))
 }
 
 /// COLOR_0 as linear RGBA: VEC3 (alpha 1) or VEC4, float or normalized unsigned byte or
@@ -1035,13 +1021,25 @@ fn read_color(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec4>, K> {
             if a.normalized() { " normalized" } else { "" }
         )));
     };
+    read_each(a, buffers, read, |c| {
+        Vec4::new(c(0), c(1), c(2), if n == 4 { c(3) } else { 1.0 })
+    })
+}
+
+/// Each element of attribute accessor `a`, made by `make` from its components (component
+/// `k` read by `read` at its offset).
+fn read_each<T>(
+    a: &gltf::Accessor,
+    buffers: &[Vec<u8>],
+    read: fn(&[u8], usize) -> f32,
+    make: impl Fn(&dyn Fn(usize) -> f32) -> T,
+) -> Result<Vec<T>, K> {
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let cs = a.data_type().size();
     Ok((0..a.count())
         .map(|i| {
             let o = off + i * stride;
-            let c = |k: usize| read(b, o + k * cs);
-            Vec4::new(c(0), c(1), c(2), if n == 4 { c(3) } else { 1.0 })
+            make(&|k| read(b, o + k * cs))
         })
         .collect())
 }

@@ -660,3 +660,57 @@ fn vertex_colours_load_from_floats_and_normalized_bytes() {
     let plain = from_bytes(triangle_gltf([0, 1, 2], "").as_bytes()).unwrap();
     assert_eq!(plain.meshes[0].colors, None);
 }
+
+/// A KHR_materials_unlit material emits its base colour (times its texture) and reflects
+/// nothing: with no light and no ambient light it still shows that colour, where the lit
+/// material would be black.
+#[test]
+fn unlit_materials_show_their_base_colour_without_light() {
+    let png = png_claiming(1, 1); // one red texel
+    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
+    let doc = with_image(&png);
+    assert!(doc.contains(old));
+    let doc = doc
+        .replace(
+            old,
+            r#""materials":[{"pbrMetallicRoughness":{"baseColorFactor":[1,0.5,1,0.8],"baseColorTexture":{"index":0}},"extensions":{"KHR_materials_unlit":{}}}],"#,
+        )
+        .replace(
+            r#"{"asset":{"version":"2.0"},"#,
+            r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_materials_unlit"],"#,
+        );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    assert!(
+        s.warnings.iter().all(|w| !w.contains("unlit")),
+        "{:?}",
+        s.warnings
+    );
+    let m = &s.materials[0];
+    assert_eq!(m.emissive, glam::Vec3::new(1.0, 0.5, 1.0));
+    assert_eq!(m.emissive_texture, Some(0));
+    assert_eq!(m.base_color, glam::Vec4::new(0.0, 0.0, 0.0, 0.8));
+    assert_eq!((m.metallic, m.transmission), (0.0, 0.0));
+    let mut p = quadray::prepare(s, quadray::Layout::Flatten, &Default::default()).unwrap();
+    p.shading.lights.clear();
+    p.shading.ambient = glam::Vec3::ZERO;
+    let cam = quadray::kernel::Camera {
+        eye: glam::Vec3::new(0.25, 0.25, 2.0),
+        target: glam::Vec3::new(0.25, 0.25, 0.0),
+        up: glam::Vec3::Y,
+        vfov_deg: 20.0,
+    };
+    let pool = quadray::sched::WorkerPool::new(2).unwrap();
+    let mut settings = quadray::sched::RenderSettings::default();
+    settings.shade.scene_diagonal = p.bounds.diagonal();
+    let frame = quadray::sched::render_frame(
+        &pool,
+        quadray::kernel::KernelSelection::auto(),
+        &p.scene,
+        &p.shading,
+        &cam.primary_rays(16, 16).unwrap(),
+        &settings,
+    )
+    .unwrap();
+    let centre = &frame.rgba8[(8 * 16 + 8) * 4..][..3];
+    assert_eq!(centre, [255, 0, 0], "the base colour times the red texel");
+}

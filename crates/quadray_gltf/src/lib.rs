@@ -2,8 +2,8 @@
 //!
 //! Owns: reading `.gltf` and `.glb` files into a [`GltfScene`] of plain data: meshes in
 //! object space with their instances (node transforms composed down the hierarchy),
-//! materials (with KHR_materials_transmission, _ior and _emissive_strength), textures
-//! (with KHR_texture_transform), vertex attributes (COLOR_0 colours, and
+//! materials (with KHR_materials_transmission, _ior, _emissive_strength and _unlit),
+//! textures (with KHR_texture_transform), vertex attributes (COLOR_0 colours, and
 //! KHR_mesh_quantization's integers), KHR_lights_punctual lights and cameras, and
 //! [`GltfError`] for everything that can be wrong with a file.
 //!

@@ -25,6 +25,7 @@ const SUPPORTED_REQUIRED: &[&str] = &[
     "KHR_materials_emissive_strength",
     "KHR_texture_transform",
     "KHR_mesh_quantization",
+    "KHR_materials_unlit",
 ];
 
 /// Deepest node hierarchy accepted; deeper (or cyclic) graphs are refused.
@@ -596,7 +597,7 @@ impl Loader<'_> {
             gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
             gltf::material::AlphaMode::Blend => AlphaMode::Blend,
         };
-        Material {
+        let material = Material {
             name: m.name().unwrap_or_default().to_string(),
             base_color: Vec4::from_array(pbr.base_color_factor()),
             base_color_texture,
@@ -611,7 +612,8 @@ impl Loader<'_> {
                 .unwrap_or(0.0),
             ior: m.ior().unwrap_or(1.5),
             double_sided: m.double_sided(),
-        }
+        };
+        if m.unlit() { unlit(material) } else { material }
     }
 
     /// The index in `textures` of what `info` reads: its texture, or a copy of it with
@@ -768,6 +770,22 @@ impl Loader<'_> {
         out.check()
             .map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
         Ok(out)
+    }
+}
+
+/// A KHR_materials_unlit material as quadray's shading draws it: the base colour (times
+/// its texture) emitted, and no light reflected, refracted or scattered. The base colour
+/// keeps its alpha, so alpha modes still apply. Vertex colours, which multiply the
+/// reflected colour, do not tint it.
+fn unlit(m: Material) -> Material {
+    Material {
+        emissive: m.base_color.truncate(),
+        emissive_texture: m.base_color_texture,
+        base_color: Vec4::new(0.0, 0.0, 0.0, m.base_color.w),
+        metallic: 0.0,
+        roughness: 1.0,
+        transmission: 0.0,
+        ..m
     }
 }
 

@@ -76,18 +76,7 @@ fn main() {
         if let Err(e) = spawn_gltf(app.world_mut(), data, w, h, layout) {
             common::die(format!("{}: {e}", scene.file.display()));
         }
-        let c = scene.camera;
-        app.world_mut().spawn((
-            TraceCamera {
-                vfov_deg: c.vfov_deg,
-                width: w,
-                height: h,
-            },
-            TraceKernel::default(),
-            RenderedImage::default(),
-            bevy_transform::components::Transform::from_translation(c.eye)
-                .looking_at(c.target, c.up),
-        ));
+        common::spawn_camera(app.world_mut(), &scene.camera, w, h);
         app.world_mut()
             .spawn(TraceLight(quadray::scene_light(scene.light, &bounds)));
         let instances = app

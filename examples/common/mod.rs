@@ -44,17 +44,7 @@ pub fn scene_app(
     }
     let framing = quadray::framing_camera(&bounds, 45.0);
     if !had_camera {
-        app.world_mut().spawn((
-            TraceCamera {
-                vfov_deg: framing.vfov_deg,
-                width: w,
-                height: h,
-            },
-            TraceKernel::default(),
-            RenderedImage::default(),
-            bevy_transform::components::Transform::from_translation(framing.eye)
-                .looking_at(framing.target, framing.up),
-        ));
+        spawn_camera(app.world_mut(), &framing, w, h);
     }
     SceneApp {
         app,
@@ -62,6 +52,21 @@ pub fn scene_app(
         framing,
         had_lights,
     }
+}
+
+/// Spawns a rendering `w` x `h` camera (default kernel) placed and aimed as `c`.
+pub fn spawn_camera(world: &mut bevy_ecs::world::World, c: &Camera, w: u32, h: u32) {
+    use quadray::prelude::*;
+    world.spawn((
+        TraceCamera {
+            vfov_deg: c.vfov_deg,
+            width: w,
+            height: h,
+        },
+        TraceKernel::default(),
+        RenderedImage::default(),
+        bevy_transform::components::Transform::from_translation(c.eye).looking_at(c.target, c.up),
+    ));
 }
 
 /// Parses `x,y,z`.
@@ -96,11 +101,10 @@ pub fn parse_camera(s: &str) -> Result<Camera, String> {
 
 /// Parses `instanced` or `flatten` (how `spawn_gltf` lays a file out).
 pub fn parse_layout(s: &str) -> Result<quadray::Layout, String> {
-    match s {
-        "instanced" => Ok(quadray::Layout::Instanced),
-        "flatten" => Ok(quadray::Layout::Flatten),
-        _ => Err(format!("{s:?}: expected instanced or flatten")),
-    }
+    [quadray::Layout::Instanced, quadray::Layout::Flatten]
+        .into_iter()
+        .find(|&l| layout_name(l) == s)
+        .ok_or_else(|| format!("{s:?}: expected instanced or flatten"))
 }
 
 /// The name `parse_layout` reads.

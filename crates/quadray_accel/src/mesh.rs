@@ -254,43 +254,32 @@ impl Mesh {
         );
         // Normals: use the inverse transpose so non-uniform scale keeps them perpendicular.
         let normal_from_object = world_from_object.matrix3.inverse().transpose();
-        match (&mut self.normals, &other.normals) {
-            (Some(dst), Some(src)) => dst.extend(
-                src.iter()
-                    .map(|n| (normal_from_object * *n).normalize_or_zero()),
-            ),
-            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec3::ZERO, other.positions.len())),
-            (None, Some(src)) => {
-                let mut v = vec![Vec3::ZERO; had_verts];
-                v.extend(
-                    src.iter()
-                        .map(|n| (normal_from_object * *n).normalize_or_zero()),
-                );
-                self.normals = Some(v);
-            }
-            (None, None) => {}
-        }
-        match (&mut self.uvs, &other.uvs) {
-            (Some(dst), Some(src)) => dst.extend_from_slice(src),
-            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec2::ZERO, other.positions.len())),
-            (None, Some(src)) => {
-                let mut v = vec![Vec2::ZERO; had_verts];
-                v.extend_from_slice(src);
-                self.uvs = Some(v);
-            }
-            (None, None) => {}
-        }
+        let added = other.positions.len();
+        append_attribute(
+            &mut self.normals,
+            &other.normals,
+            had_verts,
+            added,
+            Vec3::ZERO,
+            |n| (normal_from_object * n).normalize_or_zero(),
+        );
+        append_attribute(
+            &mut self.uvs,
+            &other.uvs,
+            had_verts,
+            added,
+            Vec2::ZERO,
+            |t| t,
+        );
         // A mesh without colours is white: the base colour as it is.
-        match (&mut self.colors, &other.colors) {
-            (Some(dst), Some(src)) => dst.extend_from_slice(src),
-            (Some(dst), None) => dst.extend(std::iter::repeat_n(Vec4::ONE, other.positions.len())),
-            (None, Some(src)) => {
-                let mut v = vec![Vec4::ONE; had_verts];
-                v.extend_from_slice(src);
-                self.colors = Some(v);
-            }
-            (None, None) => {}
-        }
+        append_attribute(
+            &mut self.colors,
+            &other.colors,
+            had_verts,
+            added,
+            Vec4::ONE,
+            |c| c,
+        );
         if !other.material_ids.is_empty() || material_offset != 0 || !self.material_ids.is_empty() {
             if self.material_ids.is_empty() {
                 self.material_ids = vec![0; had_tris];
@@ -300,6 +289,28 @@ impl Mesh {
                     .push(other.material_of(i) + material_offset);
             }
         }
+    }
+}
+
+/// Appends `src` (each value through `map`) to the per-vertex attribute `dst` of a mesh that
+/// had `had` vertices and gains `added`; a side without the attribute counts as `fill`.
+fn append_attribute<T: Copy>(
+    dst: &mut Option<Vec<T>>,
+    src: &Option<Vec<T>>,
+    had: usize,
+    added: usize,
+    fill: T,
+    map: impl Fn(T) -> T,
+) {
+    match (dst.as_mut(), src) {
+        (Some(d), Some(s)) => d.extend(s.iter().map(|&x| map(x))),
+        (Some(d), None) => d.extend(std::iter::repeat_n(fill, added)),
+        (None, Some(s)) => {
+            let mut v = vec![fill; had];
+            v.extend(s.iter().map(|&x| map(x)));
+            *dst = Some(v);
+        }
+        (None, None) => {}
     }
 }
 

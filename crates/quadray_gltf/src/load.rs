@@ -956,7 +956,13 @@ fn component_reader(
     if !quantized && !core_uv {
         return None;
     }
-    Some(match (t, a.normalized() || (core_uv && !quantized)) {
+    integer_reader(t, a.normalized() || (core_uv && !quantized))
+}
+
+/// How to read an 8- or 16-bit integer component as f32: `normalized` as glTF maps it
+/// (unsigned `c / MAX`, signed `max(c / MAX, -1)`), else as it is; `None` for other types.
+fn integer_reader(t: DataType, normalized: bool) -> Option<fn(&[u8], usize) -> f32> {
+    Some(match (t, normalized) {
         (DataType::U8, true) => |b, o| b[o] as f32 / 255.0,
         (DataType::U16, true) => |b, o| u16_at(b, o) as f32 / 65535.0,
         (DataType::I8, true) => |b, o| (b[o] as i8 as f32 / 127.0).max(-1.0),
@@ -1019,10 +1025,9 @@ fn read_vec2(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result
 /// COLOR_0 as linear RGBA: VEC3 (alpha 1) or VEC4, float or normalized unsigned byte or
 /// short, the types core glTF allows it.
 fn read_color(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec4>, K> {
-    let read: Option<fn(&[u8], usize) -> f32> = match (a.data_type(), a.normalized()) {
-        (DataType::F32, _) => Some(f32_at),
-        (DataType::U8, true) => Some(|b, o| b[o] as f32 / 255.0),
-        (DataType::U16, true) => Some(|b, o| u16_at(b, o) as f32 / 65535.0),
+    let read = match a.data_type() {
+        DataType::F32 => Some(f32_at as fn(&[u8], usize) -> f32),
+        t @ (DataType::U8 | DataType::U16) if a.normalized() => integer_reader(t, true),
         _ => None,
     };
     let n = match a.dimensions() {
@@ -1073,7 +1078,7 @@ fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> 
     let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let read: fn(&[u8], usize) -> u32 = match a.data_type() {
         DataType::U8 => |b, o| b[o] as u32,
-        DataType::U16 => |b, o| u16::from_le_bytes([b[o], b[o + 1]]) as u32,
+        DataType::U16 => |b, o| u16_at(b, o) as u32,
         DataType::U32 => |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]),
         t => {
             return Err(K::Unsupported(format!(

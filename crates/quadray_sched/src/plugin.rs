@@ -85,8 +85,8 @@ pub enum FrameError {
         /// Why.
         error: CameraError,
     },
-    /// Kd-tree builds panicked (a bug in the builder); each such mesh keeps its previous
-    /// tree, if it had one.
+    /// Kd-tree builds panicked (a bug in the builder); each such mesh has no tree until it
+    /// changes again.
     TreeBuildPanicked {
         /// How many meshes' builds panicked.
         meshes: usize,

@@ -85,7 +85,7 @@ pub fn spawn_gltf(
         .materials
         .into_iter()
         .map(|mut m| {
-            for t in [&mut m.base_color_texture, &mut m.emissive_texture] {
+            for t in m.texture_slots_mut() {
                 *t = t.map(|i| i + texture_base);
             }
             m

@@ -714,3 +714,84 @@ fn unlit_materials_show_their_base_colour_without_light() {
     let centre = &frame.rgba8[(8 * 16 + 8) * 4..][..3];
     assert_eq!(centre, [255, 0, 0], "the base colour times the red texel");
 }
+
+/// A normal map's image is read as data (bytes over 255, no sRGB decode), and a texture
+/// that is both a colour map and a normal map gets a data copy of its own; the map's scale
+/// and its KHR_texture_transform are kept. TANGENT loads as the file has it, and a type
+/// glTF does not allow there is a typed error.
+#[test]
+fn normal_maps_load_as_data_and_tangents_load_as_given() {
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &[128, 64, 255, 255],
+        1,
+        1,
+        image::ExtendedColorType::Rgba8,
+    )
+    .unwrap();
+    // Texture 0: material 0's base colour and material 1's normal map. Texture 1: only
+    // material 0's normal map, through a transform.
+    let doc = with_images(&[&png], &[0, 0]);
+    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
+    assert!(doc.contains(old));
+    let materials = r#""materials":[
+        {"pbrMetallicRoughness":{"baseColorTexture":{"index":0}},
+         "normalTexture":{"index":1,"extensions":{"KHR_texture_transform":{"scale":[2,2]}}}},
+        {"normalTexture":{"index":0,"scale":0.5}}],"#;
+    let doc = doc.replace(old, materials).replace(
+        r#"{"asset":{"version":"2.0"},"#,
+        r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
+    );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    // The file's two textures, texture 0's data copy, texture 1's transformed copy.
+    assert_eq!(s.textures.len(), 4);
+    let texel = |t: usize| s.textures[t].image.texel(0, 0);
+    let srgb = quadray::shade::srgb_to_linear(128.0 / 255.0);
+    assert_eq!(texel(0).x, srgb, "a colour map is decoded from sRGB");
+    for t in [1, 2, 3] {
+        assert_eq!(
+            texel(t).to_array(),
+            [128.0 / 255.0, 64.0 / 255.0, 1.0, 1.0],
+            "texture {t}"
+        );
+    }
+    assert_eq!(s.materials[0].base_color_texture, Some(0));
+    assert_eq!(s.materials[0].normal_texture, Some(3));
+    assert_eq!(s.materials[0].normal_scale, 1.0);
+    assert!(Arc::ptr_eq(&s.textures[3].image, &s.textures[1].image));
+    assert_eq!(
+        s.textures[3].uv_transform.map(|t| t.area_scale()),
+        Some(4.0)
+    );
+    assert_eq!(s.materials[1].normal_texture, Some(2));
+    assert_eq!(s.materials[1].normal_scale, 0.5);
+    assert_eq!(s.textures[2].uv_transform, None);
+
+    let tangents = coloured_triangle(5126, false).replace("COLOR_0", "TANGENT");
+    let t = from_bytes(tangents.as_bytes()).unwrap();
+    assert_eq!(
+        t.meshes[0].tangents.as_deref(),
+        Some(
+            &[
+                glam::Vec4::new(1.0, 0.0, 0.0, 1.0),
+                glam::Vec4::new(0.0, 1.0, 0.0, 1.0),
+                glam::Vec4::new(0.0, 0.0, 1.0, 0.5),
+            ][..]
+        )
+    );
+    assert_eq!(
+        from_bytes(triangle_gltf([0, 1, 2], "").as_bytes())
+            .unwrap()
+            .meshes[0]
+            .tangents,
+        None
+    );
+    let bytes = coloured_triangle(5121, true).replace("COLOR_0", "TANGENT");
+    let err = from_bytes(bytes.as_bytes()).unwrap_err();
+    assert!(
+        matches!(err.kind, GltfErrorKind::Unsupported(ref m) if m.contains("TANGENT")),
+        "{err}"
+    );
+}

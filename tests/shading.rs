@@ -896,3 +896,117 @@ fn vertex_colours_tint_the_surface_alike_in_simd_and_one_by_one() {
     let bluest = corners.iter().filter(|p| p[2] > 200 && p[0] < 120).count();
     assert_eq!((reddest, bluest), (1, 3), "corners {corners:?}");
 }
+
+/// A normal map tilts the shading normal as vertex normals tilted by the same amount do,
+/// in glTF's tangent frame (+X along increasing U, +Y toward the image's top, which is
+/// decreasing V), with the mesh's tangents and with the triangle's own from its UVs, for
+/// mirrored UVs too; SIMD and one-by-one shading give the same pixels.
+#[test]
+fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
+    // quad_y faces +y with U along +x and V along +z: the tangent is +x and the image's
+    // top is -z. Mirrored (U along -x), the tangent is -x with handedness -1.
+    let light = Light::point(Vec3::new(1.5, 1.2, -0.8), 6.0);
+    let cam = Camera {
+        eye: Vec3::new(0.0, 2.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 50.0,
+    };
+    let (w, h) = (48, 48);
+    let render_simd = |s: &Setup, simd: bool| {
+        let mut settings = RenderSettings::default();
+        settings.shade.simd = simd;
+        render_with(s, &cam, w, h, settings)
+    };
+    // Texels (bytes) of tangent-space normals tilted along X, along Y, and both.
+    for (texel, scale) in [
+        ([200u8, 128, 230], 1.0),
+        ([128, 60, 240], 1.0),
+        ([90, 170, 220], 0.5),
+    ] {
+        let tn = Vec3::from_array(texel.map(|b| 2.0 * (b as f32 / 255.0) - 1.0))
+            * Vec3::new(scale, scale, 1.0);
+        let image = Arc::new(
+            Image::from_unorm8(2, 2, &[texel[0], texel[1], texel[2], 255].repeat(4)).unwrap(),
+        );
+        let map = Texture {
+            image,
+            sampler: Sampler::default(),
+            uv_transform: None,
+        };
+        let mapped = Material {
+            normal_texture: Some(0),
+            normal_scale: scale,
+            ..Material::default()
+        };
+        for mirrored in [false, true] {
+            let mut quad = quad_y(0.0, 1.0, 0);
+            if mirrored {
+                for uv in quad.uvs.as_mut().unwrap() {
+                    uv.x = 1.0 - uv.x;
+                }
+            }
+            let (t, sign) = if mirrored {
+                (-Vec3::X, -1.0)
+            } else {
+                (Vec3::X, 1.0)
+            };
+            let b = Vec3::Y.cross(t) * sign;
+            let tilted = (t * tn.x + b * tn.y + Vec3::Y * tn.z).normalize();
+            let mut reference = quad.clone();
+            reference.normals = Some(vec![tilted; 4]);
+            let expected = render(
+                &setup(
+                    vec![reference],
+                    vec![Material::default()],
+                    vec![],
+                    vec![light],
+                    Vec3::ZERO,
+                ),
+                &cam,
+                w,
+                h,
+            );
+            let with_tangents = quad.clone().with_tangents(vec![t.extend(sign); 4]).unwrap();
+            for (what, mesh) in [
+                ("mesh tangents", with_tangents),
+                ("UV tangents", quad.clone()),
+            ] {
+                let s = setup(
+                    vec![mesh],
+                    vec![mapped.clone()],
+                    vec![map.clone()],
+                    vec![light],
+                    Vec3::ZERO,
+                );
+                let (simd, scalar) = (render_simd(&s, true), render_simd(&s, false));
+                assert!(
+                    simd == scalar,
+                    "{texel:?} mirrored {mirrored}, {what}: SIMD and one-by-one differ"
+                );
+                let worst = largest_channel_difference(&simd, &expected);
+                assert!(
+                    worst <= 1,
+                    "{texel:?} mirrored {mirrored}, {what}: {worst} levels from tilted normals"
+                );
+            }
+            // The map changes the picture at all (the test would otherwise pass unmapped).
+            let flat = render(
+                &setup(
+                    vec![quad],
+                    vec![Material::default()],
+                    vec![],
+                    vec![light],
+                    Vec3::ZERO,
+                ),
+                &cam,
+                w,
+                h,
+            );
+            assert!(
+                largest_channel_difference(&flat, &expected) > 10,
+                "{texel:?}: the tilt is too small to test"
+            );
+        }
+    }
+}

@@ -19,7 +19,7 @@ pub enum MeshError {
     },
     /// A per-vertex attribute has a different length from the positions.
     AttributeLength {
-        /// `"normals"`, `"uvs"` or `"colors"`.
+        /// `"normals"`, `"uvs"`, `"colors"` or `"tangents"`.
         attribute: &'static str,
         /// Its length.
         len: usize,
@@ -92,6 +92,11 @@ pub struct Mesh {
     /// Per-vertex linear RGBA colours that multiply the material's base colour (glTF
     /// COLOR_0), if any.
     pub colors: Option<Vec<Vec4>>,
+    /// Per-vertex tangents for normal maps (glTF TANGENT): XYZ along increasing U, W the
+    /// handedness (+1 or -1) that gives the bitangent as `W (normal x tangent)`, if any.
+    /// A zero tangent means "none here": shading then takes the triangle's own tangent
+    /// from its UVs, as it does for a mesh without tangents.
+    pub tangents: Option<Vec<Vec4>>,
 }
 
 impl Mesh {
@@ -113,6 +118,7 @@ impl Mesh {
             uvs,
             material_ids,
             colors: None,
+            tangents: None,
         };
         mesh.check()?;
         Ok(mesh)
@@ -124,6 +130,16 @@ impl Mesh {
     /// [`MeshError::AttributeLength`] when there is not one colour per vertex.
     pub fn with_colors(mut self, colors: Vec<Vec4>) -> Result<Mesh, MeshError> {
         self.colors = Some(colors);
+        self.check()?;
+        Ok(self)
+    }
+
+    /// The mesh with per-vertex tangents.
+    ///
+    /// # Errors
+    /// [`MeshError::AttributeLength`] when there is not one tangent per vertex.
+    pub fn with_tangents(mut self, tangents: Vec<Vec4>) -> Result<Mesh, MeshError> {
+        self.tangents = Some(tangents);
         self.check()?;
         Ok(self)
     }
@@ -173,6 +189,7 @@ impl Mesh {
             ("normals", self.normals.as_ref().map(Vec::len)),
             ("uvs", self.uvs.as_ref().map(Vec::len)),
             ("colors", self.colors.as_ref().map(Vec::len)),
+            ("tangents", self.tangents.as_ref().map(Vec::len)),
         ] {
             if let Some(len) = len
                 && len != n
@@ -280,6 +297,24 @@ impl Mesh {
             Vec4::ONE,
             |c| c,
         );
+        // Tangents are surface directions: they take the transform itself, and a mirroring
+        // one flips the handedness (the bitangent comes from the transformed normal).
+        let flip = if world_from_object.matrix3.determinant() < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        append_attribute(
+            &mut self.tangents,
+            &other.tangents,
+            had_verts,
+            added,
+            Vec4::ZERO,
+            |t| {
+                let dir = (world_from_object.matrix3 * t.truncate()).normalize_or_zero();
+                dir.extend(t.w * flip)
+            },
+        );
         if !other.material_ids.is_empty() || material_offset != 0 || !self.material_ids.is_empty() {
             if self.material_ids.is_empty() {
                 self.material_ids = vec![0; had_tris];
@@ -349,5 +384,34 @@ mod tests {
             Some(vec![red, red, red, Vec4::ONE, Vec4::ONE, Vec4::ONE])
         );
         assert!(a.check().is_ok() && b.check().is_ok());
+    }
+
+    /// Tangents are one per vertex; appended through a placement they turn with it, and
+    /// a mirroring placement flips their handedness; a part without them gets zero ("none
+    /// here").
+    #[test]
+    fn tangents_turn_with_their_placement_and_mirrors_flip_their_handedness() {
+        assert_eq!(
+            triangle().with_tangents(vec![Vec4::X; 4]),
+            Err(MeshError::AttributeLength {
+                attribute: "tangents",
+                len: 4,
+                vertices: 3
+            })
+        );
+        let t = Vec4::new(1.0, 0.0, 0.0, 1.0);
+        let tangent = triangle().with_tangents(vec![t; 3]).unwrap();
+        let turn = glam::Affine3A::from_rotation_z(std::f32::consts::FRAC_PI_2);
+        let mirror = glam::Affine3A::from_scale(Vec3::new(-2.0, 1.0, 1.0));
+        let mut m = triangle();
+        m.append_transformed(&tangent, &turn, 0);
+        m.append_transformed(&tangent, &mirror, 0);
+        let got = m.tangents.clone().unwrap();
+        assert_eq!(&got[..3], &[Vec4::ZERO; 3]);
+        for g in &got[3..6] {
+            assert!((*g - Vec4::new(0.0, 1.0, 0.0, 1.0)).length() < 1e-6, "{g}");
+        }
+        assert_eq!(&got[6..], &[Vec4::new(-1.0, 0.0, 0.0, -1.0); 3]);
+        assert!(m.check().is_ok());
     }
 }

@@ -197,6 +197,7 @@ pub fn load_from_slice(
             opts,
             warnings: Vec::new(),
             quantized: false,
+            data_textures: HashMap::new(),
         }
         .run(bytes)
     })) {
@@ -212,12 +213,25 @@ pub fn load_from_slice(
     }
 }
 
+use gltf::json::extensions::texture::TextureTransform as TextureTransformJson;
+
+/// A texture reference's KHR_texture_transform, as the extension spells it.
+struct UvRef {
+    offset: [f32; 2],
+    rotation: f32,
+    scale: [f32; 2],
+    tex_coord: Option<u32>,
+}
+
 struct Loader<'a> {
     base: Option<&'a Path>,
     opts: &'a LoadOptions,
     warnings: Vec<String>,
     /// The file uses KHR_mesh_quantization: vertex attributes may be integers.
     quantized: bool,
+    /// For a texture that is both a colour map and a normal map, the entry of `textures`
+    /// that reads its image as data.
+    data_textures: HashMap<usize, usize>,
 }
 
 fn malformed(e: gltf::Error) -> K {
@@ -291,24 +305,61 @@ impl Loader<'_> {
             buffers.push(data);
         }
 
-        // Step 3: textures and materials. Each image a texture uses is decoded once.
-        let mut used: Vec<gltf::Image> = Vec::new();
+        // Step 3: textures and materials. Each image a texture uses is decoded once per
+        // way it is read: as colour (sRGB), or as data for a normal map.
+        let normal_maps: Vec<usize> = doc
+            .materials()
+            .filter_map(|m| m.normal_texture().map(|n| n.texture().index()))
+            .collect();
+        let colour_maps: Vec<usize> = doc
+            .materials()
+            .flat_map(|m| {
+                let pbr = m.pbr_metallic_roughness();
+                [
+                    pbr.base_color_texture().map(|i| i.texture().index()),
+                    m.emissive_texture().map(|i| i.texture().index()),
+                ]
+            })
+            .flatten()
+            .collect();
+        // A texture is read as data when a normal map is all it is used as.
+        let as_data = |t: &gltf::Texture| {
+            normal_maps.contains(&t.index()) && !colour_maps.contains(&t.index())
+        };
+        let mut used: Vec<(gltf::Image, bool)> = Vec::new();
         for t in doc.textures() {
-            if !used.iter().any(|i| i.index() == t.source().index()) {
-                used.push(t.source());
+            let mut need = vec![as_data(&t)];
+            if normal_maps.contains(&t.index()) && !as_data(&t) {
+                need.push(true);
+            }
+            for data in need {
+                if !used
+                    .iter()
+                    .any(|(i, d)| i.index() == t.source().index() && *d == data)
+                {
+                    used.push((t.source(), data));
+                }
             }
         }
         // `used` is in the order the textures first name them, so the first error in it
         // is the one that the first failing texture would meet.
-        let mut images: HashMap<usize, Arc<Image>> = HashMap::new();
-        for (img, decoded) in used.iter().zip(self.decode_images(&used, &buffers)) {
-            images.insert(img.index(), decoded?);
+        let mut images: HashMap<(usize, bool), Arc<Image>> = HashMap::new();
+        for ((img, data), decoded) in used.iter().zip(self.decode_images(&used, &buffers)) {
+            images.insert((img.index(), *data), decoded?);
         }
         let mut textures = Vec::new();
+        // Textures read both ways get their data copy after the file's own entries.
+        let mut data_copies: Vec<(usize, Arc<Image>)> = Vec::new();
         for t in doc.textures() {
-            let Some(image) = images.get(&t.source().index()).cloned() else {
+            let Some(image) = images.get(&(t.source().index(), as_data(&t))).cloned() else {
                 unreachable!("every texture's image is in `used`");
             };
+            if normal_maps.contains(&t.index()) && !as_data(&t) {
+                let Some(data) = images.get(&(t.source().index(), true)).cloned() else {
+                    unreachable!("a normal map's data image is in `used`");
+                };
+                data_copies.push((t.index(), data));
+            }
             let s = t.sampler();
             let wrap = |w: gltf::texture::WrappingMode| match w {
                 gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
@@ -328,6 +379,14 @@ impl Loader<'_> {
                 },
                 uv_transform: None,
             });
+        }
+        for (index, image) in data_copies {
+            let copy = Texture {
+                image,
+                ..textures[index].clone()
+            };
+            self.data_textures.insert(index, textures.len());
+            textures.push(copy);
         }
         // A texture read through a KHR_texture_transform is an entry of its own (the image
         // shared), one per texture and transform.
@@ -517,10 +576,12 @@ impl Loader<'_> {
     /// machine has: decoding and the mip chains are most of a textured scene's load.
     fn decode_images(
         &self,
-        images: &[gltf::Image],
+        images: &[(gltf::Image, bool)],
         buffers: &[Vec<u8>],
     ) -> Vec<Result<Arc<Image>, K>> {
-        let decode = |img: &gltf::Image| self.decode_image(img, buffers).map(Arc::new);
+        let decode = |(img, data): &(gltf::Image, bool)| {
+            self.decode_image(img, *data, buffers).map(Arc::new)
+        };
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .min(images.len());
@@ -551,7 +612,8 @@ impl Loader<'_> {
         decoded.into_iter().map(|(_, r)| r).collect()
     }
 
-    fn decode_image(&self, img: &gltf::Image, buffers: &[Vec<u8>]) -> Result<Image, K> {
+    /// Image `img` decoded as colour, or with `data` as the raw values of a normal map.
+    fn decode_image(&self, img: &gltf::Image, data: bool, buffers: &[Vec<u8>]) -> Result<Image, K> {
         let owned;
         let bytes: &[u8] = match img.source() {
             gltf::image::Source::View { view, .. } => view_bytes(&view, buffers)?,
@@ -575,7 +637,12 @@ impl Loader<'_> {
             .decode()
             .map_err(|e| K::Image(format!("image {}: {e}", img.index())))?;
         let rgba = decoded.to_rgba8();
-        Image::from_srgb8(rgba.width(), rgba.height(), rgba.as_raw())
+        let make = if data {
+            Image::from_unorm8
+        } else {
+            Image::from_srgb8
+        };
+        make(rgba.width(), rgba.height(), rgba.as_raw())
             .map_err(|e| K::Image(format!("image {}: {e}", img.index())))
     }
 
@@ -592,6 +659,23 @@ impl Loader<'_> {
         let emissive_texture = m
             .emissive_texture()
             .map(|info| self.texture_ref(m, &info, textures, transformed));
+        let normal = m.normal_texture();
+        let normal_texture = normal.as_ref().map(|n| {
+            let index = n.texture().index();
+            let entry = self.data_textures.get(&index).copied().unwrap_or(index);
+            // `gltf` reads no KHR_texture_transform on a normal map: parsed here.
+            let transform = n.extension_value("KHR_texture_transform").map(|v| {
+                gltf::json::deserialize::from_value::<TextureTransformJson>(v.clone())
+                    .map(|t| UvRef {
+                        offset: t.offset.0,
+                        rotation: t.rotation.0,
+                        scale: t.scale.0,
+                        tex_coord: t.tex_coord,
+                    })
+                    .map_err(|e| e.to_string())
+            });
+            self.texture_entry(m, entry, n.tex_coord(), transform, textures, transformed)
+        });
         let alpha_mode = match m.alpha_mode() {
             gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
             gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
@@ -605,6 +689,8 @@ impl Loader<'_> {
             roughness: pbr.roughness_factor(),
             emissive: Vec3::from_array(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
             emissive_texture,
+            normal_texture,
+            normal_scale: normal.as_ref().map_or(1.0, |n| n.scale()),
             alpha_mode,
             transmission: m
                 .transmission()
@@ -625,12 +711,50 @@ impl Loader<'_> {
         textures: &mut Vec<Texture>,
         transformed: &mut HashMap<(usize, [u32; 6]), usize>,
     ) -> usize {
-        let index = info.texture().index();
-        let transform = info.texture_transform();
+        let transform = info.texture_transform().map(|t| {
+            Ok(UvRef {
+                offset: t.offset(),
+                rotation: t.rotation(),
+                scale: t.scale(),
+                tex_coord: t.tex_coord(),
+            })
+        });
+        self.texture_entry(
+            m,
+            info.texture().index(),
+            info.tex_coord(),
+            transform,
+            textures,
+            transformed,
+        )
+    }
+
+    /// [`Self::texture_ref`] for entry `index` of `textures`, read through `tex_coord`
+    /// and `transform` (a normal map's reference is a type of its own in `gltf`).
+    fn texture_entry(
+        &mut self,
+        m: &gltf::Material,
+        index: usize,
+        tex_coord: u32,
+        transform: Option<Result<UvRef, String>>,
+        textures: &mut Vec<Texture>,
+        transformed: &mut HashMap<(usize, [u32; 6]), usize>,
+    ) -> usize {
+        let transform = match transform {
+            Some(Err(e)) => {
+                self.warnings.push(format!(
+                    "material {:?}: texture {index} has an unreadable KHR_texture_transform ({e}), ignored",
+                    m.name()
+                ));
+                None
+            }
+            Some(Ok(t)) => Some(t),
+            None => None,
+        };
         let tex_coord = transform
             .as_ref()
-            .and_then(|t| t.tex_coord())
-            .unwrap_or(info.tex_coord());
+            .and_then(|t| t.tex_coord)
+            .unwrap_or(tex_coord);
         if tex_coord != 0 {
             self.warnings.push(format!(
                 "material {:?}: texture uses TEXCOORD_{tex_coord}, read as TEXCOORD_0",
@@ -641,9 +765,9 @@ impl Loader<'_> {
             return index;
         };
         let uv = UvTransform::from_offset_rotation_scale(
-            Vec2::from_array(t.offset()),
-            t.rotation(),
-            Vec2::from_array(t.scale()),
+            Vec2::from_array(t.offset),
+            t.rotation,
+            Vec2::from_array(t.scale),
         );
         if !uv.rows.iter().flatten().all(|x| x.is_finite()) {
             self.warnings.push(format!(
@@ -681,7 +805,9 @@ impl Loader<'_> {
         let mut normals: Vec<Vec3> = Vec::new();
         let mut uvs: Vec<Vec2> = Vec::new();
         let mut colors: Vec<Vec4> = Vec::new();
+        let mut tangents: Vec<Vec4> = Vec::new();
         let (mut any_normals, mut any_uvs, mut any_colors) = (false, false, false);
+        let mut any_tangents = false;
         for p in m.primitives() {
             let mode = p.mode();
             if !matches!(
@@ -715,10 +841,15 @@ impl Loader<'_> {
                 Some(a) => Some(read_color(&a, buffers)?),
                 None => None,
             };
+            let prim_tangents = match p.get(&gltf::Semantic::Tangents) {
+                Some(a) => Some(read_tangent(&a, buffers, self.quantized)?),
+                None => None,
+            };
             for (attr, len) in [
                 ("NORMAL", prim_normals.as_ref().map(Vec::len)),
                 ("TEXCOORD_0", prim_uvs.as_ref().map(Vec::len)),
                 ("COLOR_0", prim_colors.as_ref().map(Vec::len)),
+                ("TANGENT", prim_tangents.as_ref().map(Vec::len)),
             ] {
                 if let Some(len) = len
                     && len != nv
@@ -762,11 +893,15 @@ impl Loader<'_> {
             uvs.extend(prim_uvs.unwrap_or_else(|| vec![Vec2::ZERO; nv]));
             // A primitive without colours is white: its base colour as it is.
             colors.extend(prim_colors.unwrap_or_else(|| vec![Vec4::ONE; nv]));
+            // A zero tangent means "none here": shading takes the triangle's from its UVs.
+            any_tangents |= prim_tangents.is_some();
+            tangents.extend(prim_tangents.unwrap_or_else(|| vec![Vec4::ZERO; nv]));
         }
         // A zero normal means "none here": shading uses the flat normal.
         out.normals = any_normals.then_some(normals);
         out.uvs = any_uvs.then_some(uvs);
         out.colors = any_colors.then_some(colors);
+        out.tangents = any_tangents.then_some(tangents);
         out.check()
             .map_err(|e| K::Malformed(format!("mesh {mesh_name}: {e}")))?;
         Ok(out)
@@ -785,6 +920,8 @@ fn unlit(m: Material) -> Material {
         metallic: 0.0,
         roughness: 1.0,
         transmission: 0.0,
+        // No light is reflected, so there is nothing for a normal map to tilt.
+        normal_texture: None,
         ..m
     }
 }
@@ -1047,6 +1184,33 @@ fn read_color(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<Vec4>, K> {
     read_each(a, buffers, read, |c| {
         Vec4::new(c(0), c(1), c(2), if n == 4 { c(3) } else { 1.0 })
     })
+}
+
+/// TANGENT: VEC4 of floats, or with KHR_mesh_quantization of normalized signed bytes or
+/// shorts, the types glTF allows it.
+fn read_tangent(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Result<Vec<Vec4>, K> {
+    let read = match a.data_type() {
+        DataType::F32 => Some(f32_at as fn(&[u8], usize) -> f32),
+        t @ (DataType::I8 | DataType::I16) if quantized && a.normalized() => {
+            integer_reader(t, true)
+        }
+        _ => None,
+    };
+    let (Some(read), Dimensions::Vec4) = (read, a.dimensions()) else {
+        return Err(K::Unsupported(format!(
+            "TANGENT accessor {} is {:?} {:?}{}, not float VEC4{}",
+            a.index(),
+            a.data_type(),
+            a.dimensions(),
+            if a.normalized() { " normalized" } else { "" },
+            if quantized {
+                " or normalized 8- or 16-bit signed VEC4"
+            } else {
+                ""
+            }
+        )));
+    };
+    read_each(a, buffers, read, |c| Vec4::new(c(0), c(1), c(2), c(3)))
 }
 
 /// Each element of attribute accessor `a`, made by `make` from its components (component

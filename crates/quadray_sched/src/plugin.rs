@@ -440,7 +440,7 @@ fn missing_references<'a>(
         .iter()
         .enumerate()
         .flat_map(move |(i, m)| {
-            [m.base_color_texture, m.emissive_texture]
+            m.texture_slots()
                 .into_iter()
                 .flatten()
                 .filter(move |t| *t >= textures)

@@ -32,6 +32,13 @@ pub struct Material {
     pub emissive: Vec3,
     /// Index into the scene's textures of the emissive texture, if any.
     pub emissive_texture: Option<usize>,
+    /// Index into the scene's textures of the tangent-space normal map (glTF
+    /// `normalTexture`: RGB holds the normal as `(n + 1) / 2`, read as data, not colour;
+    /// the texture's image comes from [`crate::Image::from_unorm8`]), if any.
+    pub normal_texture: Option<usize>,
+    /// How far the normal map tilts the normal: its X and Y are multiplied by this (glTF
+    /// `normalTexture.scale`, 1 by default).
+    pub normal_scale: f32,
     /// Alpha use.
     pub alpha_mode: AlphaMode,
     /// Fraction of light transmitted (KHR_materials_transmission), 0..1.
@@ -43,10 +50,29 @@ pub struct Material {
 }
 
 impl Material {
-    /// True when the material reads a texture (base colour or emission), so shading needs
-    /// the ray cone's footprint.
+    /// True when the material reads a texture (base colour, emission or normals), so
+    /// shading needs the ray cone's footprint.
     pub fn textured(&self) -> bool {
-        self.base_color_texture.is_some() || self.emissive_texture.is_some()
+        self.texture_slots().iter().any(Option::is_some)
+    }
+
+    /// The texture indices the material names: base colour, emission, normals.
+    pub fn texture_slots(&self) -> [Option<usize>; 3] {
+        [
+            self.base_color_texture,
+            self.emissive_texture,
+            self.normal_texture,
+        ]
+    }
+
+    /// [`Material::texture_slots`], to edit (to move the indices when the material joins
+    /// a larger texture table).
+    pub fn texture_slots_mut(&mut self) -> [&mut Option<usize>; 3] {
+        [
+            &mut self.base_color_texture,
+            &mut self.emissive_texture,
+            &mut self.normal_texture,
+        ]
     }
 }
 
@@ -60,6 +86,8 @@ impl Default for Material {
             roughness: 1.0,
             emissive: Vec3::ZERO,
             emissive_texture: None,
+            normal_texture: None,
+            normal_scale: 1.0,
             alpha_mode: AlphaMode::Opaque,
             transmission: 0.0,
             ior: 1.5,

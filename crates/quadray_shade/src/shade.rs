@@ -186,6 +186,18 @@ impl ShadingScene {
         } else {
             0.0
         };
+        if let Some(t) = mat.normal_texture.and_then(|i| self.textures.get(i)) {
+            let texel = t.sample_footprint(uv, footprint);
+            n = mapped_normal(
+                mesh,
+                tri,
+                [wa, u, v],
+                n,
+                &w.matrix3,
+                texel,
+                mat.normal_scale,
+            );
+        }
         let mut albedo = mat.base_color;
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);
@@ -226,6 +238,74 @@ impl ShadingScene {
 pub(crate) fn vertex_color(colors: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f32) -> Vec4 {
     let [a, b, c] = tri.map(|i| colors[i as usize]);
     a * wa + b * u + c * v
+}
+
+/// The shading normal `n` (world space, unit, as interpolated) tilted by the normal-map
+/// `texel` read at barycentrics `bary` = `(wa, u, v)` of triangle `tri` of `mesh`, placed
+/// by `world` (glTF's tangent space: `n' = normalize(x T + y B + z n)` with `(x, y, z) =
+/// (2 texel - 1) * (scale, scale, 1)` and `B = w (n x T)`). The tangent is the vertices'
+/// where the mesh has them, else the triangle's own from its UVs (MikkTSpace's per-vertex
+/// smoothing is not done). `n` as it is where no tangent frame exists (no UVs, a
+/// degenerate mapping, a tangent along `n`). The four-lane surfaces call this per lane.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn mapped_normal(
+    mesh: &Mesh,
+    tri: [u32; 3],
+    bary: [f32; 3],
+    n: Vec3,
+    world: &Mat3A,
+    texel: Vec4,
+    scale: f32,
+) -> Vec3 {
+    let [wa, u, v] = bary;
+    let vertex = mesh.tangents.as_ref().map(|ts| {
+        let [a, b, c] = tri.map(|i| ts[i as usize]);
+        a * wa + b * u + c * v
+    });
+    let (t, sign) = match vertex {
+        Some(t) if t.truncate() != Vec3::ZERO && t.is_finite() => {
+            // A mirroring placement flips the handedness: the bitangent is taken from the
+            // normal, which the normal matrix keeps pointing out of the surface.
+            let mirrored = world.determinant() < 0.0;
+            let w = if (t.w < 0.0) != mirrored { -1.0 } else { 1.0 };
+            (*world * t.truncate(), w)
+        }
+        _ => {
+            let Some(uvs) = &mesh.uvs else {
+                return n;
+            };
+            let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
+            let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
+            let (e1, e2) = (b - a, c - a);
+            let (d1, d2) = (tb - ta, tc - ta);
+            let r = d1.x * d2.y - d2.x * d1.y;
+            // dP/du, and dP/dv (toward the image's bottom: glTF's v runs down).
+            let (du, dv) = (
+                *world * (e1 * d2.y - e2 * d1.y),
+                *world * (e2 * d1.x - e1 * d2.x),
+            );
+            let (du, dv) = (du / r, dv / r);
+            // The normal map's +Y is the image's up, along -dP/dv: the handedness that
+            // makes `n x T` point that way.
+            let w = if n.cross(du).dot(dv) > 0.0 { -1.0 } else { 1.0 };
+            (du, w)
+        }
+    };
+    let t = (t - n * n.dot(t)).normalize_or_zero();
+    if t == Vec3::ZERO || !t.is_finite() {
+        return n;
+    }
+    let bt = n.cross(t) * sign;
+    let x = (texel.x * 2.0 - 1.0) * scale;
+    let y = (texel.y * 2.0 - 1.0) * scale;
+    let z = texel.z * 2.0 - 1.0;
+    let tilted = ((t * x + bt * y) + n * z).normalize_or_zero();
+    if tilted == Vec3::ZERO || !tilted.is_finite() {
+        n
+    } else {
+        tilted
+    }
 }
 
 /// The area of a ray cone's footprint in texture space (UV units squared) on triangle

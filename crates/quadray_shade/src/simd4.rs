@@ -492,6 +492,36 @@ pub(crate) fn surfaces4(
         ),
         _ => [0.0; 4],
     };
+    // Normal maps: each distinct material's texels read four lanes at a time and the
+    // four lanes tilted together, in the one-by-one surface's steps.
+    if (uniform && mat0.normal_texture.is_some())
+        || (!uniform
+            && materials
+                .iter()
+                .any(|&m| shading.material(m).normal_texture.is_some()))
+    {
+        let world = scene.instance_transform(inst as usize).matrix3;
+        let geometry = LaneTriangles {
+            mesh,
+            tris: &tris,
+            one_tri,
+            bary: [wa, u, v],
+        };
+        let untilted = n;
+        let mut left = 0b1111u32;
+        while left != 0 {
+            let id = materials[left.trailing_zeros() as usize];
+            let group = (0..4).fold(0u32, |g, k| g | (((materials[k] == id) as u32) << k));
+            left &= !group;
+            let mat = shading.material(id);
+            let Some(tex) = mat.normal_texture.and_then(|i| shading.textures.get(i)) else {
+                continue;
+            };
+            let texels = sample4(tex, tu, tv, levels_for(tex, &footprint), false);
+            let tilted = mapped_normal4(&geometry, &untilted, &world, &texels, mat.normal_scale);
+            n = V3x4::select(lane_mask(group), &tilted, &n);
+        }
+    }
     let (albedo, emissive) = if uniform {
         material_lanes(shading, mat0, tu, tv, &footprint)
     } else {
@@ -537,6 +567,188 @@ pub(crate) fn surfaces4(
         albedo,
         emissive,
     })
+}
+
+/// Each lane's triangle of a mesh and barycentrics `(wa, u, v)` on it.
+struct LaneTriangles<'a> {
+    mesh: &'a quadray_accel::Mesh,
+    tris: &'a [[u32; 3]; 4],
+    /// The four lanes share one triangle (its corners are read once).
+    one_tri: bool,
+    bary: [Vec4; 3],
+}
+
+/// The lanes whose bits are set in `bits`.
+#[inline(always)]
+fn lane_mask(bits: u32) -> BVec4A {
+    BVec4A::new(bits & 1 != 0, bits & 2 != 0, bits & 4 != 0, bits & 8 != 0)
+}
+
+/// glam's `normalize_or_zero` of four lanes: `v / |v|` where `1 / |v|` is finite and
+/// positive, else zero.
+#[inline(always)]
+fn normalize_or_zero4(v: &V3x4) -> V3x4 {
+    let rcp = Vec4::ONE / v.dot(v).sqrt();
+    let ok = rcp.is_finite_mask() & rcp.cmpgt(Vec4::ZERO);
+    V3x4::select(
+        ok,
+        &V3x4 {
+            x: v.x * rcp,
+            y: v.y * rcp,
+            z: v.z * rcp,
+        },
+        &V3x4::splat(Vec3::ZERO),
+    )
+}
+
+/// glam's `a.cross(b)` of four lanes.
+#[inline(always)]
+fn cross4(a: &V3x4, b: &V3x4) -> V3x4 {
+    V3x4 {
+        x: a.y * b.z - b.y * a.z,
+        y: a.z * b.x - b.z * a.x,
+        z: a.x * b.y - b.x * a.y,
+    }
+}
+
+/// [`crate::shade::mapped_normal`] of four lanes with normals `n`, placed by `world`, read
+/// `texels` of a normal map of strength `scale`: the same steps per lane, so the same
+/// normals bit for bit (per lane, that function took a third of a shaded zuk frame).
+#[inline(always)]
+fn mapped_normal4(
+    g: &LaneTriangles,
+    n: &V3x4,
+    world: &glam::Mat3A,
+    texels: &[Vec4; 4],
+    scale: f32,
+) -> V3x4 {
+    let [wa, u, v] = g.bary;
+    // `Mat3A * Vec3` of each lane: `(x_axis q.x + y_axis q.y) + z_axis q.z`.
+    let xf = |q: &V3x4| V3x4 {
+        x: (q.x * world.x_axis.x + q.y * world.y_axis.x) + q.z * world.z_axis.x,
+        y: (q.x * world.x_axis.y + q.y * world.y_axis.y) + q.z * world.z_axis.y,
+        z: (q.x * world.x_axis.z + q.y * world.y_axis.z) + q.z * world.z_axis.z,
+    };
+    let zero = Vec4::ZERO;
+    let mut t = V3x4::splat(Vec3::ZERO);
+    let mut sign = Vec4::ONE;
+    let mut have = BVec4A::FALSE;
+    if let Some(ts) = &g.mesh.tangents {
+        let corner = |k: usize| -> [Vec4; 4] {
+            if g.one_tri {
+                let q = ts[g.tris[0][k] as usize];
+                [
+                    Vec4::splat(q.x),
+                    Vec4::splat(q.y),
+                    Vec4::splat(q.z),
+                    Vec4::splat(q.w),
+                ]
+            } else {
+                let q = g.tris.map(|t| ts[t[k] as usize]);
+                [
+                    Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
+                    Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
+                    Vec4::new(q[0].z, q[1].z, q[2].z, q[3].z),
+                    Vec4::new(q[0].w, q[1].w, q[2].w, q[3].w),
+                ]
+            }
+        };
+        let (a, b, c) = (corner(0), corner(1), corner(2));
+        let lerp = |i: usize| a[i] * wa + b[i] * u + c[i] * v;
+        let (tx, ty, tz, tw) = (lerp(0), lerp(1), lerp(2), lerp(3));
+        let nonzero = tx.cmpne(zero) | ty.cmpne(zero) | tz.cmpne(zero);
+        let finite =
+            tx.is_finite_mask() & ty.is_finite_mask() & tz.is_finite_mask() & tw.is_finite_mask();
+        have = nonzero & finite;
+        let flip = if world.determinant() < 0.0 {
+            BVec4A::TRUE
+        } else {
+            BVec4A::FALSE
+        };
+        sign = Vec4::select(tw.cmplt(zero) ^ flip, -Vec4::ONE, Vec4::ONE);
+        t = xf(&V3x4 {
+            x: tx,
+            y: ty,
+            z: tz,
+        });
+    }
+    let mut framed = have;
+    if !have.all()
+        && let Some(uvs) = &g.mesh.uvs
+    {
+        // The triangle's own tangent, for the lanes without a vertex one.
+        let corner = |k: usize| V3x4::corners(&g.mesh.positions, g.tris, k, g.one_tri);
+        let (pa, pb, pc) = (corner(0), corner(1), corner(2));
+        let sub = |p: &V3x4, q: &V3x4| V3x4 {
+            x: p.x - q.x,
+            y: p.y - q.y,
+            z: p.z - q.z,
+        };
+        let (e1, e2) = (sub(&pb, &pa), sub(&pc, &pa));
+        let uv = |k: usize| -> (Vec4, Vec4) {
+            if g.one_tri {
+                let q = uvs[g.tris[0][k] as usize];
+                (Vec4::splat(q.x), Vec4::splat(q.y))
+            } else {
+                let q = g.tris.map(|t| uvs[t[k] as usize]);
+                (
+                    Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
+                    Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
+                )
+            }
+        };
+        let ((u0, v0), (u1, v1), (u2, v2)) = (uv(0), uv(1), uv(2));
+        let (d1x, d1y, d2x, d2y) = (u1 - u0, v1 - v0, u2 - u0, v2 - v0);
+        let r = d1x * d2y - d2x * d1y;
+        let comb = |p: &V3x4, a: Vec4, q: &V3x4, b: Vec4| V3x4 {
+            x: p.x * a - q.x * b,
+            y: p.y * a - q.y * b,
+            z: p.z * a - q.z * b,
+        };
+        let (du, dv) = (xf(&comb(&e1, d2y, &e2, d1y)), xf(&comb(&e2, d1x, &e1, d2x)));
+        let over_r = |p: &V3x4| V3x4 {
+            x: p.x / r,
+            y: p.y / r,
+            z: p.z / r,
+        };
+        let (du, dv) = (over_r(&du), over_r(&dv));
+        let w = Vec4::select(cross4(n, &du).dot(&dv).cmpgt(zero), -Vec4::ONE, Vec4::ONE);
+        t = V3x4::select(have, &t, &du);
+        sign = Vec4::select(have, sign, w);
+        framed = BVec4A::TRUE;
+    }
+    let nt = n.dot(&t);
+    let t = normalize_or_zero4(&V3x4 {
+        x: t.x - n.x * nt,
+        y: t.y - n.y * nt,
+        z: t.z - n.z * nt,
+    });
+    let t_ok = (t.x.cmpne(zero) | t.y.cmpne(zero) | t.z.cmpne(zero))
+        & t.x.is_finite_mask()
+        & t.y.is_finite_mask()
+        & t.z.is_finite_mask();
+    let c = cross4(n, &t);
+    let bt = V3x4 {
+        x: c.x * sign,
+        y: c.y * sign,
+        z: c.z * sign,
+    };
+    let tex = |i: usize| Vec4::new(texels[0][i], texels[1][i], texels[2][i], texels[3][i]);
+    let s = Vec4::splat(scale);
+    let two = Vec4::splat(2.0);
+    let x = (tex(0) * two - Vec4::ONE) * s;
+    let y = (tex(1) * two - Vec4::ONE) * s;
+    let z = tex(2) * two - Vec4::ONE;
+    let tilted = normalize_or_zero4(&V3x4 {
+        x: (t.x * x + bt.x * y) + n.x * z,
+        y: (t.y * x + bt.y * y) + n.y * z,
+        z: (t.z * x + bt.z * y) + n.z * z,
+    });
+    let tilted_ok = (tilted.x.cmpne(zero) | tilted.y.cmpne(zero) | tilted.z.cmpne(zero))
+        & tilted.x.is_finite_mask()
+        & tilted.y.is_finite_mask()
+        & tilted.z.is_finite_mask();
+    V3x4::select(framed & t_ok & tilted_ok, &tilted, n)
 }
 
 /// The albedo and emission `mat` gives four lanes at texture coordinates `tu`, `tv` and
@@ -790,6 +1002,104 @@ mod tests {
             seed ^= seed >> 17;
             seed ^= seed << 5;
             seed as f32 / u32::MAX as f32
+        }
+    }
+
+    /// The four-lane normal-map tilt gives the one-by-one function's normals bit for bit:
+    /// random triangles, barycentrics, normals, texels and placements (mirroring ones
+    /// too), with vertex tangents, some of them zero, none at all, or no UVs either, on
+    /// four triangles or one.
+    #[test]
+    fn four_lanes_tilt_normals_as_one_by_one_does() {
+        let mut r = uniform(0x9e37_79b9);
+        // Uniform in [-1, 1].
+        fn s(r: &mut impl FnMut() -> f32) -> f32 {
+            r() * 2.0 - 1.0
+        }
+        for case in 0..400 {
+            let verts = 12;
+            let positions: Vec<Vec3> = (0..verts)
+                .map(|_| Vec3::new(s(&mut r), s(&mut r), s(&mut r)))
+                .collect();
+            let mut tangents: Vec<Vec4> = (0..verts)
+                .map(|_| {
+                    Vec4::new(
+                        s(&mut r),
+                        s(&mut r),
+                        s(&mut r),
+                        if s(&mut r) < 0.0 { -1.0 } else { 1.0 },
+                    )
+                })
+                .collect();
+            // Every third case has zero tangents on some vertices ("none here").
+            if case % 3 == 1 {
+                for t in tangents.iter_mut().step_by(2) {
+                    *t = Vec4::ZERO;
+                }
+            }
+            let mut uvs: Vec<Vec2> = (0..verts)
+                .map(|_| Vec2::new(s(&mut r), s(&mut r)))
+                .collect();
+            // Some cases map a triangle onto a line of UV space (no tangent frame).
+            if case % 7 == 3 {
+                uvs[1] = uvs[0];
+                uvs[2] = uvs[0] * 2.0 - uvs[3];
+            }
+            let tris: [[u32; 3]; 4] = std::array::from_fn(|k| {
+                let b = 3 * k as u32;
+                [b, b + 1, b + 2]
+            });
+            let one_tri = case % 5 == 0;
+            let tris = if one_tri { [tris[0]; 4] } else { tris };
+            let mut mesh = quadray_accel::Mesh::from_triangles(positions, tris.to_vec()).unwrap();
+            match case % 4 {
+                0 => mesh.uvs = Some(uvs),
+                1 | 2 => {
+                    mesh.uvs = Some(uvs);
+                    mesh.tangents = Some(tangents);
+                }
+                _ => {}
+            }
+            let bary: [[f32; 3]; 4] = std::array::from_fn(|_| {
+                let (u, v) = (r(), r());
+                let (u, v) = if u + v > 1.0 {
+                    (1.0 - u, 1.0 - v)
+                } else {
+                    (u, v)
+                };
+                [1.0 - u - v, u, v]
+            });
+            let normals: [Vec3; 4] = std::array::from_fn(|_| {
+                Vec3::new(s(&mut r), s(&mut r), s(&mut r)).normalize_or_zero()
+            });
+            let texels: [Vec4; 4] = std::array::from_fn(|_| Vec4::new(r(), r(), r(), 1.0));
+            let mut world = glam::Mat3A::from_cols(
+                glam::Vec3A::new(s(&mut r), s(&mut r), s(&mut r)),
+                glam::Vec3A::new(s(&mut r), s(&mut r), s(&mut r)),
+                glam::Vec3A::new(s(&mut r), s(&mut r), s(&mut r)),
+            );
+            if case % 2 == 0 {
+                world = glam::Mat3A::from_quat(glam::Quat::from_rotation_y(s(&mut r) * 3.0));
+            }
+            let scale = 0.25 + r() * 1.5;
+            let lanes = LaneTriangles {
+                mesh: &mesh,
+                tris: &tris,
+                one_tri,
+                bary: [0, 1, 2].map(|i| Vec4::from_array(bary.map(|b| b[i]))),
+            };
+            let four = mapped_normal4(&lanes, &V3x4::gather(normals), &world, &texels, scale);
+            for k in 0..4 {
+                let one = crate::shade::mapped_normal(
+                    &mesh, tris[k], bary[k], normals[k], &world, texels[k], scale,
+                );
+                assert_eq!(
+                    four.lane(k).to_array().map(f32::to_bits),
+                    one.to_array().map(f32::to_bits),
+                    "case {case} lane {k}: {:?} against {one:?}",
+                    four.lane(k)
+                );
+            }
         }
     }
 

@@ -77,6 +77,9 @@ const BLACK_BLOCK: u32 = 8;
 #[derive(Clone, Debug, PartialEq)]
 enum Texels {
     Srgb8(Vec<[u8; 4]>),
+    /// 8-bit data read as `byte / 255` in every channel: normal maps, which hold
+    /// directions, not colours, and must not be decoded from sRGB.
+    Unorm8(Vec<[u8; 4]>),
     Linear(Vec<Vec4>),
 }
 
@@ -84,6 +87,13 @@ enum Texels {
 fn srgb_decode_table() -> &'static [f32; 256] {
     static T: std::sync::LazyLock<[f32; 256]> =
         std::sync::LazyLock::new(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)));
+    &T
+}
+
+#[inline(always)]
+fn unorm_decode_table() -> &'static [f32; 256] {
+    static T: std::sync::LazyLock<[f32; 256]> =
+        std::sync::LazyLock::new(|| std::array::from_fn(|i| i as f32 / 255.0));
     &T
 }
 
@@ -218,6 +228,16 @@ impl Image {
     /// # Errors
     /// [`TextureError`] for a zero or oversized image or data of the wrong length.
     pub fn from_srgb8(width: u32, height: u32, rgba: &[u8]) -> Result<Image, TextureError> {
+        let texels = Self::from_srgb8_level(width, height, rgba)?;
+        Ok(Image::with_mips(width, height, Texels::Srgb8(texels)))
+    }
+
+    /// Checked 8-bit RGBA rows as texels.
+    fn from_srgb8_level(
+        width: u32,
+        height: u32,
+        rgba: &[u8],
+    ) -> Result<Vec<[u8; 4]>, TextureError> {
         Self::check(width, height)?;
         let expected = width as usize * height as usize * 4;
         if rgba.len() != expected {
@@ -226,11 +246,20 @@ impl Image {
                 expected,
             });
         }
-        let texels = rgba
+        Ok(rgba
             .chunks_exact(4)
             .map(|p| [p[0], p[1], p[2], p[3]])
-            .collect();
-        Ok(Image::with_mips(width, height, Texels::Srgb8(texels)))
+            .collect())
+    }
+
+    /// An image from 8-bit RGBA rows of data, not colour (a normal map), top row first:
+    /// each channel reads as `byte / 255`, and the mip levels average those values.
+    ///
+    /// # Errors
+    /// As [`Image::from_srgb8`].
+    pub fn from_unorm8(width: u32, height: u32, rgba: &[u8]) -> Result<Image, TextureError> {
+        let srgb = Self::from_srgb8_level(width, height, rgba)?;
+        Ok(Image::with_mips(width, height, Texels::Unorm8(srgb)))
     }
 
     /// An image from linear texels, top row first.
@@ -280,6 +309,11 @@ impl Image {
                 let means = box_halve(self.width, self.height, |i| decode_with(lut, t[i]));
                 Texels::Srgb8(means.into_iter().map(encode_srgb8).collect())
             }
+            Texels::Unorm8(t) => {
+                let lut = unorm_decode_table();
+                let means = box_halve(self.width, self.height, |i| decode_with(lut, t[i]));
+                Texels::Unorm8(means.into_iter().map(encode_unorm8).collect())
+            }
             Texels::Linear(t) => Texels::Linear(box_halve(self.width, self.height, |i| t[i])),
         };
         Some(
@@ -298,7 +332,7 @@ impl Image {
     fn with_black_blocks(mut self) -> Image {
         // Zero RGB, read off the stored texel (an sRGB byte decodes to zero only when zero).
         self.black = match &self.texels {
-            Texels::Srgb8(t) => black_blocks(self.width, self.height, |i| {
+            Texels::Srgb8(t) | Texels::Unorm8(t) => black_blocks(self.width, self.height, |i| {
                 t[i][0] | t[i][1] | t[i][2] != 0
             }),
             Texels::Linear(t) => {
@@ -354,6 +388,7 @@ impl Image {
         let i = (y * self.width + x) as usize;
         match &self.texels {
             Texels::Srgb8(t) => decode_srgb8(t[i]),
+            Texels::Unorm8(t) => decode_with(unorm_decode_table(), t[i]),
             Texels::Linear(t) => t[i],
         }
     }
@@ -382,6 +417,15 @@ impl Image {
                     decode_with(lut, t[idx[3]]),
                 ]
             }
+            Texels::Unorm8(t) => {
+                let lut = unorm_decode_table();
+                [
+                    decode_with(lut, t[idx[0]]),
+                    decode_with(lut, t[idx[1]]),
+                    decode_with(lut, t[idx[2]]),
+                    decode_with(lut, t[idx[3]]),
+                ]
+            }
             Texels::Linear(t) => [t[idx[0]], t[idx[1]], t[idx[2]], t[idx[3]]],
         }
     }
@@ -402,6 +446,12 @@ fn decode_with(lut: &[f32; 256], p: [u8; 4]) -> Vec4 {
         lut[p[2] as usize],
         p[3] as f32 * (1.0 / 255.0),
     )
+}
+
+/// A mean of data texels stored back as bytes, rounded to nearest.
+fn encode_unorm8(c: Vec4) -> [u8; 4] {
+    c.to_array()
+        .map(|x| (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
 }
 
 /// A mean in linear light stored as an 8-bit sRGB texel (alpha stays linear).
@@ -872,7 +922,8 @@ pub(crate) mod tests {
                 .collect();
             let srgb = Image::from_srgb8(w, h, &bytes).unwrap();
             let linear = Image::from_linear(w, h, floats).unwrap();
-            for top in [&srgb, &linear] {
+            let unorm = Image::from_unorm8(w, h, &bytes).unwrap();
+            for top in [&srgb, &linear, &unorm] {
                 for l in 1..top.levels() {
                     let (above, level) = (top.level(l - 1), top.level(l));
                     let (lw, lh) = ((above.width / 2).max(1), (above.height / 2).max(1));
@@ -893,6 +944,9 @@ pub(crate) mod tests {
                         match &level.texels {
                             Texels::Srgb8(t) => {
                                 assert_eq!(t[i], encode_srgb8(mean), "{w}x{h} level {l} texel {i}")
+                            }
+                            Texels::Unorm8(t) => {
+                                assert_eq!(t[i], encode_unorm8(mean), "{w}x{h} level {l} texel {i}")
                             }
                             Texels::Linear(t) => assert_eq!(
                                 t[i].to_array().map(f32::to_bits),

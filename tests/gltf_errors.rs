@@ -795,3 +795,84 @@ fn normal_maps_load_as_data_and_tangents_load_as_given() {
         "{err}"
     );
 }
+
+/// The triangle with POSITION made sparse: `sparse` is the accessor's "sparse" member and
+/// `view` says whether it keeps its buffer view. The buffer holds, after the triangle,
+/// the u16 sparse indices `indices` (bytes 44..48) and two float positions (48..72).
+fn sparse_triangle(view: bool, sparse: &str, indices: [u16; 2]) -> String {
+    let mut bin = triangle_bin();
+    for i in indices {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    for v in [[0.0f32, 2.0, 0.0], [0.5, 0.5, 1.0]] {
+        for c in v {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    let view = if view { r#""bufferView":0,"# } else { "" };
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1}}]}}],
+        "accessors":[{{{view}"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,2,1]{sparse}}},
+                     {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},
+                       {{"buffer":0,"byteOffset":44,"byteLength":4}},{{"buffer":0,"byteOffset":48,"byteLength":24}}],
+        "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
+        bin.len()
+    )
+}
+
+/// Sparse accessors substitute their values over the buffer view's, or over zeros for an
+/// accessor without a view; a sparse index past the elements, more sparse values than
+/// elements, and sparse data past its view are typed errors.
+#[test]
+fn sparse_accessors_substitute_their_values() {
+    use glam::Vec3;
+    let sparse = |count: usize, index_type: u32, values_offset: usize| {
+        format!(
+            r#","sparse":{{"count":{count},"indices":{{"bufferView":2,"componentType":{index_type}}},"values":{{"bufferView":3,"byteOffset":{values_offset}}}}}"#
+        )
+    };
+    let sparse_triangle_at = |view, sparse: &str| sparse_triangle(view, sparse, [2, 0]);
+    let positions = |doc: &str| from_bytes(doc.as_bytes()).map(|s| s.meshes[0].positions.clone());
+    // Indices [2, 0]: vertex 2 becomes (0, 2, 0), vertex 0 (0.5, 0.5, 1).
+    assert_eq!(
+        positions(&sparse_triangle_at(true, &sparse(2, 5123, 0))).unwrap(),
+        [Vec3::new(0.5, 0.5, 1.0), Vec3::X, Vec3::new(0.0, 2.0, 0.0)]
+    );
+    // One value only, over zeros.
+    assert_eq!(
+        positions(&sparse_triangle_at(false, &sparse(1, 5123, 0))).unwrap(),
+        [Vec3::ZERO, Vec3::ZERO, Vec3::new(0.0, 2.0, 0.0)]
+    );
+    // Read as u8 indices, bytes 2, 0, 0, 0 name vertex 2 and then vertex 0.
+    assert_eq!(
+        positions(&sparse_triangle_at(true, &sparse(2, 5121, 0))).unwrap(),
+        [Vec3::new(0.5, 0.5, 1.0), Vec3::X, Vec3::new(0.0, 2.0, 0.0)]
+    );
+    // As u32, the two u16 indices read as one index, 2, and one value.
+    assert_eq!(
+        positions(&sparse_triangle_at(true, &sparse(1, 5125, 0))).unwrap(),
+        [Vec3::ZERO, Vec3::X, Vec3::new(0.0, 2.0, 0.0)]
+    );
+    let kind = |doc: String| from_bytes(doc.as_bytes()).unwrap_err().kind;
+    // Two u32 indices need 8 bytes of a 4-byte view; values from offset 12 run past theirs.
+    assert!(matches!(
+        kind(sparse_triangle_at(true, &sparse(2, 5125, 0))),
+        GltfErrorKind::OutOfBounds(_)
+    ));
+    assert!(matches!(
+        kind(sparse_triangle_at(true, &sparse(2, 5123, 12))),
+        GltfErrorKind::OutOfBounds(_)
+    ));
+    // More sparse values than elements.
+    let too_many = sparse_triangle_at(true, &sparse(4, 5121, 0));
+    assert!(matches!(kind(too_many), GltfErrorKind::Malformed(_)));
+    // An index past the three elements.
+    let past = kind(sparse_triangle(true, &sparse(2, 5123, 0), [2, 9]));
+    assert!(
+        matches!(&past, GltfErrorKind::OutOfBounds(m) if m.contains("sparse index 9")),
+        "{past:?}"
+    );
+}

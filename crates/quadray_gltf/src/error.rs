@@ -12,8 +12,8 @@ pub enum GltfErrorKind {
     Malformed(String),
     /// The file requires an extension quadray does not implement (Draco, meshopt, ...).
     UnsupportedExtension(String),
-    /// A feature of the file quadray does not implement (sparse accessors, an accessor
-    /// type where another is needed, ...).
+    /// A feature of the file quadray does not implement (an accessor type where another
+    /// is needed, a primitive mode, ...).
     Unsupported(String),
     /// An accessor or buffer view reaches past the data it reads from.
     OutOfBounds(String),

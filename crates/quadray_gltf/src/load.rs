@@ -1037,37 +1037,115 @@ fn view_bytes<'b>(view: &gltf::buffer::View, buffers: &'b [Vec<u8>]) -> Result<&
         })
 }
 
-/// The bytes of an accessor's elements: the view slice, the first element's offset in it,
-/// the stride and the element size; every element is checked to lie inside the view.
-fn accessor_layout<'b>(
+/// Largest accessor without a buffer view (all zeros but for its sparse values) that is
+/// allocated, in bytes: a count in the file costs nothing to write.
+const MAX_ZERO_FILLED_BYTES: usize = 1 << 28;
+
+/// Every element of accessor `a`, each read by `element` from a byte slice at an offset:
+/// its buffer view's elements (`zero` everywhere without a view, as glTF says), then its
+/// sparse substitutions. Every byte read is checked to lie inside its view.
+fn elements<T: Clone>(
     a: &gltf::Accessor,
-    buffers: &'b [Vec<u8>],
-) -> Result<(&'b [u8], usize, usize, usize), K> {
-    if a.sparse().is_some() {
-        return Err(K::Unsupported(format!("accessor {} is sparse", a.index())));
-    }
-    let view = a
-        .view()
-        .ok_or_else(|| K::Unsupported(format!("accessor {} has no buffer view", a.index())))?;
-    let bytes = view_bytes(&view, buffers)?;
-    let elem = a.size();
-    let stride = view.stride().unwrap_or(elem).max(elem);
+    buffers: &[Vec<u8>],
+    zero: T,
+    element: impl Fn(&[u8], usize) -> T,
+) -> Result<Vec<T>, K> {
     let count = a.count();
-    if count > 0 {
-        let last = (count - 1)
-            .checked_mul(stride)
-            .and_then(|x| x.checked_add(a.offset()))
-            .and_then(|x| x.checked_add(elem));
-        if last.is_none_or(|end| end > bytes.len()) {
-            return Err(K::OutOfBounds(format!(
-                "accessor {} ({count} elements of {elem} bytes, stride {stride}, offset {}) past its view of {} bytes",
-                a.index(),
-                a.offset(),
-                bytes.len()
+    let elem = a.size();
+    let mut out = match a.view() {
+        Some(view) => {
+            let bytes = view_bytes(&view, buffers)?;
+            let stride = view.stride().unwrap_or(elem).max(elem);
+            check_span(a.index(), "", count, elem, stride, a.offset(), bytes.len())?;
+            (0..count)
+                .map(|i| element(bytes, a.offset() + i * stride))
+                .collect()
+        }
+        None => {
+            if count.saturating_mul(elem) > MAX_ZERO_FILLED_BYTES {
+                return Err(K::OutOfBounds(format!(
+                    "accessor {} has no buffer view and {count} elements of {elem} bytes",
+                    a.index()
+                )));
+            }
+            vec![zero; count]
+        }
+    };
+    if let Some(sparse) = a.sparse() {
+        let n = sparse.count();
+        if n > count {
+            return Err(K::Malformed(format!(
+                "accessor {} has {n} sparse values for {count} elements",
+                a.index()
             )));
         }
+        let (iv, vv) = (sparse.indices(), sparse.values());
+        let index_bytes = view_bytes(&iv.view(), buffers)?;
+        let read_index: fn(&[u8], usize) -> usize = match iv.index_type() {
+            gltf::accessor::sparse::IndexType::U8 => |b, o| b[o] as usize,
+            gltf::accessor::sparse::IndexType::U16 => |b, o| u16_at(b, o) as usize,
+            gltf::accessor::sparse::IndexType::U32 => {
+                |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize
+            }
+        };
+        let isize = iv.index_type().size();
+        check_span(
+            a.index(),
+            "sparse indices of ",
+            n,
+            isize,
+            isize,
+            iv.offset(),
+            index_bytes.len(),
+        )?;
+        let value_bytes = view_bytes(&vv.view(), buffers)?;
+        check_span(
+            a.index(),
+            "sparse values of ",
+            n,
+            elem,
+            elem,
+            vv.offset(),
+            value_bytes.len(),
+        )?;
+        for i in 0..n {
+            let at = read_index(index_bytes, iv.offset() + i * isize);
+            let Some(slot) = out.get_mut(at) else {
+                return Err(K::OutOfBounds(format!(
+                    "accessor {}: sparse index {at} is past its {count} elements",
+                    a.index()
+                )));
+            };
+            *slot = element(value_bytes, vv.offset() + i * elem);
+        }
     }
-    Ok((bytes, a.offset(), stride, elem))
+    Ok(out)
+}
+
+/// Checks that `count` elements of `elem` bytes, `stride` apart from `offset`, lie inside
+/// a view of `len` bytes (`what` names the part of accessor `index` read).
+fn check_span(
+    index: usize,
+    what: &str,
+    count: usize,
+    elem: usize,
+    stride: usize,
+    offset: usize,
+    len: usize,
+) -> Result<(), K> {
+    if count == 0 {
+        return Ok(());
+    }
+    let last = (count - 1)
+        .checked_mul(stride)
+        .and_then(|x| x.checked_add(offset))
+        .and_then(|x| x.checked_add(elem));
+    if last.is_none_or(|end| end > len) {
+        return Err(K::OutOfBounds(format!(
+            "{what}accessor {index} ({count} elements of {elem} bytes, stride {stride}, offset {offset}) past its view of {len} bytes"
+        )));
+    }
+    Ok(())
 }
 
 fn f32_at(b: &[u8], o: usize) -> f32 {
@@ -1215,20 +1293,15 @@ fn read_tangent(a: &gltf::Accessor, buffers: &[Vec<u8>], quantized: bool) -> Res
 
 /// Each element of attribute accessor `a`, made by `make` from its components (component
 /// `k` read by `read` at its offset).
-fn read_each<T>(
+fn read_each<T: Clone>(
     a: &gltf::Accessor,
     buffers: &[Vec<u8>],
     read: fn(&[u8], usize) -> f32,
     make: impl Fn(&dyn Fn(usize) -> f32) -> T,
 ) -> Result<Vec<T>, K> {
-    let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let cs = a.data_type().size();
-    Ok((0..a.count())
-        .map(|i| {
-            let o = off + i * stride;
-            make(&|k| read(b, o + k * cs))
-        })
-        .collect())
+    let zero = make(&|_| 0.0);
+    elements(a, buffers, zero, |b, o| make(&|k| read(b, o + k * cs)))
 }
 
 fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> {
@@ -1239,7 +1312,6 @@ fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> 
             a.dimensions()
         )));
     }
-    let (b, off, stride, _) = accessor_layout(a, buffers)?;
     let read: fn(&[u8], usize) -> u32 = match a.data_type() {
         DataType::U8 => |b, o| b[o] as u32,
         DataType::U16 => |b, o| u16_at(b, o) as u32,
@@ -1251,7 +1323,7 @@ fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> 
             )));
         }
     };
-    Ok((0..a.count()).map(|i| read(b, off + i * stride)).collect())
+    elements(a, buffers, 0, read)
 }
 
 fn percent_decode(s: &str) -> Option<String> {

@@ -644,13 +644,16 @@ fn mapped_normal4(
                     Vec4::splat(q.w),
                 ]
             } else {
-                let q = g.tris.map(|t| ts[t[k] as usize]);
-                [
-                    Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
-                    Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
-                    Vec4::new(q[0].z, q[1].z, q[2].z, q[3].z),
-                    Vec4::new(q[0].w, q[1].w, q[2].w, q[3].w),
-                ]
+                // Four tangents as the columns of a matrix, transposed in registers
+                // (element by element, the gather took 16 inserts a corner).
+                let q = glam::Mat4::from_cols(
+                    ts[g.tris[0][k] as usize],
+                    ts[g.tris[1][k] as usize],
+                    ts[g.tris[2][k] as usize],
+                    ts[g.tris[3][k] as usize],
+                )
+                .transpose();
+                [q.x_axis, q.y_axis, q.z_axis, q.w_axis]
             }
         };
         let (a, b, c) = (corner(0), corner(1), corner(2));

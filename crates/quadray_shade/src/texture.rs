@@ -374,6 +374,16 @@ impl Image {
         Ok(())
     }
 
+    /// How this level's bytes decode: sRGB colour or `byte / 255` data (unused for
+    /// float texels).
+    #[inline(always)]
+    fn byte_table(&self) -> &'static [f32; 256] {
+        match self.texels {
+            Texels::Unorm8(_) => unorm_decode_table(),
+            _ => srgb_decode_table(),
+        }
+    }
+
     /// Width in texels.
     pub fn width(&self) -> u32 {
         self.width
@@ -387,8 +397,7 @@ impl Image {
     pub fn texel(&self, x: u32, y: u32) -> Vec4 {
         let i = (y * self.width + x) as usize;
         match &self.texels {
-            Texels::Srgb8(t) => decode_srgb8(t[i]),
-            Texels::Unorm8(t) => decode_with(unorm_decode_table(), t[i]),
+            Texels::Srgb8(t) | Texels::Unorm8(t) => decode_with(self.byte_table(), t[i]),
             Texels::Linear(t) => t[i],
         }
     }
@@ -408,17 +417,8 @@ impl Image {
         // Written out, not `idx.map`: the map stayed an out-of-line call per read, and
         // each decode would look the table up again.
         match &self.texels {
-            Texels::Srgb8(t) => {
-                let lut = srgb_decode_table();
-                [
-                    decode_with(lut, t[idx[0]]),
-                    decode_with(lut, t[idx[1]]),
-                    decode_with(lut, t[idx[2]]),
-                    decode_with(lut, t[idx[3]]),
-                ]
-            }
-            Texels::Unorm8(t) => {
-                let lut = unorm_decode_table();
+            Texels::Srgb8(t) | Texels::Unorm8(t) => {
+                let lut = self.byte_table();
                 [
                     decode_with(lut, t[idx[0]]),
                     decode_with(lut, t[idx[1]]),
@@ -431,13 +431,7 @@ impl Image {
     }
 }
 
-/// An sRGB8 texel in linear light (alpha is linear already).
-#[inline(always)]
-fn decode_srgb8(p: [u8; 4]) -> Vec4 {
-    decode_with(srgb_decode_table(), p)
-}
-
-/// [`decode_srgb8`] with the table at hand.
+/// An 8-bit texel through a decode table (sRGB colour or data; alpha is linear either way).
 #[inline(always)]
 fn decode_with(lut: &[f32; 256], p: [u8; 4]) -> Vec4 {
     Vec4::new(

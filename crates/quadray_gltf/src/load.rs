@@ -322,17 +322,22 @@ impl Loader<'_> {
             })
             .flatten()
             .collect();
-        // A texture is read as data when a normal map is all it is used as.
+        // A texture is read as data when a normal map is all it is used as; one used both
+        // ways is read both ways.
         let as_data = |t: &gltf::Texture| {
             normal_maps.contains(&t.index()) && !colour_maps.contains(&t.index())
         };
+        let both_ways = |t: &gltf::Texture| {
+            normal_maps.contains(&t.index()) && colour_maps.contains(&t.index())
+        };
         let mut used: Vec<(gltf::Image, bool)> = Vec::new();
         for t in doc.textures() {
-            let mut need = vec![as_data(&t)];
-            if normal_maps.contains(&t.index()) && !as_data(&t) {
-                need.push(true);
-            }
-            for data in need {
+            let reads: &[bool] = if both_ways(&t) {
+                &[false, true]
+            } else {
+                &[as_data(&t)]
+            };
+            for &data in reads {
                 if !used
                     .iter()
                     .any(|(i, d)| i.index() == t.source().index() && *d == data)
@@ -354,7 +359,7 @@ impl Loader<'_> {
             let Some(image) = images.get(&(t.source().index(), as_data(&t))).cloned() else {
                 unreachable!("every texture's image is in `used`");
             };
-            if normal_maps.contains(&t.index()) && !as_data(&t) {
+            if both_ways(&t) {
                 let Some(data) = images.get(&(t.source().index(), true)).cloned() else {
                     unreachable!("a normal map's data image is in `used`");
                 };

@@ -246,8 +246,8 @@ pub(crate) fn vertex_color(colors: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f
 /// (2 texel - 1) * (scale, scale, 1)` and `B = w (n x T)`). The tangent is the vertices'
 /// where the mesh has them, else the triangle's own from its UVs (MikkTSpace's per-vertex
 /// smoothing is not done). `n` as it is where no tangent frame exists (no UVs, a
-/// degenerate mapping, a tangent along `n`). The four-lane surfaces call this per lane.
-#[allow(clippy::too_many_arguments)]
+/// degenerate mapping, a tangent along `n`). `simd4::mapped_normal4` takes the same steps
+/// on four lanes.
 #[inline(always)]
 pub(crate) fn mapped_normal(
     mesh: &Mesh,

@@ -613,7 +613,7 @@ fn cross4(a: &V3x4, b: &V3x4) -> V3x4 {
 
 /// [`crate::shade::mapped_normal`] of four lanes with normals `n`, placed by `world`, read
 /// `texels` of a normal map of strength `scale`: the same steps per lane, so the same
-/// normals bit for bit (per lane, that function took a third of a shaded zuk frame).
+/// normals bit for bit (lane by lane, that function took over a quarter of zuk's shading).
 #[inline(always)]
 fn mapped_normal4(
     g: &LaneTriangles,

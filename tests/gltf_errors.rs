@@ -876,3 +876,58 @@ fn sparse_accessors_substitute_their_values() {
         "{past:?}"
     );
 }
+
+/// A normal-mapped triangle with UVs and no TANGENT gets its tangents from the UVs at load
+/// (glTF asks loaders to make them); the same triangle with an unmapped material gets none.
+#[test]
+fn normal_mapped_meshes_without_tangents_get_them_from_their_uvs() {
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &[128, 128, 255, 255],
+        1,
+        1,
+        image::ExtendedColorType::Rgba8,
+    )
+    .unwrap();
+    let mut bin = triangle_bin();
+    let uv_start = bin.len();
+    // U along +x, V along -y (glTF's V runs down the image): the tangent is +x, w = +1.
+    for uv in [[0.0f32, 1.0], [1.0, 1.0], [0.0, 0.0]] {
+        for c in uv {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    let png_start = bin.len();
+    bin.extend_from_slice(&png);
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&bin);
+    let doc = |material: &str| {
+        format!(
+            r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+            "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0,"TEXCOORD_0":2}},"indices":1,"material":0}}]}}],
+            "materials":[{material}],"textures":[{{"source":0}}],
+            "images":[{{"bufferView":3,"mimeType":"image/png"}}],
+            "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+                         {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}},
+                         {{"bufferView":2,"componentType":5126,"count":3,"type":"VEC2"}}],
+            "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}},
+                           {{"buffer":0,"byteOffset":{uv_start},"byteLength":24}},
+                           {{"buffer":0,"byteOffset":{png_start},"byteLength":{}}}],
+            "buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{b64}"}}]}}"#,
+            png.len(),
+            bin.len()
+        )
+    };
+    let mapped = from_bytes(doc(r#"{"normalTexture":{"index":0}}"#).as_bytes()).unwrap();
+    let tangents = mapped.meshes[0].tangents.clone().expect("tangents made");
+    for t in tangents {
+        assert!(
+            (t - glam::Vec4::new(1.0, 0.0, 0.0, 1.0)).length() < 1e-6,
+            "{t}"
+        );
+    }
+    let plain =
+        from_bytes(doc(r#"{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}"#).as_bytes())
+            .unwrap();
+    assert_eq!(plain.meshes[0].tangents, None);
+}

@@ -968,8 +968,11 @@ fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
                 h,
             );
             let with_tangents = quad.clone().with_tangents(vec![t.extend(sign); 4]).unwrap();
+            let mut generated = quad.clone();
+            assert_eq!(generated.generate_tangents(), 4);
             for (what, mesh) in [
                 ("mesh tangents", with_tangents),
+                ("generated tangents", generated),
                 ("UV tangents", quad.clone()),
             ] {
                 let s = setup(

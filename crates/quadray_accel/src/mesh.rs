@@ -95,7 +95,8 @@ pub struct Mesh {
     /// Per-vertex tangents for normal maps (glTF TANGENT): XYZ along increasing U, W the
     /// handedness (+1 or -1) that gives the bitangent as `W (normal x tangent)`, if any.
     /// A zero tangent means "none here": shading then takes the triangle's own tangent
-    /// from its UVs, as it does for a mesh without tangents.
+    /// from its UVs, as it does for a mesh without tangents; [`Mesh::generate_tangents`]
+    /// fills them in from the UVs.
     pub tangents: Option<Vec<Vec4>>,
 }
 
@@ -244,6 +245,85 @@ impl Mesh {
             }
         }
         b
+    }
+
+    /// Fills in the tangents of vertices that have none (no `tangents`, or a zero one) from
+    /// the UVs, for normal maps: each vertex sums the `dP/du` and `dP/dv` of its triangles
+    /// (Lengyel's method), takes the sum of `dP/du` made perpendicular to its normal, and
+    /// the handedness that puts `W (normal x tangent)` along `-dP/dv` (glTF's V runs down the
+    /// image), as the shading's per-triangle tangent does. MikkTSpace's splitting of
+    /// vertices is not done: a vertex whose sums cancel (mirrored UVs meeting at it) keeps a
+    /// zero tangent, which shading replaces by each triangle's own. Without UVs, nothing
+    /// changes. Returns the number of vertices filled.
+    pub fn generate_tangents(&mut self) -> usize {
+        let Some(uvs) = &self.uvs else {
+            return 0;
+        };
+        let n = self.positions.len();
+        // A mesh whose attributes do not fit its vertices (see `check`) is left as it is.
+        let fits = |len: Option<usize>| len.is_none_or(|l| l == n);
+        if uvs.len() != n
+            || !fits(self.normals.as_ref().map(Vec::len))
+            || !fits(self.tangents.as_ref().map(Vec::len))
+        {
+            return 0;
+        }
+        let (mut du_sum, mut dv_sum, mut face_n) = (
+            vec![Vec3::ZERO; n],
+            vec![Vec3::ZERO; n],
+            vec![Vec3::ZERO; n],
+        );
+        for tri in &self.indices {
+            let [a, b, c] = tri.map(|i| i as usize);
+            if a >= n || b >= n || c >= n {
+                continue;
+            }
+            let (e1, e2) = (
+                self.positions[b] - self.positions[a],
+                self.positions[c] - self.positions[a],
+            );
+            let (d1, d2) = (uvs[b] - uvs[a], uvs[c] - uvs[a]);
+            let r = d1.x * d2.y - d2.x * d1.y;
+            let du = (e1 * d2.y - e2 * d1.y) / r;
+            let dv = (e2 * d1.x - e1 * d2.x) / r;
+            if !(du.is_finite() && dv.is_finite()) {
+                continue;
+            }
+            let ng = e1.cross(e2);
+            for v in [a, b, c] {
+                du_sum[v] += du;
+                dv_sum[v] += dv;
+                face_n[v] += ng;
+            }
+        }
+        let tangents = self.tangents.get_or_insert_with(|| vec![Vec4::ZERO; n]);
+        let mut filled = 0;
+        for v in 0..n {
+            if tangents[v].truncate() != Vec3::ZERO {
+                continue;
+            }
+            let vertex_normal = self
+                .normals
+                .as_ref()
+                .map_or(Vec3::ZERO, |ns| ns[v].normalize_or_zero());
+            let normal = if vertex_normal != Vec3::ZERO && vertex_normal.is_finite() {
+                vertex_normal
+            } else {
+                face_n[v].normalize_or_zero()
+            };
+            let t = (du_sum[v] - normal * normal.dot(du_sum[v])).normalize_or_zero();
+            if t == Vec3::ZERO || normal == Vec3::ZERO {
+                continue;
+            }
+            let w = if normal.cross(t).dot(dv_sum[v]) > 0.0 {
+                -1.0
+            } else {
+                1.0
+            };
+            tangents[v] = t.extend(w);
+            filled += 1;
+        }
+        filled
     }
 
     /// Appends `other`, transformed by `world_from_object`, with its material ids offset by
@@ -413,5 +493,98 @@ mod tests {
         }
         assert_eq!(&got[6..], &[Vec4::new(-1.0, 0.0, 0.0, -1.0); 3]);
         assert!(m.check().is_ok());
+    }
+
+    /// Generated tangents follow a UV sphere's `dP/du` (longitude) at every vertex off the
+    /// poles, perpendicular to the normals, with the handedness that puts `w (n x t)`
+    /// toward the image's top (north, decreasing V); tangents a mesh has are kept, a
+    /// mirrored mapping flips the handedness, and a mesh without UVs is left alone.
+    #[test]
+    fn generated_tangents_follow_the_uv_mapping() {
+        let (seg, rings) = (24u32, 12u32);
+        let (mut pos, mut nrm, mut uv, mut idx) = (vec![], vec![], vec![], vec![]);
+        for j in 0..=rings {
+            let th = j as f32 / rings as f32 * std::f32::consts::PI;
+            for i in 0..=seg {
+                let ph = i as f32 / seg as f32 * std::f32::consts::TAU;
+                let p = Vec3::new(th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin());
+                pos.push(p);
+                nrm.push(p);
+                uv.push(glam::Vec2::new(
+                    i as f32 / seg as f32,
+                    j as f32 / rings as f32,
+                ));
+            }
+        }
+        for j in 0..rings {
+            for i in 0..seg {
+                let a = j * (seg + 1) + i;
+                let b = a + seg + 1;
+                idx.push([a, b, a + 1]);
+                idx.push([a + 1, b, b + 1]);
+            }
+        }
+        let mut sphere = Mesh::try_new(pos, idx, Some(nrm), Some(uv), vec![]).unwrap();
+        let filled = sphere.generate_tangents();
+        assert!(sphere.check().is_ok());
+        let ts = sphere.tangents.clone().unwrap();
+        for j in 1..rings {
+            for i in 0..=seg {
+                let v = (j * (seg + 1) + i) as usize;
+                let ph = i as f32 / seg as f32 * std::f32::consts::TAU;
+                let expected = Vec3::new(-ph.sin(), 0.0, ph.cos());
+                let t = ts[v].truncate();
+                // A seam vertex has triangles on one side only (its tangent is that side's
+                // chord, half a segment, 7.5 degrees, off), and the rings next to the poles
+                // share lopsided pole triangles.
+                let rough = i == 0 || i == seg || j == 1 || j == rings - 1;
+                let tolerance = if rough { 0.15 } else { 0.02 };
+                assert!(
+                    (t - expected).length() < tolerance,
+                    "vertex {v}: {t} against {expected}"
+                );
+                assert!(t.dot(sphere.normals.as_ref().unwrap()[v]).abs() < 1e-5);
+                // n x t = dP/dtheta, south: the image's top is north, so w = -1.
+                assert_eq!(ts[v].w, -1.0, "vertex {v}");
+            }
+        }
+        assert!(filled >= ((rings - 1) * (seg + 1)) as usize);
+
+        // A quad in z = 0 facing +z, U along +x and V along -y: w = +1; U mirrored: -1.
+        let quad = |mirror: bool| {
+            let u = |x: f32| if mirror { 1.0 - x } else { x };
+            Mesh::try_new(
+                vec![Vec3::ZERO, Vec3::X, Vec3::new(1.0, 1.0, 0.0), Vec3::Y],
+                vec![[0, 1, 2], [0, 2, 3]],
+                Some(vec![Vec3::Z; 4]),
+                Some(vec![
+                    glam::Vec2::new(u(0.0), 1.0),
+                    glam::Vec2::new(u(1.0), 1.0),
+                    glam::Vec2::new(u(1.0), 0.0),
+                    glam::Vec2::new(u(0.0), 0.0),
+                ]),
+                vec![],
+            )
+            .unwrap()
+        };
+        for (mirror, t) in [
+            (false, Vec4::new(1.0, 0.0, 0.0, 1.0)),
+            (true, Vec4::new(-1.0, 0.0, 0.0, -1.0)),
+        ] {
+            let mut q = quad(mirror);
+            assert_eq!(q.generate_tangents(), 4);
+            for g in q.tangents.unwrap() {
+                assert!((g - t).length() < 1e-6, "mirror {mirror}: {g}");
+            }
+        }
+        // Tangents the mesh has stay; only the zero one is filled.
+        let mut q = quad(false);
+        let given = Vec4::new(0.0, 1.0, 0.0, -1.0);
+        q.tangents = Some(vec![given, given, given, Vec4::ZERO]);
+        assert_eq!(q.generate_tangents(), 1);
+        assert_eq!(&q.tangents.as_ref().unwrap()[..3], &[given; 3]);
+        let mut bare = triangle();
+        assert_eq!(bare.generate_tangents(), 0);
+        assert_eq!(bare.tangents, None);
     }
 }

@@ -406,10 +406,20 @@ impl Loader<'_> {
             ..Default::default()
         });
 
-        // Step 4: meshes, primitives merged.
+        // Step 4: meshes, primitives merged. A normal-mapped mesh without (some) tangents
+        // gets them from its UVs, as glTF asks of a loader.
         let mut meshes = Vec::new();
         for m in doc.meshes() {
-            meshes.push(self.mesh(&m, &buffers, default_material)?);
+            let mut mesh = self.mesh(&m, &buffers, default_material)?;
+            let mapped = |id: &u32| {
+                materials
+                    .get(*id as usize)
+                    .is_some_and(|m| m.normal_texture.is_some())
+            };
+            if mesh.material_ids.iter().any(mapped) {
+                mesh.generate_tangents();
+            }
+            meshes.push(mesh);
         }
 
         // Step 5: walk the default scene's node graph.

@@ -715,21 +715,27 @@ fn unlit_materials_show_their_base_colour_without_light() {
     assert_eq!(centre, [255, 0, 0], "the base colour times the red texel");
 }
 
+/// A 1x1 RGBA PNG of `texel`.
+fn png_1x1(texel: [u8; 4]) -> Vec<u8> {
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &texel,
+        1,
+        1,
+        image::ExtendedColorType::Rgba8,
+    )
+    .unwrap();
+    png
+}
+
 /// A normal map's image is read as data (bytes over 255, no sRGB decode), and a texture
 /// that is both a colour map and a normal map gets a data copy of its own; the map's scale
 /// and its KHR_texture_transform are kept. TANGENT loads as the file has it, and a type
 /// glTF does not allow there is a typed error.
 #[test]
 fn normal_maps_load_as_data_and_tangents_load_as_given() {
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        &[128, 64, 255, 255],
-        1,
-        1,
-        image::ExtendedColorType::Rgba8,
-    )
-    .unwrap();
+    let png = png_1x1([128, 64, 255, 255]);
     // Texture 0: material 0's base colour and material 1's normal map. Texture 1: only
     // material 0's normal map, through a transform.
     let doc = with_images(&[&png], &[0, 0]);
@@ -881,15 +887,7 @@ fn sparse_accessors_substitute_their_values() {
 /// (glTF asks loaders to make them); the same triangle with an unmapped material gets none.
 #[test]
 fn normal_mapped_meshes_without_tangents_get_them_from_their_uvs() {
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        &[128, 128, 255, 255],
-        1,
-        1,
-        image::ExtendedColorType::Rgba8,
-    )
-    .unwrap();
+    let png = png_1x1([128, 128, 255, 255]);
     let mut bin = triangle_bin();
     let uv_start = bin.len();
     // U along +x, V along -y (glTF's V runs down the image): the tangent is +x, w = +1.

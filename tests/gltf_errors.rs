@@ -729,10 +729,10 @@ fn png_1x1(texel: [u8; 4]) -> Vec<u8> {
     png
 }
 
-/// A normal map's image is read as data (bytes over 255, no sRGB decode), and a texture
-/// that is both a colour map and a normal map gets a data copy of its own; the map's scale
-/// and its KHR_texture_transform are kept. TANGENT loads as the file has it, and a type
-/// glTF does not allow there is a typed error.
+/// A normal map's image is read as data (bytes over 255, no sRGB decode), as is an
+/// occlusion map's, and a texture that is both a colour map and a normal map gets a data
+/// copy of its own; the maps' scale, strength and KHR_texture_transform are kept. TANGENT
+/// loads as the file has it, and a type glTF does not allow there is a typed error.
 #[test]
 fn normal_maps_load_as_data_and_tangents_load_as_given() {
     let png = png_1x1([128, 64, 255, 255]);
@@ -744,7 +744,8 @@ fn normal_maps_load_as_data_and_tangents_load_as_given() {
     let materials = r#""materials":[
         {"pbrMetallicRoughness":{"baseColorTexture":{"index":0}},
          "normalTexture":{"index":1,"extensions":{"KHR_texture_transform":{"scale":[2,2]}}}},
-        {"normalTexture":{"index":0,"scale":0.5}}],"#;
+        {"normalTexture":{"index":0,"scale":0.5}},
+        {"occlusionTexture":{"index":1,"strength":0.25}}],"#;
     let doc = doc.replace(old, materials).replace(
         r#"{"asset":{"version":"2.0"},"#,
         r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
@@ -774,6 +775,10 @@ fn normal_maps_load_as_data_and_tangents_load_as_given() {
     assert_eq!(s.materials[1].normal_texture, Some(2));
     assert_eq!(s.materials[1].normal_scale, 0.5);
     assert_eq!(s.textures[2].uv_transform, None);
+    // An occlusion map is data too: texture 1 as it is, its strength kept.
+    assert_eq!(s.materials[2].occlusion_texture, Some(1));
+    assert_eq!(s.materials[2].occlusion_strength, 0.25);
+    assert_eq!(s.materials[0].occlusion_texture, None);
 
     let tangents = coloured_triangle(5126, false).replace("COLOR_0", "TANGENT");
     let t = from_bytes(tangents.as_bytes()).unwrap();

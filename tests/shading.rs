@@ -1013,3 +1013,77 @@ fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
         }
     }
 }
+
+/// An occlusion map scales the ambient light by `1 + strength (r - 1)`, its red channel
+/// read as data, and only the ambient light: SIMD and one-by-one shading give the same
+/// pixels, and a strength of 0 is no map at all.
+#[test]
+fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
+    let cam = Camera {
+        eye: Vec3::new(0.0, 2.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    };
+    let (w, h) = (32, 32);
+    let red = 77u8;
+    let image = Arc::new(Image::from_unorm8(2, 2, &[red, 200, 10, 255].repeat(4)).unwrap());
+    let map = Texture {
+        image,
+        sampler: Sampler::default(),
+        uv_transform: None,
+    };
+    let grey = Vec4::new(0.5, 0.5, 0.5, 1.0);
+    let centre = |strength: Option<f32>, light: Option<Light>| {
+        let mat = Material {
+            base_color: grey,
+            occlusion_texture: strength.map(|_| 0),
+            occlusion_strength: strength.unwrap_or(1.0),
+            ..Material::default()
+        };
+        let mut s = setup(
+            vec![quad_y(0.0, 1.0, 0)],
+            vec![mat],
+            vec![map.clone()],
+            light.into_iter().collect(),
+            Vec3::ZERO,
+        );
+        s.shading.ambient = Vec3::splat(0.8);
+        let img = |simd: bool| {
+            let mut settings = RenderSettings::default();
+            settings.shade.simd = simd;
+            render_with(&s, &cam, w, h, settings)
+        };
+        let (simd, scalar) = (img(true), img(false));
+        assert!(
+            simd == scalar,
+            "strength {strength:?}: SIMD and one-by-one differ"
+        );
+        px(&simd, w, w / 2, h / 2)
+    };
+    let r = red as f32 / 255.0;
+    for strength in [1.0f32, 0.5] {
+        let reach = 1.0 + strength * (r - 1.0);
+        let expected = enc(0.5 * 0.8 * reach);
+        assert_eq!(
+            centre(Some(strength), None),
+            [expected; 3],
+            "strength {strength}"
+        );
+    }
+    assert_eq!(centre(Some(0.0), None), centre(None, None));
+    assert_eq!(centre(None, None), [enc(0.5 * 0.8); 3]);
+    // Direct light is not dimmed: with a light, the map takes away the ambient part only.
+    let light = Light::point(Vec3::new(0.0, 1.0, 0.0), 0.25);
+    let lit = |strength| {
+        let [c, _, _] = centre(strength, Some(light));
+        srgb_to_linear(c as f32 / 255.0)
+    };
+    let (mapped, unmapped) = (lit(Some(1.0)), lit(None));
+    let ambient_loss = 0.5 * 0.8 * (1.0 - r);
+    assert!(
+        (unmapped - mapped - ambient_loss).abs() < 0.01,
+        "lit {mapped} against {unmapped}: lost {} of the ambient's {ambient_loss}",
+        unmapped - mapped
+    );
+}

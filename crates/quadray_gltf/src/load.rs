@@ -229,8 +229,8 @@ struct Loader<'a> {
     warnings: Vec<String>,
     /// The file uses KHR_mesh_quantization: vertex attributes may be integers.
     quantized: bool,
-    /// For a texture that is both a colour map and a normal map, the entry of `textures`
-    /// that reads its image as data.
+    /// For a texture that is both a colour map and a data (normal or occlusion) map, the
+    /// entry of `textures` that reads its image as data.
     data_textures: HashMap<usize, usize>,
 }
 
@@ -306,10 +306,16 @@ impl Loader<'_> {
         }
 
         // Step 3: textures and materials. Each image a texture uses is decoded once per
-        // way it is read: as colour (sRGB), or as data for a normal map.
-        let normal_maps: Vec<usize> = doc
+        // way it is read: as colour (sRGB), or as data for a normal or occlusion map.
+        let data_maps: Vec<usize> = doc
             .materials()
-            .filter_map(|m| m.normal_texture().map(|n| n.texture().index()))
+            .flat_map(|m| {
+                [
+                    m.normal_texture().map(|n| n.texture().index()),
+                    m.occlusion_texture().map(|o| o.texture().index()),
+                ]
+            })
+            .flatten()
             .collect();
         let colour_maps: Vec<usize> = doc
             .materials()
@@ -322,14 +328,12 @@ impl Loader<'_> {
             })
             .flatten()
             .collect();
-        // A texture is read as data when a normal map is all it is used as; one used both
-        // ways is read both ways.
-        let as_data = |t: &gltf::Texture| {
-            normal_maps.contains(&t.index()) && !colour_maps.contains(&t.index())
-        };
-        let both_ways = |t: &gltf::Texture| {
-            normal_maps.contains(&t.index()) && colour_maps.contains(&t.index())
-        };
+        // A texture is read as data when data is all it is used as; one used both ways is
+        // read both ways.
+        let as_data =
+            |t: &gltf::Texture| data_maps.contains(&t.index()) && !colour_maps.contains(&t.index());
+        let both_ways =
+            |t: &gltf::Texture| data_maps.contains(&t.index()) && colour_maps.contains(&t.index());
         let mut used: Vec<(gltf::Image, bool)> = Vec::new();
         for t in doc.textures() {
             let reads: &[bool] = if both_ways(&t) {
@@ -361,7 +365,7 @@ impl Loader<'_> {
             };
             if both_ways(&t) {
                 let Some(data) = images.get(&(t.source().index(), true)).cloned() else {
-                    unreachable!("a normal map's data image is in `used`");
+                    unreachable!("a data map's image is in `used`");
                 };
                 data_copies.push((t.index(), data));
             }
@@ -676,20 +680,27 @@ impl Loader<'_> {
             .map(|info| self.texture_ref(m, &info, textures, transformed));
         let normal = m.normal_texture();
         let normal_texture = normal.as_ref().map(|n| {
-            let index = n.texture().index();
-            let entry = self.data_textures.get(&index).copied().unwrap_or(index);
-            // `gltf` reads no KHR_texture_transform on a normal map: parsed here.
-            let transform = n.extension_value("KHR_texture_transform").map(|v| {
-                gltf::json::deserialize::from_value::<TextureTransformJson>(v.clone())
-                    .map(|t| UvRef {
-                        offset: t.offset.0,
-                        rotation: t.rotation.0,
-                        scale: t.scale.0,
-                        tex_coord: t.tex_coord,
-                    })
-                    .map_err(|e| e.to_string())
-            });
-            self.texture_entry(m, entry, n.tex_coord(), transform, textures, transformed)
+            let transform = n.extension_value("KHR_texture_transform");
+            self.data_entry(
+                m,
+                n.texture().index(),
+                n.tex_coord(),
+                transform,
+                textures,
+                transformed,
+            )
+        });
+        let occlusion = m.occlusion_texture();
+        let occlusion_texture = occlusion.as_ref().map(|o| {
+            let transform = o.extension_value("KHR_texture_transform");
+            self.data_entry(
+                m,
+                o.texture().index(),
+                o.tex_coord(),
+                transform,
+                textures,
+                transformed,
+            )
         });
         let alpha_mode = match m.alpha_mode() {
             gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
@@ -706,6 +717,8 @@ impl Loader<'_> {
             emissive_texture,
             normal_texture,
             normal_scale: normal.as_ref().map_or(1.0, |n| n.scale()),
+            occlusion_texture,
+            occlusion_strength: occlusion.as_ref().map_or(1.0, |o| o.strength()),
             alpha_mode,
             transmission: m
                 .transmission()
@@ -742,6 +755,32 @@ impl Loader<'_> {
             textures,
             transformed,
         )
+    }
+
+    /// [`Self::texture_entry`] for a normal or occlusion map of texture `index`: its data
+    /// copy when the texture is also a colour map, and the KHR_texture_transform JSON,
+    /// which `gltf` reads on neither, parsed here.
+    fn data_entry(
+        &mut self,
+        m: &gltf::Material,
+        index: usize,
+        tex_coord: u32,
+        transform: Option<&gltf::json::Value>,
+        textures: &mut Vec<Texture>,
+        transformed: &mut HashMap<(usize, [u32; 6]), usize>,
+    ) -> usize {
+        let entry = self.data_textures.get(&index).copied().unwrap_or(index);
+        let transform = transform.map(|v| {
+            gltf::json::deserialize::from_value::<TextureTransformJson>(v.clone())
+                .map(|t| UvRef {
+                    offset: t.offset.0,
+                    rotation: t.rotation.0,
+                    scale: t.scale.0,
+                    tex_coord: t.tex_coord,
+                })
+                .map_err(|e| e.to_string())
+        });
+        self.texture_entry(m, entry, tex_coord, transform, textures, transformed)
     }
 
     /// [`Self::texture_ref`] for entry `index` of `textures`, read through `tex_coord`
@@ -935,8 +974,10 @@ fn unlit(m: Material) -> Material {
         metallic: 0.0,
         roughness: 1.0,
         transmission: 0.0,
-        // No light is reflected, so there is nothing for a normal map to tilt.
+        // No light is reflected, so there is nothing for a normal map to tilt, and no
+        // ambient light for an occlusion map to dim.
         normal_texture: None,
+        occlusion_texture: None,
         ..m
     }
 }

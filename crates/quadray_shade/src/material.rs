@@ -39,6 +39,13 @@ pub struct Material {
     /// How far the normal map tilts the normal: its X and Y are multiplied by this (glTF
     /// `normalTexture.scale`, 1 by default).
     pub normal_scale: f32,
+    /// Index into the scene's textures of the ambient-occlusion map (glTF
+    /// `occlusionTexture`: its red channel is the fraction of ambient light that reaches
+    /// the surface, read as data like a normal map), if any.
+    pub occlusion_texture: Option<usize>,
+    /// How much the occlusion map darkens: ambient light is scaled by
+    /// `1 + strength (occlusion - 1)` (glTF `occlusionTexture.strength`, 1 by default).
+    pub occlusion_strength: f32,
     /// Alpha use.
     pub alpha_mode: AlphaMode,
     /// Fraction of light transmitted (KHR_materials_transmission), 0..1.
@@ -50,29 +57,38 @@ pub struct Material {
 }
 
 impl Material {
-    /// True when the material reads a texture (base colour, emission or normals), so
-    /// shading needs the ray cone's footprint.
+    /// True when the material reads a texture (base colour, emission, normals or
+    /// occlusion), so shading needs the ray cone's footprint.
     pub fn textured(&self) -> bool {
         self.texture_slots().iter().any(Option::is_some)
     }
 
-    /// The texture indices the material names: base colour, emission, normals.
-    pub fn texture_slots(&self) -> [Option<usize>; 3] {
+    /// The texture indices the material names: base colour, emission, normals, occlusion.
+    pub fn texture_slots(&self) -> [Option<usize>; 4] {
         [
             self.base_color_texture,
             self.emissive_texture,
             self.normal_texture,
+            self.occlusion_texture,
         ]
     }
 
     /// [`Material::texture_slots`], to edit (to move the indices when the material joins
     /// a larger texture table).
-    pub fn texture_slots_mut(&mut self) -> [&mut Option<usize>; 3] {
+    pub fn texture_slots_mut(&mut self) -> [&mut Option<usize>; 4] {
         [
             &mut self.base_color_texture,
             &mut self.emissive_texture,
             &mut self.normal_texture,
+            &mut self.occlusion_texture,
         ]
+    }
+
+    /// The fraction of ambient light that reaches a point whose occlusion texel is
+    /// `texel`: `1 + strength (texel.r - 1)` (both shading paths take these steps).
+    #[inline(always)]
+    pub fn ambient_reach(&self, texel: Vec4) -> f32 {
+        1.0 + self.occlusion_strength * (texel.x - 1.0)
     }
 }
 
@@ -88,6 +104,8 @@ impl Default for Material {
             emissive_texture: None,
             normal_texture: None,
             normal_scale: 1.0,
+            occlusion_texture: None,
+            occlusion_strength: 1.0,
             alpha_mode: AlphaMode::Opaque,
             transmission: 0.0,
             ior: 1.5,

@@ -88,6 +88,9 @@ pub struct SurfacePoint {
     pub albedo: Vec4,
     /// Emitted radiance: the material's emissive factor times its emissive texture.
     pub emissive: Vec3,
+    /// The fraction of the ambient light that reaches the point: 1, or what the
+    /// material's occlusion map says ([`Material::ambient_reach`]).
+    pub occlusion: f32,
 }
 
 static DEFAULT_MATERIAL: std::sync::LazyLock<Material> =
@@ -198,6 +201,10 @@ impl ShadingScene {
                 mat.normal_scale,
             );
         }
+        let occlusion = match mat.occlusion_texture.and_then(|i| self.textures.get(i)) {
+            Some(t) => mat.ambient_reach(t.sample_footprint(uv, footprint)),
+            None => 1.0,
+        };
         let mut albedo = mat.base_color;
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);
@@ -228,6 +235,7 @@ impl ShadingScene {
             material,
             albedo,
             emissive,
+            occlusion,
         })
     }
 }
@@ -500,7 +508,7 @@ fn shade_point(
     }
     let w = w * coverage;
     let albedo = s.albedo.truncate();
-    *out += w * (s.emissive + albedo * shading.ambient);
+    *out += w * (s.emissive + albedo * (shading.ambient * s.occlusion));
     let (metallic, transmission) = whitted_lobes(mat);
     sink.slots
         .set(i, s, w * albedo * ((1.0 - metallic) * (1.0 - transmission)));

@@ -267,6 +267,8 @@ pub(crate) struct Surface4 {
     pub(crate) materials: [u32; 4],
     pub(crate) albedo: [Vec4; 4],
     pub(crate) emissive: [Vec3; 4],
+    /// Each lane's [`SurfacePoint::occlusion`].
+    occlusion: [f32; 4],
 }
 
 impl Surface4 {
@@ -283,6 +285,7 @@ impl Surface4 {
             material: self.materials[i],
             albedo: self.albedo[i],
             emissive: self.emissive[i],
+            occlusion: self.occlusion[i],
         }
     }
 
@@ -296,7 +299,7 @@ impl Surface4 {
     /// A plain material's light at the four lanes (every lane hit, one material, see
     /// [`crate::shade::plain`]): stores their points, normals and diffuse weights
     /// `w * albedo` at `base..base + 4` of `slots` for the light pass, and returns their
-    /// emission and ambient light `w * (emissive + albedo * ambient)`, channel by channel
+    /// emission and ambient light `w * (emissive + albedo * (ambient * occlusion))`, channel by channel
     /// in the one-by-one path's operations. Four lanes per vector: slot by slot, with a
     /// bounds check per store, this took 45 instructions a slot.
     #[inline(always)]
@@ -317,10 +320,11 @@ impl Surface4 {
             z: w.z * a.z,
         };
         store_lanes(&diffuse, &mut slots.diffuse, base);
+        let occ = Vec4::from_array(self.occlusion);
         let lit = V3x4 {
-            x: w.x * (e.x + a.x * ambient.x),
-            y: w.y * (e.y + a.y * ambient.y),
-            z: w.z * (e.z + a.z * ambient.z),
+            x: w.x * (e.x + a.x * (Vec4::splat(ambient.x) * occ)),
+            y: w.y * (e.y + a.y * (Vec4::splat(ambient.y) * occ)),
+            z: w.z * (e.z + a.z * (Vec4::splat(ambient.z) * occ)),
         };
         [lit.lane(0), lit.lane(1), lit.lane(2), lit.lane(3)]
     }
@@ -522,6 +526,32 @@ pub(crate) fn surfaces4(
             n = V3x4::select(lane_mask(group), &tilted, &n);
         }
     }
+    // Occlusion maps: each distinct material's texels four lanes at a time, each lane's
+    // reach by the one-by-one formula.
+    let mut occlusion = [1.0f32; 4];
+    if (uniform && mat0.occlusion_texture.is_some())
+        || (!uniform
+            && materials
+                .iter()
+                .any(|&m| shading.material(m).occlusion_texture.is_some()))
+    {
+        let mut left = 0b1111u32;
+        while left != 0 {
+            let id = materials[left.trailing_zeros() as usize];
+            let group = (0..4).fold(0u32, |g, k| g | (((materials[k] == id) as u32) << k));
+            left &= !group;
+            let mat = shading.material(id);
+            let Some(tex) = mat.occlusion_texture.and_then(|i| shading.textures.get(i)) else {
+                continue;
+            };
+            let texels = sample4(tex, tu, tv, levels_for(tex, &footprint), false);
+            for k in 0..4 {
+                if group & (1 << k) != 0 {
+                    occlusion[k] = mat.ambient_reach(texels[k]);
+                }
+            }
+        }
+    }
     let (albedo, emissive) = if uniform {
         material_lanes(shading, mat0, tu, tv, &footprint)
     } else {
@@ -566,6 +596,7 @@ pub(crate) fn surfaces4(
         materials,
         albedo,
         emissive,
+        occlusion,
     })
 }
 

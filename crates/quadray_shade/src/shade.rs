@@ -253,9 +253,9 @@ pub(crate) fn vertex_color(colors: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f
 /// by `world` (glTF's tangent space: `n' = normalize(x T + y B + z n)` with `(x, y, z) =
 /// (2 texel - 1) * (scale, scale, 1)` and `B = w (n x T)`). The tangent is the vertices'
 /// where the mesh has them (the glTF loader makes them with [`Mesh::generate_tangents`]
-/// for a normal-mapped mesh without TANGENT), else the triangle's own from its UVs. `n` as it is where no tangent frame exists (no UVs, a
-/// degenerate mapping, a tangent along `n`). `simd4::mapped_normal4` takes the same steps
-/// on four lanes.
+/// for a normal-mapped mesh without TANGENT), else the triangle's own from its UVs. `n`
+/// as it is where no tangent frame exists (no UVs, a degenerate mapping, a tangent along
+/// `n`). `simd4::mapped_normal4` takes the same steps on four lanes.
 #[inline(always)]
 pub(crate) fn mapped_normal(
     mesh: &Mesh,

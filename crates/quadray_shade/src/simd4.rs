@@ -299,9 +299,9 @@ impl Surface4 {
     /// A plain material's light at the four lanes (every lane hit, one material, see
     /// [`crate::shade::plain`]): stores their points, normals and diffuse weights
     /// `w * albedo` at `base..base + 4` of `slots` for the light pass, and returns their
-    /// emission and ambient light `w * (emissive + albedo * (ambient * occlusion))`, channel by channel
-    /// in the one-by-one path's operations. Four lanes per vector: slot by slot, with a
-    /// bounds check per store, this took 45 instructions a slot.
+    /// emission and ambient light `w * (emissive + albedo * (ambient * occlusion))`,
+    /// channel by channel in the one-by-one path's operations. Four lanes per vector: slot
+    /// by slot, with a bounds check per store, this took 45 instructions a slot.
     #[inline(always)]
     pub(crate) fn plain_light(
         &self,

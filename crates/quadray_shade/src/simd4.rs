@@ -496,13 +496,15 @@ pub(crate) fn surfaces4(
         ),
         _ => [0.0; 4],
     };
+    // The lanes' distinct materials, each with its lanes' bits (a missed lane rides along
+    // with a hit lane's material).
+    let (groups, group_count) = material_groups(&materials);
+    let groups = &groups[..group_count];
     // Normal maps: each distinct material's texels read four lanes at a time and the
     // four lanes tilted together, in the one-by-one surface's steps.
-    if (uniform && mat0.normal_texture.is_some())
-        || (!uniform
-            && materials
-                .iter()
-                .any(|&m| shading.material(m).normal_texture.is_some()))
+    if groups
+        .iter()
+        .any(|&(id, _)| shading.material(id).normal_texture.is_some())
     {
         let world = scene.instance_transform(inst as usize).matrix3;
         let geometry = LaneTriangles {
@@ -512,11 +514,7 @@ pub(crate) fn surfaces4(
             bary: [wa, u, v],
         };
         let untilted = n;
-        let mut left = 0b1111u32;
-        while left != 0 {
-            let id = materials[left.trailing_zeros() as usize];
-            let group = (0..4).fold(0u32, |g, k| g | (((materials[k] == id) as u32) << k));
-            left &= !group;
+        for &(id, group) in groups {
             let mat = shading.material(id);
             let Some(tex) = mat.normal_texture.and_then(|i| shading.textures.get(i)) else {
                 continue;
@@ -529,44 +527,29 @@ pub(crate) fn surfaces4(
     // Occlusion maps: each distinct material's texels four lanes at a time, each lane's
     // reach by the one-by-one formula.
     let mut occlusion = [1.0f32; 4];
-    if (uniform && mat0.occlusion_texture.is_some())
-        || (!uniform
-            && materials
-                .iter()
-                .any(|&m| shading.material(m).occlusion_texture.is_some()))
-    {
-        let mut left = 0b1111u32;
-        while left != 0 {
-            let id = materials[left.trailing_zeros() as usize];
-            let group = (0..4).fold(0u32, |g, k| g | (((materials[k] == id) as u32) << k));
-            left &= !group;
-            let mat = shading.material(id);
-            let Some(tex) = mat.occlusion_texture.and_then(|i| shading.textures.get(i)) else {
-                continue;
-            };
-            let texels = sample4(tex, tu, tv, levels_for(tex, &footprint), false);
-            for k in 0..4 {
-                if group & (1 << k) != 0 {
-                    occlusion[k] = mat.ambient_reach(texels[k]);
-                }
+    for &(id, group) in groups {
+        let mat = shading.material(id);
+        let Some(tex) = mat.occlusion_texture.and_then(|i| shading.textures.get(i)) else {
+            continue;
+        };
+        let texels = sample4(tex, tu, tv, levels_for(tex, &footprint), false);
+        for k in 0..4 {
+            if group & (1 << k) != 0 {
+                occlusion[k] = mat.ambient_reach(texels[k]);
             }
         }
     }
     let (albedo, emissive) = if uniform {
         material_lanes(shading, mat0, tu, tv, &footprint)
     } else {
-        // One pass per distinct material; a missed lane has a hit lane's material and
-        // rides along.
+        // One pass per distinct material.
         let mut albedo = [Vec4::ZERO; 4];
         let mut emissive = [Vec3::ZERO; 4];
-        let mut left = 0b1111u32;
-        while left != 0 {
-            let id = materials[left.trailing_zeros() as usize];
+        for &(id, group) in groups {
             let (a, e) = material_lanes(shading, shading.material(id), tu, tv, &footprint);
             for k in 0..4 {
-                if materials[k] == id {
+                if group & (1 << k) != 0 {
                     (albedo[k], emissive[k]) = (a[k], e[k]);
-                    left &= !(1 << k);
                 }
             }
         }
@@ -598,6 +581,23 @@ pub(crate) fn surfaces4(
         emissive,
         occlusion,
     })
+}
+
+/// The distinct material ids of four lanes, in lane order, each with the bits of the
+/// lanes that have it, and how many there are.
+#[inline(always)]
+fn material_groups(materials: &[u32; 4]) -> ([(u32, u32); 4], usize) {
+    let mut groups = [(0, 0); 4];
+    let mut count = 0;
+    let mut left = 0b1111u32;
+    while left != 0 {
+        let id = materials[left.trailing_zeros() as usize];
+        let bits = (0..4).fold(0u32, |g, k| g | (((materials[k] == id) as u32) << k));
+        left &= !bits;
+        groups[count] = (id, bits);
+        count += 1;
+    }
+    (groups, count)
 }
 
 /// Each lane's triangle of a mesh and barycentrics `(wa, u, v)` on it.

@@ -19,7 +19,7 @@ mod wald;
 
 pub use aabb::Aabb;
 pub use builder::{KdSettings, TREELET_PAIRS};
-pub use mesh::{Mesh, MeshError};
+pub use mesh::{Mesh, MeshError, tangent_handedness, uv_gradients};
 pub use tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, ValidateError, padded};
 pub use wald::WaldTriangle;
 

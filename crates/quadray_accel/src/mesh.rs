@@ -282,10 +282,8 @@ impl Mesh {
                 self.positions[b] - self.positions[a],
                 self.positions[c] - self.positions[a],
             );
-            let (d1, d2) = (uvs[b] - uvs[a], uvs[c] - uvs[a]);
-            let r = d1.x * d2.y - d2.x * d1.y;
-            let du = (e1 * d2.y - e2 * d1.y) / r;
-            let dv = (e2 * d1.x - e1 * d2.x) / r;
+            let (du, dv, r) = uv_gradients(e1, e2, uvs[b] - uvs[a], uvs[c] - uvs[a]);
+            let (du, dv) = (du / r, dv / r);
             if !(du.is_finite() && dv.is_finite()) {
                 continue;
             }
@@ -315,12 +313,7 @@ impl Mesh {
             if t == Vec3::ZERO || normal == Vec3::ZERO {
                 continue;
             }
-            let w = if normal.cross(t).dot(dv_sum[v]) > 0.0 {
-                -1.0
-            } else {
-                1.0
-            };
-            tangents[v] = t.extend(w);
+            tangents[v] = t.extend(tangent_handedness(normal, t, dv_sum[v]));
             filled += 1;
         }
         filled
@@ -405,6 +398,24 @@ impl Mesh {
             }
         }
     }
+}
+
+/// A triangle's gradients in texture space, from its edges `e1 = b - a`, `e2 = c - a` and
+/// their UV differences `d1`, `d2`: `(r dP/du, r dP/dv, r)`, with `r` the UV edges'
+/// determinant, left for the caller to divide by (after any transform of the two). Where
+/// the UVs are degenerate, `r` is zero.
+#[inline(always)]
+pub fn uv_gradients(e1: Vec3, e2: Vec3, d1: Vec2, d2: Vec2) -> (Vec3, Vec3, f32) {
+    let r = d1.x * d2.y - d2.x * d1.y;
+    (e1 * d2.y - e2 * d1.y, e2 * d1.x - e1 * d2.x, r)
+}
+
+/// The handedness glTF gives tangent `t` at normal `n` where `dP/dv` is `dv`: the `w` that
+/// puts the bitangent `w (n x t)` along `-dP/dv`, the normal map's +Y (glTF's V runs down
+/// the image).
+#[inline(always)]
+pub fn tangent_handedness(n: Vec3, t: Vec3, dv: Vec3) -> f32 {
+    if n.cross(t).dot(dv) > 0.0 { -1.0 } else { 1.0 }
 }
 
 /// Appends `src` (each value through `map`) to the per-vertex attribute `dst` of a mesh that

@@ -1137,14 +1137,10 @@ fn elements<T: Clone>(
         }
         let (iv, vv) = (sparse.indices(), sparse.values());
         let index_bytes = view_bytes(&iv.view(), buffers)?;
-        let read_index: fn(&[u8], usize) -> usize = match iv.index_type() {
-            gltf::accessor::sparse::IndexType::U8 => |b, o| b[o] as usize,
-            gltf::accessor::sparse::IndexType::U16 => |b, o| u16_at(b, o) as usize,
-            gltf::accessor::sparse::IndexType::U32 => {
-                |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize
-            }
-        };
         let isize = iv.index_type().size();
+        let Some(read_index) = unsigned_reader(isize) else {
+            unreachable!("sparse indices are 1, 2 or 4 bytes");
+        };
         check_span(
             a.index(),
             "sparse indices of ",
@@ -1165,7 +1161,7 @@ fn elements<T: Clone>(
             value_bytes.len(),
         )?;
         for i in 0..n {
-            let at = read_index(index_bytes, iv.offset() + i * isize);
+            let at = read_index(index_bytes, iv.offset() + i * isize) as usize;
             let Some(slot) = out.get_mut(at) else {
                 return Err(K::OutOfBounds(format!(
                     "accessor {}: sparse index {at} is past its {count} elements",
@@ -1248,6 +1244,17 @@ fn integer_reader(t: DataType, normalized: bool) -> Option<fn(&[u8], usize) -> f
 
 fn u16_at(b: &[u8], o: usize) -> u16 {
     u16::from_le_bytes([b[o], b[o + 1]])
+}
+
+/// How to read a little-endian unsigned integer of `bytes` bytes (1, 2 or 4: the index
+/// types of triangle lists and sparse accessors); `None` for other sizes.
+fn unsigned_reader(bytes: usize) -> Option<fn(&[u8], usize) -> u32> {
+    Some(match bytes {
+        1 => |b, o| b[o] as u32,
+        2 => |b, o| u16_at(b, o) as u32,
+        4 => |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]),
+        _ => return None,
+    })
 }
 
 fn read_vec3(
@@ -1368,16 +1375,15 @@ fn read_indices(a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, K> 
             a.dimensions()
         )));
     }
-    let read: fn(&[u8], usize) -> u32 = match a.data_type() {
-        DataType::U8 => |b, o| b[o] as u32,
-        DataType::U16 => |b, o| u16_at(b, o) as u32,
-        DataType::U32 => |b, o| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]),
-        t => {
-            return Err(K::Unsupported(format!(
-                "index accessor {} has component type {t:?}",
-                a.index()
-            )));
-        }
+    let t = a.data_type();
+    let read = matches!(t, DataType::U8 | DataType::U16 | DataType::U32)
+        .then(|| unsigned_reader(t.size()))
+        .flatten();
+    let Some(read) = read else {
+        return Err(K::Unsupported(format!(
+            "index accessor {} has component type {t:?}",
+            a.index()
+        )));
     };
     elements(a, buffers, 0, read)
 }

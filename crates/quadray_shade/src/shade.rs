@@ -210,7 +210,7 @@ impl ShadingScene {
             albedo *= t.sample_footprint(uv, footprint);
         }
         if let Some(cs) = &mesh.colors {
-            albedo *= vertex_color(cs, tri, wa, u, v);
+            albedo *= vertex_lerp4(cs, tri, wa, u, v);
         }
         let mut emissive = mat.emissive;
         if emissive != Vec3::ZERO
@@ -240,11 +240,11 @@ impl ShadingScene {
     }
 }
 
-/// The vertex colour at barycentrics `(wa, u, v)` of triangle `tri`, as
-/// `(a wa + b u) + c v` (the four-lane surfaces take the same steps).
+/// A per-vertex attribute (colours, tangents) at barycentrics `(wa, u, v)` of triangle
+/// `tri`, as `(a wa + b u) + c v` (the four-lane surfaces take the same steps).
 #[inline(always)]
-pub(crate) fn vertex_color(colors: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f32) -> Vec4 {
-    let [a, b, c] = tri.map(|i| colors[i as usize]);
+pub(crate) fn vertex_lerp4(values: &[Vec4], tri: [u32; 3], wa: f32, u: f32, v: f32) -> Vec4 {
+    let [a, b, c] = tri.map(|i| values[i as usize]);
     a * wa + b * u + c * v
 }
 
@@ -267,10 +267,10 @@ pub(crate) fn mapped_normal(
     scale: f32,
 ) -> Vec3 {
     let [wa, u, v] = bary;
-    let vertex = mesh.tangents.as_ref().map(|ts| {
-        let [a, b, c] = tri.map(|i| ts[i as usize]);
-        a * wa + b * u + c * v
-    });
+    let vertex = mesh
+        .tangents
+        .as_ref()
+        .map(|ts| vertex_lerp4(ts, tri, wa, u, v));
     let (t, sign) = match vertex {
         Some(t) if t.truncate() != Vec3::ZERO && t.is_finite() => {
             // A mirroring placement flips the handedness: the bitangent is taken from the
@@ -285,19 +285,10 @@ pub(crate) fn mapped_normal(
             };
             let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
             let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
-            let (e1, e2) = (b - a, c - a);
-            let (d1, d2) = (tb - ta, tc - ta);
-            let r = d1.x * d2.y - d2.x * d1.y;
             // dP/du, and dP/dv (toward the image's bottom: glTF's v runs down).
-            let (du, dv) = (
-                *world * (e1 * d2.y - e2 * d1.y),
-                *world * (e2 * d1.x - e1 * d2.x),
-            );
-            let (du, dv) = (du / r, dv / r);
-            // The normal map's +Y is the image's up, along -dP/dv: the handedness that
-            // makes `n x T` point that way.
-            let w = if n.cross(du).dot(dv) > 0.0 { -1.0 } else { 1.0 };
-            (du, w)
+            let (du, dv, r) = quadray_accel::uv_gradients(b - a, c - a, tb - ta, tc - ta);
+            let (du, dv) = (*world * du / r, *world * dv / r);
+            (du, quadray_accel::tangent_handedness(n, du, dv))
         }
     };
     let t = (t - n * n.dot(t)).normalize_or_zero();

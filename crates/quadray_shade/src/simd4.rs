@@ -464,22 +464,7 @@ pub(crate) fn surfaces4(
     let mut uv_area2 = None;
     let uvs = mesh.uvs.as_ref().filter(|_| textured || reads_uv);
     if let Some(uvs) = uvs {
-        let g = |k: usize| -> (Vec4, Vec4) {
-            if one_tri {
-                let q = uvs[tris[0][k] as usize];
-                return (Vec4::splat(q.x), Vec4::splat(q.y));
-            }
-            let q = [
-                uvs[tris[0][k] as usize],
-                uvs[tris[1][k] as usize],
-                uvs[tris[2][k] as usize],
-                uvs[tris[3][k] as usize],
-            ];
-            (
-                Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
-                Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
-            )
-        };
+        let g = |k: usize| uv_corners(uvs, &tris, k, one_tri);
         let ((u0, v0), (u1, v1), (u2, v2)) = (g(0), g(1), g(2));
         tu = u0 * wa + u1 * u + u2 * v;
         tv = v0 * wa + v1 * u + v2 * v;
@@ -560,7 +545,7 @@ pub(crate) fn surfaces4(
     if let Some(cs) = &mesh.colors {
         let (wa, u, v) = (wa.to_array(), u.to_array(), v.to_array());
         for k in 0..4 {
-            albedo[k] *= crate::shade::vertex_color(cs, tris[k], wa[k], u[k], v[k]);
+            albedo[k] *= crate::shade::vertex_lerp4(cs, tris[k], wa[k], u[k], v[k]);
         }
     }
     // Face both normals toward the viewer.
@@ -581,6 +566,27 @@ pub(crate) fn surfaces4(
         emissive,
         occlusion,
     })
+}
+
+/// The UVs of corner `k` of each lane's triangle as lanes of U and of V; with `one_tri` (the
+/// four lanes hit one triangle) read once and broadcast, which gives the same lanes.
+#[inline(always)]
+fn uv_corners(uvs: &[Vec2], tris: &[[u32; 3]; 4], k: usize, one_tri: bool) -> (Vec4, Vec4) {
+    if one_tri {
+        let q = uvs[tris[0][k] as usize];
+        return (Vec4::splat(q.x), Vec4::splat(q.y));
+    }
+    // Indexed in place, as `V3x4::corners` is.
+    let q = [
+        uvs[tris[0][k] as usize],
+        uvs[tris[1][k] as usize],
+        uvs[tris[2][k] as usize],
+        uvs[tris[3][k] as usize],
+    ];
+    (
+        Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
+        Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
+    )
 }
 
 /// The distinct material ids of four lanes, in lane order, each with the bits of the
@@ -719,18 +725,7 @@ fn mapped_normal4(
             z: p.z - q.z,
         };
         let (e1, e2) = (sub(&pb, &pa), sub(&pc, &pa));
-        let uv = |k: usize| -> (Vec4, Vec4) {
-            if g.one_tri {
-                let q = uvs[g.tris[0][k] as usize];
-                (Vec4::splat(q.x), Vec4::splat(q.y))
-            } else {
-                let q = g.tris.map(|t| uvs[t[k] as usize]);
-                (
-                    Vec4::new(q[0].x, q[1].x, q[2].x, q[3].x),
-                    Vec4::new(q[0].y, q[1].y, q[2].y, q[3].y),
-                )
-            }
-        };
+        let uv = |k: usize| uv_corners(uvs, g.tris, k, g.one_tri);
         let ((u0, v0), (u1, v1), (u2, v2)) = (uv(0), uv(1), uv(2));
         let (d1x, d1y, d2x, d2y) = (u1 - u0, v1 - v0, u2 - u0, v2 - v0);
         let r = d1x * d2y - d2x * d1y;

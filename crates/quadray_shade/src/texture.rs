@@ -228,16 +228,12 @@ impl Image {
     /// # Errors
     /// [`TextureError`] for a zero or oversized image or data of the wrong length.
     pub fn from_srgb8(width: u32, height: u32, rgba: &[u8]) -> Result<Image, TextureError> {
-        let texels = Self::from_srgb8_level(width, height, rgba)?;
+        let texels = Self::rgba8_texels(width, height, rgba)?;
         Ok(Image::with_mips(width, height, Texels::Srgb8(texels)))
     }
 
     /// Checked 8-bit RGBA rows as texels.
-    fn from_srgb8_level(
-        width: u32,
-        height: u32,
-        rgba: &[u8],
-    ) -> Result<Vec<[u8; 4]>, TextureError> {
+    fn rgba8_texels(width: u32, height: u32, rgba: &[u8]) -> Result<Vec<[u8; 4]>, TextureError> {
         Self::check(width, height)?;
         let expected = width as usize * height as usize * 4;
         if rgba.len() != expected {
@@ -258,8 +254,8 @@ impl Image {
     /// # Errors
     /// As [`Image::from_srgb8`].
     pub fn from_unorm8(width: u32, height: u32, rgba: &[u8]) -> Result<Image, TextureError> {
-        let srgb = Self::from_srgb8_level(width, height, rgba)?;
-        Ok(Image::with_mips(width, height, Texels::Unorm8(srgb)))
+        let texels = Self::rgba8_texels(width, height, rgba)?;
+        Ok(Image::with_mips(width, height, Texels::Unorm8(texels)))
     }
 
     /// An image from linear texels, top row first.

@@ -108,6 +108,13 @@ fn render_with(s: &Setup, cam: &Camera, w: u32, h: u32, mut settings: RenderSett
     .rgba8
 }
 
+/// [`render`] with SIMD shading of coherent groups on or off (one by one).
+fn render_simd(s: &Setup, cam: &Camera, w: u32, h: u32, simd: bool) -> Vec<u8> {
+    let mut settings = RenderSettings::default();
+    settings.shade.simd = simd;
+    render_with(s, cam, w, h, settings)
+}
+
 fn px(img: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
     let i = ((y * w + x) * 4) as usize;
     [img[i], img[i + 1], img[i + 2]]
@@ -840,9 +847,7 @@ fn uv_transform_case(image: Arc<Image>) {
     };
     let (w, h) = (96, 72);
     for simd in [true, false] {
-        let mut settings = RenderSettings::default();
-        settings.shade.simd = simd;
-        let img = |s: &Setup| render_with(s, &cam, w, h, settings);
+        let img = |s: &Setup| render_simd(s, &cam, w, h, simd);
         let transformed = img(&scene(1.0, checker(Some(twice))));
         let scaled_uvs = img(&scene(2.0, checker(None)));
         let plain = img(&scene(1.0, checker(None)));
@@ -882,11 +887,7 @@ fn vertex_colours_tint_the_surface_alike_in_simd_and_one_by_one() {
         vfov_deg: 50.0,
     };
     let (w, h) = (64, 64);
-    let img = |simd: bool| {
-        let mut settings = RenderSettings::default();
-        settings.shade.simd = simd;
-        render_with(&s, &cam, w, h, settings)
-    };
+    let img = |simd: bool| render_simd(&s, &cam, w, h, simd);
     let (simd, scalar) = (img(true), img(false));
     assert!(simd == scalar, "SIMD and one-by-one vertex colours differ");
     // Which image corner shows the red vertex depends on the camera's axes; one corner is
@@ -913,11 +914,7 @@ fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
         vfov_deg: 50.0,
     };
     let (w, h) = (48, 48);
-    let render_simd = |s: &Setup, simd: bool| {
-        let mut settings = RenderSettings::default();
-        settings.shade.simd = simd;
-        render_with(s, &cam, w, h, settings)
-    };
+    let img = |s: &Setup, simd: bool| render_simd(s, &cam, w, h, simd);
     // Texels (bytes) of tangent-space normals tilted along X, along Y, and both.
     for (texel, scale) in [
         ([200u8, 128, 230], 1.0),
@@ -982,7 +979,7 @@ fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
                     vec![light],
                     Vec3::ZERO,
                 );
-                let (simd, scalar) = (render_simd(&s, true), render_simd(&s, false));
+                let (simd, scalar) = (img(&s, true), img(&s, false));
                 assert!(
                     simd == scalar,
                     "{texel:?} mirrored {mirrored}, {what}: SIMD and one-by-one differ"
@@ -1049,11 +1046,7 @@ fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
             Vec3::ZERO,
         );
         s.shading.ambient = Vec3::splat(0.8);
-        let img = |simd: bool| {
-            let mut settings = RenderSettings::default();
-            settings.shade.simd = simd;
-            render_with(&s, &cam, w, h, settings)
-        };
+        let img = |simd: bool| render_simd(&s, &cam, w, h, simd);
         let (simd, scalar) = (img(true), img(false));
         assert!(
             simd == scalar,

@@ -268,6 +268,12 @@ impl Mesh {
         {
             return 0;
         }
+        // A mesh whose every vertex has a tangent (zuk's, read from the file) costs no pass.
+        if let Some(ts) = &self.tangents
+            && ts.iter().all(|t| t.truncate() != Vec3::ZERO)
+        {
+            return 0;
+        }
         let (mut du_sum, mut dv_sum, mut face_n) = (
             vec![Vec3::ZERO; n],
             vec![Vec3::ZERO; n],

@@ -138,8 +138,10 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
     };
     let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
     let (u, v) = (fin(u), fin(v));
-    let x = u * w;
-    let y = v * h;
+    // A UV past f32's range once scaled (the one-by-one path scales in f64) reads as 0
+    // would: its weight would be `inf - inf`.
+    let x = fin(u * w);
+    let y = fin(v * h);
     let mut out = [Vec4::ZERO; 4];
     match t.sampler.filter {
         Filter::Nearest => {
@@ -193,9 +195,9 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
                     let (xi, yi) = (x0[i] as i64, y0[i] as i64);
                     (
                         wrap_index(xi, iw, t.sampler.wrap_u),
-                        wrap_index(xi + 1, iw, t.sampler.wrap_u),
+                        wrap_index(xi.saturating_add(1), iw, t.sampler.wrap_u),
                         wrap_index(yi, ih, t.sampler.wrap_v),
-                        wrap_index(yi + 1, ih, t.sampler.wrap_v),
+                        wrap_index(yi.saturating_add(1), ih, t.sampler.wrap_v),
                     )
                 };
                 let [c0, c1, c2, c3] = img.texel_quad(xa, xb, ya, yb);
@@ -1211,6 +1213,31 @@ mod tests {
             }
         }
         assert!(edge_lanes > 1000, "only {edge_lanes} lanes read at an edge");
+    }
+
+    /// Coordinates far outside the image, up to the largest floats, read a texel of it in
+    /// both paths under every filter and wrap mode: the texel index past the last `i64`
+    /// saturates instead of overflowing (a panic in a build with overflow checks).
+    #[test]
+    fn the_largest_coordinates_read_a_texel_of_the_image() {
+        let (w, h) = (37u32, 29u32);
+        let rgba: Vec<u8> = (0..w * h * 4).map(|i| (i % 251) as u8).collect();
+        let image = Arc::new(Image::from_srgb8(w, h, &rgba).unwrap());
+        let far = [f32::MAX, -f32::MAX, 1e30, -1e30, 3.0e9, -3.0e9];
+        for t in every_sampler(&image) {
+            for (k, &u) in far.iter().enumerate() {
+                let v = far[(k + 1) % far.len()];
+                let one = t.sample_level(Vec2::new(u, v), 0);
+                let lanes = sample4(&t, Vec4::splat(u), Vec4::splat(v), [0, 1, 2, 0], false);
+                for texel in lanes.into_iter().chain([one]) {
+                    assert!(
+                        texel.is_finite() && texel.cmpge(Vec4::ZERO).all(),
+                        "{:?}: uv ({u}, {v}) read {texel}",
+                        t.sampler
+                    );
+                }
+            }
+        }
     }
 
     /// A four-lane read through a texture's UV transform is the read of the mapped

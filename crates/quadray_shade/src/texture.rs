@@ -741,9 +741,9 @@ impl Texture {
                 let (tx, ty) = ((fx - x0) as f32, (fy - y0) as f32);
                 let (x0, y0) = (x0 as i64, y0 as i64);
                 let xa = wrap_index(x0, img.width, self.sampler.wrap_u);
-                let xb = wrap_index(x0 + 1, img.width, self.sampler.wrap_u);
+                let xb = wrap_index(x0.saturating_add(1), img.width, self.sampler.wrap_u);
                 let ya = wrap_index(y0, img.height, self.sampler.wrap_v);
-                let yb = wrap_index(y0 + 1, img.height, self.sampler.wrap_v);
+                let yb = wrap_index(y0.saturating_add(1), img.height, self.sampler.wrap_v);
                 let [c0, c1, c2, c3] = img.texel_quad(xa, xb, ya, yb);
                 c0.lerp(c1, tx).lerp(c2.lerp(c3, tx), ty)
             }

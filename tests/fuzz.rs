@@ -1,17 +1,24 @@
-//! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files, and
-//! kd-tree build plus traversal on random triangles and rays against brute force. A longer
+//! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files,
+//! kd-tree build plus traversal on random triangles and rays against brute force, and
+//! shaded frames of surfaces, materials, textures and lights made of hostile numbers. A longer
 //! run: `QUADRAY_FUZZ_SEED=random PROPTEST_CASES=100000 cargo test --test fuzz`. Every failure proptest finds is
 //! kept in `tests/fuzz.proptest-regressions` and replayed first.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use glam::Vec3;
+use glam::{Vec2, Vec3, Vec4};
 use proptest::prelude::*;
 use quadray::accel::{KdSettings, KdTree, Mesh};
 use quadray::gltf::{LoadOptions, load_from_slice};
 use quadray::kernel::{
-    HitBatch, Kernel, KernelSelection, Ray, RayBatch, Scene, intersect_batch, occluded_batch,
+    Camera, HitBatch, Instance, Kernel, KernelSelection, Ray, RayBatch, Scene, SceneError,
+    intersect_batch, occluded_batch,
+};
+use quadray::sched::{RenderSettings, WorkerPool, render_frame};
+use quadray::shade::{
+    AlphaMode, Filter, Image, Light, LightKind, Material, Sampler, ShadingScene, Texture,
+    UvTransform, Wrap,
 };
 
 /// `PROPTEST_CASES` overrides the bounded default.
@@ -166,6 +173,224 @@ proptest! {
                         prop_assert_eq!(occluded, scene.occluded_brute(&r), "occlusion of {:?}", r);
                     }
                 }
+            }
+        }
+    }
+}
+
+/// Mostly ordinary numbers, often the ones that break arithmetic: zero, NaN, infinities,
+/// and magnitudes at the ends of f32's range.
+fn wild() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        6 => -2.0f32..2.0,
+        1 => Just(0.0f32),
+        1 => Just(f32::NAN),
+        1 => Just(f32::INFINITY),
+        1 => Just(f32::NEG_INFINITY),
+        1 => Just(f32::MAX),
+        1 => Just(-1e30f32),
+        1 => Just(1e-30f32),
+        1 => -1e6f32..1e6,
+    ]
+}
+fn wild2() -> impl Strategy<Value = Vec2> {
+    (wild(), wild()).prop_map(|(x, y)| Vec2::new(x, y))
+}
+fn wild3() -> impl Strategy<Value = Vec3> {
+    (wild(), wild(), wild()).prop_map(|(x, y, z)| Vec3::new(x, y, z))
+}
+fn wild4() -> impl Strategy<Value = Vec4> {
+    (wild(), wild(), wild(), wild()).prop_map(|(x, y, z, w)| Vec4::new(x, y, z, w))
+}
+
+fn wrap() -> impl Strategy<Value = Wrap> {
+    prop_oneof![
+        Just(Wrap::Repeat),
+        Just(Wrap::MirroredRepeat),
+        Just(Wrap::ClampToEdge)
+    ]
+}
+
+/// A small image under a random sampler and, sometimes, a random UV transform.
+fn texture() -> impl Strategy<Value = Texture> {
+    (
+        1u32..7,
+        1u32..7,
+        any::<u64>(),
+        wrap(),
+        wrap(),
+        any::<bool>(),
+        proptest::option::of((wild2(), wild(), wild2())),
+    )
+        .prop_map(|(w, h, seed, wrap_u, wrap_v, linear, transform)| {
+            let bytes: Vec<u8> = (0..w * h * 4)
+                .map(|i| (seed.rotate_left(i) & 0xff) as u8)
+                .collect();
+            let image = if seed % 2 == 0 {
+                Image::from_srgb8(w, h, &bytes)
+            } else {
+                Image::from_unorm8(w, h, &bytes)
+            };
+            Texture {
+                image: Arc::new(image.unwrap()),
+                sampler: Sampler {
+                    wrap_u,
+                    wrap_v,
+                    filter: if linear {
+                        Filter::Linear
+                    } else {
+                        Filter::Nearest
+                    },
+                },
+                uv_transform: transform
+                    .map(|(o, r, s)| UvTransform::from_offset_rotation_scale(o, r, s)),
+            }
+        })
+}
+
+/// A texture slot: none, one of the two textures, or one past them.
+fn slot() -> impl Strategy<Value = Option<usize>> {
+    proptest::option::of(0usize..3)
+}
+
+fn material() -> impl Strategy<Value = Material> {
+    (
+        (wild4(), slot(), wild(), wild3(), slot()),
+        (slot(), wild(), slot(), wild()),
+        (0u8..3, wild(), wild(), wild(), any::<bool>(), wild()),
+    )
+        .prop_map(
+            |(
+                (base_color, base_tex, metallic, emissive, emissive_tex),
+                (normal_tex, normal_scale, occ_tex, occ_strength),
+                (alpha, cutoff, transmission, ior, double_sided, roughness),
+            )| Material {
+                base_color,
+                base_color_texture: base_tex,
+                metallic,
+                roughness,
+                emissive,
+                emissive_texture: emissive_tex,
+                normal_texture: normal_tex,
+                normal_scale,
+                occlusion_texture: occ_tex,
+                occlusion_strength: occ_strength,
+                alpha_mode: [AlphaMode::Opaque, AlphaMode::Mask(cutoff), AlphaMode::Blend]
+                    [alpha as usize],
+                transmission,
+                ior,
+                double_sided,
+                ..Material::default()
+            },
+        )
+}
+
+fn light() -> impl Strategy<Value = Light> {
+    (
+        0u8..3,
+        wild3(),
+        wild3(),
+        wild(),
+        wild(),
+        wild3(),
+        wild(),
+        proptest::option::of(wild()),
+    )
+        .prop_map(
+            |(kind, position, direction, inner_cone, outer_cone, color, intensity, range)| Light {
+                kind: match kind {
+                    0 => LightKind::Point { position },
+                    1 => LightKind::Spot {
+                        position,
+                        direction,
+                        inner_cone,
+                        outer_cone,
+                    },
+                    _ => LightKind::Directional { direction },
+                },
+                color,
+                intensity,
+                range,
+            },
+        )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(64), rng_seed: seed(), ..ProptestConfig::default() })]
+
+    /// A grid facing the camera, its vertex normals, UVs, colours and tangents and its
+    /// materials, textures, lights, placements and eye drawn from numbers that break
+    /// arithmetic, renders at
+    /// an odd size with packets and mono, with SIMD and one-by-one shading: never a
+    /// panic (tests build with overflow checks), always a whole image.
+    #[test]
+    fn shading_never_panics_on_wild_surfaces(
+        normals in proptest::option::of(proptest::collection::vec(wild3(), 16)),
+        uvs in proptest::option::of(proptest::collection::vec(wild2(), 16)),
+        colors in proptest::option::of(proptest::collection::vec(wild4(), 16)),
+        tangents in proptest::option::of(proptest::collection::vec(wild4(), 16)),
+        material_ids in proptest::collection::vec(0u32..4, 18),
+        stray in proptest::option::of([wild3(), wild3(), wild3()]),
+        materials in proptest::collection::vec(material(), 3),
+        textures in proptest::collection::vec(texture(), 2),
+        lights in proptest::collection::vec(light(), 0..3),
+        placements in proptest::collection::vec((prop_oneof![3 => Just(Vec3::ONE), 1 => wild3()], wild3(), prop_oneof![3 => -4.0f32..4.0, 1 => wild()], prop_oneof![3 => Just(Vec3::ZERO), 1 => wild3()]), 1..3),
+        eye in prop_oneof![3 => Just(Vec3::new(0.3, 0.2, 3.0)), 1 => wild3()],
+        ambient in wild3(),
+        background in wild3(),
+    ) {
+        // A 4x4 grid of vertices over [-1, 1]^2 at z = 0, in 18 triangles.
+        // With `stray`, vertices 12 to 14 move to wild places (NaN, infinite, huge), so the
+        // top row's triangles are ones the tree must drop or bound.
+        let mut positions: Vec<Vec3> = (0..16).map(|i| Vec3::new((i % 4) as f32 / 1.5 - 1.0, (i / 4) as f32 / 1.5 - 1.0, 0.0)).collect();
+        let indices: Vec<[u32; 3]> = (0..9u32).flat_map(|c| {
+            let (x, y) = (c % 3, c / 3);
+            let a = y * 4 + x;
+            [[a, a + 1, a + 5], [a, a + 5, a + 4]]
+        }).collect();
+        if let Some(corners) = stray {
+            positions[12..15].copy_from_slice(&corners);
+        }
+        let mut mesh = Mesh::try_new(positions, indices, normals, uvs, material_ids).unwrap();
+        if let Some(c) = colors {
+            mesh = mesh.with_colors(c).unwrap();
+        }
+        if let Some(t) = tangents {
+            mesh = mesh.with_tangents(t).unwrap();
+        }
+        mesh.generate_tangents();
+        // Instances at placements of any scale, rotation and offset; what `Scene::new`
+        // refuses is a typed error, and the rest must render.
+        let instances: Vec<Instance> = placements.iter().map(|&(scale, axis, angle, offset)| Instance {
+            mesh: 0,
+            world_from_object: glam::Affine3A::from_scale_rotation_translation(
+                scale,
+                glam::Quat::from_axis_angle(axis.normalize_or(Vec3::Y), angle),
+                offset,
+            ),
+        }).collect();
+        let scene = match Scene::new(vec![Arc::new(KdTree::build(&mesh))], &instances) {
+            Ok(scene) => scene,
+            Err(e) => {
+                prop_assert!(matches!(e, SceneError::BadTransform { .. }), "{e}");
+                return Ok(());
+            }
+        };
+        let shading = ShadingScene { meshes: vec![Arc::new(mesh)], materials, textures, lights, ambient, background };
+        let cam = Camera { eye, target: Vec3::ZERO, up: Vec3::Y, vfov_deg: 50.0 };
+        let (w, h) = (13, 9);
+        let Ok(rays) = cam.primary_rays(w, h) else {
+            // A camera `primary_rays` refuses (tested in `api_misuse`) has nothing to render.
+            return Ok(());
+        };
+        let pool = WorkerPool::new(1).unwrap();
+        for kernel in [Kernel::Auto, Kernel::Mono] {
+            for simd in [true, false] {
+                let mut settings = RenderSettings::default();
+                settings.shade.simd = simd;
+                settings.shade.scene_diagonal = scene.bounds().diagonal();
+                let frame = render_frame(&pool, KernelSelection::new(kernel).unwrap(), &scene, &shading, &rays, &settings).unwrap();
+                prop_assert_eq!(frame.rgba8.len(), (w * h * 4) as usize);
             }
         }
     }

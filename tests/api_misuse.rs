@@ -332,6 +332,32 @@ fn lights_and_instances_that_cannot_be_drawn_are_named_in_render_status() {
         status.skipped
     );
     assert_eq!(status.skipped.len(), 3);
+    // So are instances whose determinant or inverse overflows f32.
+    let huge = app
+        .world_mut()
+        .spawn((
+            MeshInstance(m),
+            bevy_transform::components::Transform::from_scale(Vec3::splat(1e20)),
+        ))
+        .id();
+    let thin = app
+        .world_mut()
+        .spawn((
+            MeshInstance(m),
+            bevy_transform::components::Transform::from_scale(Vec3::new(1e-39, 1.0, 1.0)),
+        ))
+        .id();
+    assert_eq!(lit(&mut app), with_good);
+    let status = app.world().resource::<RenderStatus>();
+    assert_eq!(status.error, None);
+    for e in [huge, thin] {
+        assert!(
+            status.skipped.contains(&Skipped::InstanceTransform(e)),
+            "{e}: {:?}",
+            status.skipped
+        );
+    }
+    assert_eq!(status.skipped.len(), 5);
 }
 
 #[test]

@@ -70,6 +70,22 @@ pub struct Instance {
     pub world_from_object: Affine3A,
 }
 
+impl Instance {
+    /// The placement's inverse, when the kernels can place a mesh by it: the transform
+    /// finite, its determinant finite and not zero, and the inverse finite. A scale of
+    /// 1e20 (whose determinant overflows) or of 1e-39 on one axis (whose inverse does)
+    /// gives `None`.
+    pub fn object_from_world(&self) -> Option<Affine3A> {
+        let w = self.world_from_object;
+        let det = w.matrix3.determinant();
+        if !(w.is_finite() && det != 0.0 && det.is_finite()) {
+            return None;
+        }
+        let inv = w.inverse();
+        inv.is_finite().then_some(inv)
+    }
+}
+
 /// Column-major 3x4 matrix, applied in one fixed operation order by every kernel.
 pub(crate) type Xform = [f32; 12];
 
@@ -176,17 +192,9 @@ impl Scene {
                 });
             }
             let w = inst.world_from_object;
-            let det = w.matrix3.determinant();
-            if !(w.matrix3.is_finite() && w.translation.is_finite())
-                || det == 0.0
-                || !det.is_finite()
-            {
-                return Err(SceneError::BadTransform { instance: i });
-            }
-            let inv = w.inverse();
-            if !(inv.matrix3.is_finite() && inv.translation.is_finite()) {
-                return Err(SceneError::BadTransform { instance: i });
-            }
+            let inv = inst
+                .object_from_world()
+                .ok_or(SceneError::BadTransform { instance: i })?;
             let b = quadray_accel::padded(&trees[inst.mesh].bounds().transformed(&w));
             bounds = bounds.union(&b);
             out.push(InstanceData {

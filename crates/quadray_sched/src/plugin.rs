@@ -301,12 +301,13 @@ pub fn trace_frames(
             }
             trees.len() - 1
         });
-        let w = xf.affine();
-        if w.matrix3.determinant() != 0.0 && w.is_finite() {
-            placed.push(Instance {
-                mesh: m,
-                world_from_object: w,
-            });
+        let placement = Instance {
+            mesh: m,
+            world_from_object: xf.affine(),
+        };
+        // Left out alone, named, rather than failing the frame in `Scene::new`.
+        if placement.object_from_world().is_some() {
+            placed.push(placement);
         } else {
             skipped.push(Skipped::InstanceTransform(entity));
         }

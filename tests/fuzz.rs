@@ -1,11 +1,15 @@
 //! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files,
 //! kd-tree build plus traversal on random triangles and rays against brute force, and
-//! shaded frames of surfaces, materials, textures and lights made of hostile numbers. A longer
+//! shaded frames of surfaces, materials, textures and lights made of hostile numbers, and
+//! the plugin's caches after random edits of its world against a fresh world's frame. A longer
 //! run: `QUADRAY_FUZZ_SEED=random PROPTEST_CASES=100000 cargo test --test fuzz`. Every failure proptest finds is
 //! kept in `tests/fuzz.proptest-regressions` and replayed first.
 
 use std::path::Path;
 use std::sync::Arc;
+
+use bevy_app::App;
+use bevy_ecs::prelude::Entity;
 
 use glam::{Vec2, Vec3, Vec4};
 use proptest::prelude::*;
@@ -14,6 +18,10 @@ use quadray::gltf::{LoadOptions, load_from_slice};
 use quadray::kernel::{
     Camera, HitBatch, Instance, Kernel, KernelSelection, Ray, RayBatch, Scene, SceneError,
     intersect_batch, occluded_batch,
+};
+use quadray::plugin::{
+    MeshInstance, QuadraySettings, RenderStatus, RenderedImage, ShadeEnvironment, TraceCamera,
+    TraceKernel, TraceLight, TraceMaterials, TraceMesh,
 };
 use quadray::sched::{RenderSettings, WorkerPool, render_frame};
 use quadray::shade::{
@@ -393,5 +401,306 @@ proptest! {
                 prop_assert_eq!(frame.rgba8.len(), (w * h * 4) as usize);
             }
         }
+    }
+}
+
+/// One step a game might take between frames.
+#[derive(Clone, Debug)]
+enum WorldOp {
+    SpawnMesh(u8),
+    EditMesh(usize, u8),
+    DespawnMesh(usize),
+    SpawnInstance(usize, Placement),
+    MoveInstance(usize, Placement),
+    DespawnInstance(usize),
+    SpawnLight(Vec3),
+    MoveLight(usize, Vec3),
+    DespawnLight(usize),
+    Recolour(usize, Vec3),
+    Kernel(usize),
+    Resize(u32, u32),
+    Workers(usize),
+    Frame,
+}
+
+/// Translation, rotation about y and uniform scale.
+#[derive(Clone, Copy, Debug)]
+struct Placement(Vec3, f32, f32);
+
+impl Placement {
+    fn transform(self) -> bevy_transform::components::Transform {
+        bevy_transform::components::Transform::from_translation(self.0)
+            .with_rotation(glam::Quat::from_rotation_y(self.1))
+            .with_scale(Vec3::splat(self.2))
+    }
+}
+
+fn placement() -> impl Strategy<Value = Placement> {
+    (
+        (-2.0f32..2.0, -1.5f32..1.5, -1.0f32..1.0),
+        -3.0f32..3.0,
+        0.5f32..1.5,
+    )
+        .prop_map(|((x, y, z), angle, scale)| Placement(Vec3::new(x, y, z), angle, scale))
+}
+
+fn light_position() -> impl Strategy<Value = Vec3> {
+    (-4.0f32..4.0, 1.0f32..5.0, 1.0f32..6.0).prop_map(|(x, y, z)| Vec3::new(x, y, z))
+}
+
+fn world_op() -> impl Strategy<Value = WorldOp> {
+    let i = || 0usize..8;
+    prop_oneof![
+        2 => (0u8..3).prop_map(WorldOp::SpawnMesh),
+        1 => (i(), 0u8..3).prop_map(|(m, s)| WorldOp::EditMesh(m, s)),
+        1 => i().prop_map(WorldOp::DespawnMesh),
+        3 => (i(), placement()).prop_map(|(m, p)| WorldOp::SpawnInstance(m, p)),
+        2 => (i(), placement()).prop_map(|(k, p)| WorldOp::MoveInstance(k, p)),
+        1 => i().prop_map(WorldOp::DespawnInstance),
+        1 => light_position().prop_map(WorldOp::SpawnLight),
+        1 => (i(), light_position()).prop_map(|(k, p)| WorldOp::MoveLight(k, p)),
+        1 => i().prop_map(WorldOp::DespawnLight),
+        1 => (0usize..3, (0.0f32..1.0, 0.0f32..1.0, 0.0f32..1.0)).prop_map(|(m, (r, g, b))| WorldOp::Recolour(m, Vec3::new(r, g, b))),
+        1 => (0usize..Kernel::ALL.len()).prop_map(WorldOp::Kernel),
+        1 => (1u32..40, 1u32..30).prop_map(|(w, h)| WorldOp::Resize(w, h)),
+        1 => (1usize..4).prop_map(WorldOp::Workers),
+        3 => Just(WorldOp::Frame),
+    ]
+}
+
+/// Three small meshes of materials 0, 1 and 2: a quad, a tetrahedron, and a bumpy
+/// UV-mapped grid.
+fn fuzz_mesh(shape: u8) -> Mesh {
+    match shape {
+        0 => Mesh::try_new(
+            vec![
+                Vec3::new(-1.0, -1.0, 0.0),
+                Vec3::new(1.0, -1.0, 0.0),
+                Vec3::new(1.0, 1.0, 0.0),
+                Vec3::new(-1.0, 1.0, 0.0),
+            ],
+            vec![[0, 1, 2], [0, 2, 3]],
+            Some(vec![Vec3::Z; 4]),
+            None,
+            vec![0, 0],
+        ),
+        1 => Mesh::try_new(
+            vec![
+                Vec3::new(0.0, 1.0, 0.0),
+                Vec3::new(-0.8, -0.5, 0.6),
+                Vec3::new(0.8, -0.5, 0.6),
+                Vec3::new(0.0, -0.5, -0.9),
+            ],
+            vec![[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]],
+            None,
+            None,
+            vec![1; 4],
+        ),
+        _ => {
+            let positions = (0..25)
+                .map(|i| {
+                    Vec3::new(
+                        (i % 5) as f32 * 0.4 - 0.8,
+                        (i / 5) as f32 * 0.4 - 0.8,
+                        0.15 * ((i * 7 % 5) as f32 - 2.0) / 2.0,
+                    )
+                })
+                .collect();
+            let uvs = (0..25)
+                .map(|i| Vec2::new((i % 5) as f32 * 0.5, (i / 5) as f32 * 0.5))
+                .collect();
+            let indices: Vec<[u32; 3]> = (0..16u32)
+                .flat_map(|c| {
+                    let a = (c / 4) * 5 + c % 4;
+                    [[a, a + 1, a + 6], [a, a + 6, a + 5]]
+                })
+                .collect();
+            let n = indices.len();
+            Mesh::try_new(positions, indices, None, Some(uvs), vec![2; n])
+        }
+    }
+    .unwrap()
+}
+
+/// A red diffuse surface, a mirror and a textured one.
+fn fuzz_materials() -> TraceMaterials {
+    let bytes: Vec<u8> = (0..8 * 8 * 4).map(|i| ((i * 37) % 256) as u8).collect();
+    TraceMaterials {
+        materials: vec![
+            Material {
+                base_color: Vec4::new(0.8, 0.2, 0.1, 1.0),
+                ..Material::default()
+            },
+            Material {
+                base_color: Vec4::new(0.9, 0.9, 0.9, 1.0),
+                metallic: 1.0,
+                roughness: 0.0,
+                ..Material::default()
+            },
+            Material {
+                base_color_texture: Some(0),
+                ..Material::default()
+            },
+        ],
+        textures: vec![Texture {
+            image: Arc::new(Image::from_srgb8(8, 8, &bytes).unwrap()),
+            sampler: Sampler::default(),
+            uv_transform: None,
+        }],
+    }
+}
+
+fn fuzz_app(
+    width: u32,
+    height: u32,
+    kernel: Kernel,
+    workers: usize,
+    materials: TraceMaterials,
+) -> (App, Entity) {
+    let mut app = App::new();
+    app.add_plugins(quadray::QuadrayPlugins);
+    app.world_mut().resource_mut::<QuadraySettings>().workers = workers;
+    *app.world_mut().resource_mut::<TraceMaterials>() = materials;
+    // Ambient light, so that an unlit world still shows its surfaces.
+    *app.world_mut().resource_mut::<ShadeEnvironment>() = ShadeEnvironment {
+        ambient: Vec3::splat(0.3),
+        background: Vec3::new(0.1, 0.2, 0.4),
+    };
+    let camera = app
+        .world_mut()
+        .spawn((
+            TraceCamera {
+                vfov_deg: 50.0,
+                width,
+                height,
+            },
+            TraceKernel(kernel),
+            RenderedImage::default(),
+            bevy_transform::components::Transform::from_xyz(0.3, 0.4, 6.0)
+                .looking_at(Vec3::ZERO, Vec3::Y),
+        ))
+        .id();
+    (app, camera)
+}
+
+fn fuzz_image(app: &App, camera: Entity) -> Vec<u8> {
+    app.world()
+        .get::<RenderedImage>(camera)
+        .unwrap()
+        .rgba8
+        .clone()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(200), rng_seed: seed(), ..ProptestConfig::default() })]
+
+    /// Random sequences of what a game does between frames (meshes spawned, edited and
+    /// despawned, instances placed, moved and removed, lights moved, materials recoloured,
+    /// kernels swapped, the image resized, the pool resized) leave the plugin's caches
+    /// (trees, material table, image buffers, pool) as a fresh app given the final world
+    /// would have them: the last frame equals a fresh app's first, within one level per
+    /// channel for the order in which lights are summed, and no frame fails.
+    #[test]
+    fn plugin_state_after_any_edits_renders_as_a_fresh_world(ops in proptest::collection::vec(world_op(), 1..24)) {
+        let (mut app, camera) = fuzz_app(24, 18, Kernel::Auto, 2, fuzz_materials());
+        // The model of the world: live meshes (entity, shape), instances (entity, mesh
+        // entity, placement) and lights (entity, position).
+        let mut meshes: Vec<(Entity, u8)> = Vec::new();
+        let mut instances: Vec<(Entity, Entity, Placement)> = Vec::new();
+        let mut lights: Vec<(Entity, Vec3)> = Vec::new();
+        let (mut width, mut height, mut kernel, mut workers) = (24u32, 18u32, Kernel::Auto, 2usize);
+        let mut colours = fuzz_materials();
+        for op in &ops {
+            match *op {
+                WorldOp::SpawnMesh(s) => {
+                    let e = app.world_mut().spawn(TraceMesh(Arc::new(fuzz_mesh(s)))).id();
+                    meshes.push((e, s));
+                }
+                WorldOp::EditMesh(k, s) if !meshes.is_empty() => {
+                    let k = k % meshes.len();
+                    app.world_mut().entity_mut(meshes[k].0).insert(TraceMesh(Arc::new(fuzz_mesh(s))));
+                    meshes[k].1 = s;
+                }
+                WorldOp::DespawnMesh(k) if !meshes.is_empty() => {
+                    // Its instances stay, naming a mesh that is gone: they draw nothing.
+                    let (e, _) = meshes.remove(k % meshes.len());
+                    app.world_mut().despawn(e);
+                }
+                WorldOp::SpawnInstance(k, p) if !meshes.is_empty() => {
+                    let m = meshes[k % meshes.len()].0;
+                    let e = app.world_mut().spawn((MeshInstance(m), p.transform())).id();
+                    instances.push((e, m, p));
+                }
+                WorldOp::MoveInstance(k, p) if !instances.is_empty() => {
+                    let k = k % instances.len();
+                    *app.world_mut().get_mut::<bevy_transform::components::Transform>(instances[k].0).unwrap() = p.transform();
+                    instances[k].2 = p;
+                }
+                WorldOp::DespawnInstance(k) if !instances.is_empty() => {
+                    let (e, _, _) = instances.remove(k % instances.len());
+                    app.world_mut().despawn(e);
+                }
+                WorldOp::SpawnLight(p) => {
+                    let e = app.world_mut().spawn(TraceLight(Light::point(p, 30.0))).id();
+                    lights.push((e, p));
+                }
+                WorldOp::MoveLight(k, p) if !lights.is_empty() => {
+                    let k = k % lights.len();
+                    app.world_mut().get_mut::<TraceLight>(lights[k].0).unwrap().0 = Light::point(p, 30.0);
+                    lights[k].1 = p;
+                }
+                WorldOp::DespawnLight(k) if !lights.is_empty() => {
+                    let (e, _) = lights.remove(k % lights.len());
+                    app.world_mut().despawn(e);
+                }
+                WorldOp::Recolour(m, c) => {
+                    let colour = c.extend(1.0);
+                    app.world_mut().resource_mut::<TraceMaterials>().materials[m].base_color = colour;
+                    colours.materials[m].base_color = colour;
+                }
+                WorldOp::Kernel(k) => {
+                    kernel = Kernel::ALL[k];
+                    app.world_mut().get_mut::<TraceKernel>(camera).unwrap().0 = kernel;
+                }
+                WorldOp::Resize(w, h) => {
+                    (width, height) = (w, h);
+                    let mut cam = app.world_mut().get_mut::<TraceCamera>(camera).unwrap();
+                    (cam.width, cam.height) = (w, h);
+                }
+                WorldOp::Workers(n) => {
+                    workers = n;
+                    app.world_mut().resource_mut::<QuadraySettings>().workers = n;
+                }
+                WorldOp::Frame => {
+                    app.update();
+                    prop_assert_eq!(&app.world().resource::<RenderStatus>().error, &None);
+                }
+                _ => {}
+            }
+        }
+        app.update();
+        prop_assert_eq!(&app.world().resource::<RenderStatus>().error, &None);
+        let edited = fuzz_image(&app, camera);
+        // The same final world, built at once in a fresh app.
+        let (mut fresh, fresh_camera) = fuzz_app(width, height, kernel, workers, colours);
+        let mut fresh_meshes = std::collections::HashMap::new();
+        for &(e, s) in &meshes {
+            fresh_meshes.insert(e, fresh.world_mut().spawn(TraceMesh(Arc::new(fuzz_mesh(s)))).id());
+        }
+        for &(_, m, p) in &instances {
+            if let Some(&m) = fresh_meshes.get(&m) {
+                fresh.world_mut().spawn((MeshInstance(m), p.transform()));
+            }
+        }
+        for &(_, p) in &lights {
+            fresh.world_mut().spawn(TraceLight(Light::point(p, 30.0)));
+        }
+        fresh.update();
+        prop_assert_eq!(&fresh.world().resource::<RenderStatus>().error, &None);
+        let expected = fuzz_image(&fresh, fresh_camera);
+        prop_assert_eq!(edited.len(), (width * height * 4) as usize);
+        prop_assert_eq!(expected.len(), edited.len());
+        let worst = edited.iter().zip(&expected).map(|(&a, &b)| a.abs_diff(b)).max().unwrap_or(0);
+        prop_assert!(worst <= 1, "the edited world differs from a fresh one by {} levels after {:?}", worst, ops);
     }
 }

@@ -1,4 +1,5 @@
-//! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files,
+//! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files and on
+//! edited JSON,
 //! kd-tree build plus traversal on random triangles and rays against brute force, and
 //! shaded frames of surfaces, materials, textures and lights made of hostile numbers, and
 //! the plugin's caches after random edits of its world against a fresh world's frame. A longer
@@ -702,5 +703,232 @@ proptest! {
         prop_assert_eq!(expected.len(), edited.len());
         let worst = edited.iter().zip(&expected).map(|(&a, &b)| a.abs_diff(b)).max().unwrap_or(0);
         prop_assert!(worst <= 1, "the edited world differs from a fresh one by {} levels after {:?}", worst, ops);
+    }
+}
+
+/// An edit of the default scene's glTF JSON: what a broken exporter or a hand edit does.
+#[derive(Clone, Debug)]
+enum JsonEdit {
+    /// Set the `n`-th value (in document order) to this number.
+    Number(usize, f64),
+    /// Remove it from its object or array.
+    Remove(usize),
+    /// Replace it by a string, an empty array or an empty object.
+    Retype(usize, u8),
+    /// Repeat it in its array, or copy it over its object's other keys' values.
+    Duplicate(usize),
+}
+
+fn json_edit() -> impl Strategy<Value = JsonEdit> {
+    let n = || any::<usize>();
+    let number = prop_oneof![
+        Just(0.0),
+        Just(-1.0),
+        Just(1.0),
+        Just(2.0),
+        Just(3.0),
+        Just(5.0),
+        Just(255.0),
+        Just(65535.0),
+        Just(2147483647.0),
+        Just(4294967296.0),
+        Just(9007199254740992.0),
+        Just(-2147483648.0),
+        Just(1e30),
+        Just(-1e30),
+        Just(0.5),
+        Just(1e-40),
+        Just(5121.0),
+        Just(5123.0),
+        Just(5125.0),
+        Just(5126.0),
+        Just(33071.0),
+        Just(10497.0),
+        -4.0f64..4.0,
+    ];
+    prop_oneof![
+        4 => (n(), number).prop_map(|(i, x)| JsonEdit::Number(i, x)),
+        2 => n().prop_map(JsonEdit::Remove),
+        1 => (n(), 0u8..3).prop_map(|(i, k)| JsonEdit::Retype(i, k)),
+        1 => n().prop_map(JsonEdit::Duplicate),
+    ]
+}
+
+/// Every value of `v` in document order, as a path of keys and indices.
+fn json_paths(
+    v: &serde_json::Value,
+    at: &mut Vec<serde_json::Value>,
+    out: &mut Vec<Vec<serde_json::Value>>,
+) {
+    match v {
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                at.push(serde_json::Value::String(k.clone()));
+                out.push(at.clone());
+                json_paths(x, at, out);
+                at.pop();
+            }
+        }
+        serde_json::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                at.push(serde_json::Value::from(i));
+                out.push(at.clone());
+                json_paths(x, at, out);
+                at.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The parent of `path` and the last step to its value.
+fn json_parent<'a>(
+    root: &'a mut serde_json::Value,
+    path: &[serde_json::Value],
+) -> Option<&'a mut serde_json::Value> {
+    let mut v = root;
+    for step in &path[..path.len() - 1] {
+        v = json_child(v, step)?;
+    }
+    Some(v)
+}
+
+fn json_child<'a>(
+    parent: &'a mut serde_json::Value,
+    step: &serde_json::Value,
+) -> Option<&'a mut serde_json::Value> {
+    match step {
+        serde_json::Value::String(k) => parent.get_mut(k.as_str()),
+        serde_json::Value::Number(i) => parent.get_mut(i.as_u64()? as usize),
+        _ => None,
+    }
+}
+
+fn apply_json(root: &mut serde_json::Value, e: &JsonEdit) {
+    let mut paths = Vec::new();
+    json_paths(root, &mut Vec::new(), &mut paths);
+    // Numbers are set where numbers were: replacing an accessor or a node by a number
+    // only ever fails in the JSON parser.
+    if let JsonEdit::Number(..) = e {
+        paths.retain(|p| {
+            json_parent(root, p)
+                .and_then(|parent| json_child(parent, p.last().unwrap()))
+                .is_some_and(|v| v.is_number())
+        });
+        if paths.is_empty() {
+            return;
+        }
+    }
+    let (JsonEdit::Number(i, _)
+    | JsonEdit::Remove(i)
+    | JsonEdit::Retype(i, _)
+    | JsonEdit::Duplicate(i)) = *e;
+    let path = &paths[i % paths.len()];
+    let Some(parent) = json_parent(root, path) else {
+        return;
+    };
+    let last = path.last().unwrap();
+    let slot = json_child(parent, last);
+    match *e {
+        JsonEdit::Number(_, x) => {
+            if let Some(slot) = slot {
+                *slot = if x.fract() == 0.0 && x.abs() < 1e19 {
+                    if x < 0.0 {
+                        serde_json::Value::from(x as i64)
+                    } else {
+                        serde_json::Value::from(x as u64)
+                    }
+                } else {
+                    serde_json::Value::from(x)
+                };
+            }
+        }
+        JsonEdit::Remove(_) => match (parent, last) {
+            (serde_json::Value::Object(m), serde_json::Value::String(k)) => {
+                m.remove(k);
+            }
+            (serde_json::Value::Array(a), serde_json::Value::Number(i)) => {
+                a.remove(i.as_u64().unwrap() as usize);
+            }
+            _ => {}
+        },
+        JsonEdit::Retype(_, k) => {
+            if let Some(slot) = slot {
+                *slot = match k {
+                    0 => serde_json::Value::from("x"),
+                    1 => serde_json::Value::Array(vec![]),
+                    _ => serde_json::Value::Object(Default::default()),
+                };
+            }
+        }
+        JsonEdit::Duplicate(_) => match (parent, last) {
+            (serde_json::Value::Array(a), serde_json::Value::Number(i)) => {
+                let x = a[i.as_u64().unwrap() as usize].clone();
+                a.push(x);
+            }
+            (serde_json::Value::Object(m), serde_json::Value::String(k)) => {
+                let x = m[k].clone();
+                for (_, v) in m.iter_mut() {
+                    if v.is_number() == x.is_number() {
+                        *v = x.clone();
+                    }
+                }
+            }
+            _ => {}
+        },
+    }
+}
+
+/// The default GLB with its JSON chunk replaced by `json` (padded with spaces, as GLB
+/// asks) and its binary chunk kept.
+fn glb_with_json(json: &serde_json::Value) -> Vec<u8> {
+    let glb = default_glb();
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let bin = &glb[20 + json_len..];
+    let mut text = serde_json::to_vec(json).unwrap();
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let mut out = Vec::new();
+    out.extend_from_slice(&glb[..8]);
+    out.extend_from_slice(&((12 + 8 + text.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    out.extend_from_slice(bin);
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(300), rng_seed: seed(), ..ProptestConfig::default() })]
+
+    /// The default scene's JSON edited as a broken exporter might (numbers set to
+    /// extremes or to other enum values, keys removed, values retyped or repeated) loads
+    /// or fails with an error naming the file, never a panic; what loads is prepared and
+    /// rendered.
+    #[test]
+    fn loader_never_panics_on_edited_json(edits in proptest::collection::vec(json_edit(), 1..5)) {
+        let glb = default_glb();
+        let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+        let mut json: serde_json::Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
+        for e in &edits {
+            apply_json(&mut json, e);
+        }
+        let bytes = glb_with_json(&json);
+        match load_from_slice(&bytes, None, Path::new("fuzz.glb"), &LoadOptions::default()) {
+            Ok(scene) => {
+                if let Ok(p) = quadray::prepare(scene, quadray::Layout::Instanced, &KdSettings::FAST) {
+                    let cam = p.camera.unwrap_or(Camera { eye: Vec3::new(5.0, 3.0, 6.0), target: Vec3::ZERO, up: Vec3::Y, vfov_deg: 50.0 });
+                    if let Ok(rays) = cam.primary_rays(12, 9) {
+                        let pool = WorkerPool::new(1).unwrap();
+                        let mut settings = RenderSettings::default();
+                        settings.shade.scene_diagonal = p.bounds.diagonal();
+                        let frame = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
+                        prop_assert_eq!(frame.rgba8.len(), 12 * 9 * 4);
+                    }
+                }
+            }
+            Err(e) => prop_assert!(e.to_string().starts_with("fuzz.glb: "), "{}", e),
+        }
     }
 }

@@ -1,10 +1,10 @@
 //! Bounded fuzzing on stable Rust with proptest: the glTF loader on mutated files and on
-//! edited JSON,
-//! kd-tree build plus traversal on random triangles and rays against brute force, and
-//! shaded frames of surfaces, materials, textures and lights made of hostile numbers, and
-//! the plugin's caches after random edits of its world against a fresh world's frame. A longer
-//! run: `QUADRAY_FUZZ_SEED=random PROPTEST_CASES=100000 cargo test --test fuzz`. Every failure proptest finds is
-//! kept in `tests/fuzz.proptest-regressions` and replayed first.
+//! edited JSON; kd-tree build plus traversal on random triangles and rays against brute
+//! force; shaded frames of surfaces, materials, textures and lights made of hostile
+//! numbers; and the plugin's caches after random edits of its world, against a fresh
+//! world's frame. A longer run: `QUADRAY_FUZZ_SEED=random PROPTEST_CASES=100000 cargo test
+//! --test fuzz`. Every failure proptest finds is kept in `tests/fuzz.proptest-regressions`
+//! and replayed first.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -886,7 +886,7 @@ fn glb_with_json(json: &serde_json::Value) -> Vec<u8> {
     let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
     let bin = &glb[20 + json_len..];
     let mut text = serde_json::to_vec(json).unwrap();
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let mut out = Vec::new();

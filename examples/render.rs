@@ -69,6 +69,12 @@ struct Args {
     /// Also write the primary-ray depth as PFM (CONVENTIONS.md)
     #[arg(long)]
     depth: Option<PathBuf>,
+    /// Exposure in stops (+1 doubles the radiance shown)
+    #[arg(long, default_value_t = 0.0, value_parser = common::parse_exposure, allow_hyphen_values = true)]
+    exposure: f32,
+    /// Tone curve after the exposure: clamp (clip above white), reinhard or aces
+    #[arg(long, default_value = "clamp", value_parser = common::parse_tone_map)]
+    tonemap: quadray::shade::ToneMap,
 }
 
 /// A tile side as the scheduler takes it: a positive multiple of 4 (it would round any
@@ -138,6 +144,10 @@ fn run(args: Args) -> Result<(), String> {
     settings.shade.vex = !args.no_vex_shading;
     settings.texture_lod = !args.no_texture_lod;
     settings.cull_empty_tiles = !args.no_tile_cull;
+    settings.display = quadray::shade::DisplayMapping {
+        exposure: args.exposure,
+        tone_map: args.tonemap,
+    };
     if let Some(t) = args.tile {
         settings.tile = t;
     }

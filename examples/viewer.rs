@@ -1,6 +1,7 @@
-//! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, F12 saves a PNG.
-//! The title shows fps, Mrays/s traced (primary, shadow and secondary), the kernel and the
-//! worker count. While the camera rests, frames with jittered sub-pixel samples accumulate
+//! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, - and = change
+//! the exposure by half a stop, T cycles the tone curve, F12 saves a PNG. The title shows
+//! fps, Mrays/s traced (primary, shadow and secondary), the kernel, the worker count and
+//! the exposure and tone curve. While the camera rests, frames with jittered sub-pixel samples accumulate
 //! into a smoother image.
 //!
 //! `cargo run --release --example viewer -- [--scene FILE] [--workers 2] [--frames N --out DIR]`
@@ -32,6 +33,12 @@ struct Args {
     frames: u32,
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Exposure in stops at the start (- and = change it)
+    #[arg(long, default_value_t = 0.0, value_parser = common::parse_exposure, allow_hyphen_values = true)]
+    exposure: f32,
+    /// Tone curve at the start: clamp, reinhard or aces (T cycles them)
+    #[arg(long, default_value = "clamp", value_parser = common::parse_tone_map)]
+    tonemap: quadray::shade::ToneMap,
 }
 
 fn main() {
@@ -49,6 +56,13 @@ fn main() {
             &bounds,
         )));
     }
+    app.world_mut()
+        .resource_mut::<QuadraySettings>()
+        .render
+        .display = quadray::shade::DisplayMapping {
+        exposure: args.exposure,
+        tone_map: args.tonemap,
+    };
     let speed = bounds.diagonal() * 0.01;
     let headless = args.out.is_some();
     common::create_out_dir(args.out.as_deref(), args.frames.max(1));
@@ -68,6 +82,7 @@ fn main() {
     let mut accumulated = 0u32;
     let mut present_ms = 0.0f64;
     let mut last_view = Transform::IDENTITY;
+    let mut last_display = quadray::shade::DisplayMapping::IDENTITY;
     let decode: Vec<f32> = (0..256)
         .map(|i| quadray::shade::srgb_to_linear(i as f32 / 255.0))
         .collect();
@@ -129,6 +144,24 @@ fn main() {
                 }
             }
         }
+        // Exposure and tone curve: half a stop per - or =, T to the next curve.
+        if let Some(win) = window.as_ref() {
+            use minifb::{Key, KeyRepeat};
+            let mut settings = app.world_mut().resource_mut::<QuadraySettings>();
+            let display = &mut settings.render.display;
+            if win.is_key_pressed(Key::Minus, KeyRepeat::Yes) {
+                display.exposure = (display.exposure - 0.5).max(-20.0);
+            }
+            if win.is_key_pressed(Key::Equal, KeyRepeat::Yes) {
+                display.exposure = (display.exposure + 0.5).min(20.0);
+            }
+            if win.is_key_pressed(Key::T, KeyRepeat::No) {
+                let all = quadray::shade::ToneMap::ALL;
+                let at = all.iter().position(|&m| m == display.tone_map).unwrap_or(0);
+                display.tone_map = all[(at + 1) % all.len()];
+            }
+        }
+        let display = app.world().resource::<QuadraySettings>().render.display;
         // Jitter the next frame's samples while the view rests (R2 sequence offsets).
         let view = {
             let world = app.world_mut();
@@ -138,9 +171,10 @@ fn main() {
                 .copied()
                 .unwrap_or_default()
         };
-        if view != last_view {
+        // The accumulation sums what was shown: a new view or a new exposure starts over.
+        if view != last_view || display != last_display {
             accumulated = 0;
-            last_view = view;
+            (last_view, last_display) = (view, display);
         }
         {
             let k = accumulated as f32;
@@ -201,9 +235,11 @@ fn main() {
             let fps = 1.0 / img.seconds.max(1e-9);
             let st = app.world().resource::<RenderStatus>();
             win.set_title(&format!(
-                "quadray | {fps:.1} fps | {:.1} Mrays/s traced | {} | {workers} workers | {accumulated} samples | trace+shade {:.1} ms, present {present_ms:.1} ms",
+                "quadray | {fps:.1} fps | {:.1} Mrays/s traced | {} | {workers} workers | {accumulated} samples | EV {:+.1} {} | trace+shade {:.1} ms, present {present_ms:.1} ms",
                 img.rays_traced as f64 * fps / 1e6,
                 kernel.name(),
+                display.exposure,
+                display.tone_map.name(),
                 st.render_ms
             ));
             let t = std::time::Instant::now();

@@ -1080,3 +1080,89 @@ fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
         unmapped - mapped
     );
 }
+
+/// Exposure scales the shaded radiance by a power of two ahead of the encode, exactly: a
+/// scene lit and backed 8 times brighter shown 3 stops down gives the same bytes. Tone
+/// curves map each pixel by their formula: misses (traced, or in tiles culled untraced) to
+/// the curve of the background exactly, hits to within 2 levels of the curve of their
+/// unclipped radiance. Under `Clamp` the bright background clips to white.
+#[test]
+fn exposure_and_tone_curves_map_the_shaded_radiance() {
+    use quadray::shade::{DisplayMapping, ToneMap};
+    let bg = Vec3::new(0.05, 0.2, 0.6);
+    let scene = |scale: f32| {
+        setup(
+            vec![quad_y(0.0, 0.5, 0)],
+            vec![Material {
+                base_color: Vec4::new(0.8, 0.6, 0.3, 1.0),
+                ..Default::default()
+            }],
+            vec![],
+            vec![Light::point(Vec3::new(1.0, 3.0, 1.0), 10.0 * scale)],
+            bg * scale,
+        )
+    };
+    let cam = Camera {
+        eye: Vec3::new(0.0, 4.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    };
+    let (w, h) = (96, 72);
+    let frame = |s: &Setup, exposure: f32, tone_map: ToneMap, cull: bool| {
+        let pool = WorkerPool::new(2).unwrap();
+        let mut settings = RenderSettings {
+            depth: true,
+            cull_empty_tiles: cull,
+            display: DisplayMapping { exposure, tone_map },
+            ..RenderSettings::default()
+        };
+        settings.shade.scene_diagonal = s.scene.bounds().diagonal();
+        let rays = cam.primary_rays(w, h).unwrap();
+        render_frame(
+            &pool,
+            KernelSelection::auto(),
+            &s.scene,
+            &s.shading,
+            &rays,
+            &settings,
+        )
+        .unwrap()
+    };
+    let (plain, bright) = (scene(1.0), scene(8.0));
+    let shown = frame(&plain, 0.0, ToneMap::Clamp, true);
+    assert!(
+        frame(&bright, -3.0, ToneMap::Clamp, true).rgba8 == shown.rgba8,
+        "8 times the light at -3 stops differs from the plain scene"
+    );
+    let depth = shown.depth.as_ref().unwrap();
+    let hits = depth.iter().filter(|t| t.is_finite()).count();
+    assert!(hits > 500 && hits < (w * h) as usize - 500, "{hits} hits");
+    assert!(shown.background_tiles > 0, "no tile was culled");
+    for tone_map in [ToneMap::Reinhard, ToneMap::Aces] {
+        let mapped = frame(&bright, 0.0, tone_map, true);
+        assert!(
+            frame(&bright, 0.0, tone_map, false).rgba8 == mapped.rgba8,
+            "{tone_map:?}: culled tiles differ from traced ones"
+        );
+        for (i, t) in depth.iter().enumerate() {
+            for c in 0..3 {
+                let got = mapped.rgba8[4 * i + c];
+                if t.is_finite() {
+                    let radiance = 8.0 * srgb_to_linear(shown.rgba8[4 * i + c] as f32 / 255.0);
+                    let want = enc(tone_map.apply(radiance));
+                    assert!(
+                        got.abs_diff(want) <= 2,
+                        "{tone_map:?} pixel {i} channel {c}: {got}, the curve of {radiance} is {want}"
+                    );
+                } else {
+                    let want = enc(tone_map.apply(8.0 * bg[c]));
+                    assert_eq!(got, want, "{tone_map:?}: background pixel {i} channel {c}");
+                }
+            }
+        }
+    }
+    let clipped = frame(&bright, 0.0, ToneMap::Clamp, true);
+    let corner = px(&clipped.rgba8, w, 0, 0);
+    assert_eq!(corner, [enc(0.4), 255, 255]);
+}

@@ -115,6 +115,21 @@ pub fn layout_name(l: quadray::Layout) -> &'static str {
     }
 }
 
+/// Parses a tone curve's name: `clamp`, `reinhard` or `aces`.
+pub fn parse_tone_map(s: &str) -> Result<quadray::shade::ToneMap, String> {
+    quadray::shade::ToneMap::from_name(s)
+        .ok_or_else(|| format!("{s:?}: expected clamp, reinhard or aces"))
+}
+
+/// Parses an exposure in stops, -20 to 20.
+pub fn parse_exposure(s: &str) -> Result<f32, String> {
+    let ev: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if !(-20.0..=20.0).contains(&ev) {
+        return Err(format!("{s:?}: expected stops from -20 to 20"));
+    }
+    Ok(ev)
+}
+
 /// Parses `WxH`.
 pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s

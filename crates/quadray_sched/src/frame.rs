@@ -9,7 +9,9 @@ use quadray_kernel::{
     HitBatch, KernelSelection, PrimaryRays, Ray, RayBatch, Scene, TraceStats, intersect_batch,
     occluded_batch_first,
 };
-use quadray_shade::{ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table};
+use quadray_shade::{
+    DisplayMapping, ShadeScratch, ShadeSettings, ShadingScene, shade_batch, srgb8_table,
+};
 
 use crate::tiles::{
     Tile, fill_primary_packets, for_each_packet_row, packet_order, packet_slots, tiles,
@@ -517,6 +519,9 @@ pub struct RenderSettings {
     /// Fill a tile with the background, untraced, when the pyramid of its rays holds no
     /// triangle ([`Scene::may_hit_frustum`]); the image is the same either way.
     pub cull_empty_tiles: bool,
+    /// Exposure and tone curve between the shaded radiance and the sRGB bytes; the
+    /// identity (the default) keeps every byte as it was without one.
+    pub display: DisplayMapping,
 }
 
 impl Default for RenderSettings {
@@ -529,6 +534,7 @@ impl Default for RenderSettings {
             depth: false,
             texture_lod: true,
             cull_empty_tiles: true,
+            display: DisplayMapping::IDENTITY,
         }
     }
 }
@@ -741,8 +747,14 @@ struct TileOut {
 }
 
 /// A tile no ray of which can meet the scene: the background, in the colour the shading
-/// path would make (the same sums and scale), and an infinite depth.
-fn background_tile(tile: Tile, shading: &ShadingScene, spp: u32, image: TileImage) -> TileOut {
+/// path would make (the same sums, scale and display mapping), and an infinite depth.
+fn background_tile(
+    tile: Tile,
+    shading: &ShadingScene,
+    spp: u32,
+    display: &DisplayMapping,
+    image: TileImage,
+) -> TileOut {
     let mut c = Vec3::ZERO;
     for _ in 0..spp * spp {
         c += Vec3::ONE * shading.background;
@@ -750,7 +762,7 @@ fn background_tile(tile: Tile, shading: &ShadingScene, spp: u32, image: TileImag
     if spp > 1 {
         c *= 1.0 / (spp * spp) as f32;
     }
-    let px = srgb8_table().encode_rgb(c);
+    let px = srgb8_table().encode_rgb(display.apply(c));
     for y in tile.y0..tile.y0 + tile.h {
         // SAFETY: a row of this job's own tile, dropped before the next (`SharedRows::span`).
         let row = unsafe { image.rgba.span(y, 4 * tile.x0, 4 * tile.w) };
@@ -786,7 +798,7 @@ fn render_tile(
         let frustum = camera.tile_frustum(tile.x0, tile.y0, tile.x0 + tile.w, tile.y0 + tile.h);
         if !scene.may_hit_frustum(&frustum) {
             tiles_done.fetch_add(1, Ordering::Relaxed);
-            let mut out = background_tile(tile, shading, spp, image);
+            let mut out = background_tile(tile, shading, spp, &settings.display, image);
             out.time.other = started.elapsed().as_secs_f64();
             return out;
         }
@@ -852,6 +864,7 @@ fn render_tile(
                 *c *= inv;
             }
         }
+        settings.display.apply_run(&mut color);
         // Encode straight into the frame. A packet row's pixels are contiguous in both
         // the slots and the image row, so they are encoded as one run.
         let lut = srgb8_table();

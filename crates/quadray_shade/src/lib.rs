@@ -3,11 +3,13 @@
 //! Owns: [`Material`], [`Light`], [`Texture`] with its [`Sampler`] (glTF wrap modes,
 //! bilinear and nearest filtering, in linear light), the [`ShadingScene`] that pairs them
 //! with meshes, and Whitted shading of ray batches ([`shade_batch`]): direct light with
-//! shadow rays from every light, mirror reflection, Fresnel refraction and alpha masks.
+//! shadow rays from every light, mirror reflection, Fresnel refraction and alpha masks;
+//! and how the result is shown ([`DisplayMapping`]: exposure and tone curve).
 //!
 //! Leaves to other crates: tracing (`quadray_kernel`), tiles and threads
 //! (`quadray_sched`), loading files (`quadray_gltf`).
 
+mod display;
 mod material;
 #[cfg(feature = "plugin")]
 pub mod plugin;
@@ -15,6 +17,7 @@ mod shade;
 mod simd4;
 mod texture;
 
+pub use display::{DisplayMapping, ToneMap};
 pub use material::{AlphaMode, Light, LightError, LightKind, Material};
 pub use shade::{
     ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint, refract, shade_batch,

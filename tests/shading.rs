@@ -92,7 +92,12 @@ fn render(s: &Setup, cam: &Camera, w: u32, h: u32) -> Vec<u8> {
 }
 
 /// [`render`] with `settings` (the scene diagonal is set from the scene).
-fn render_with(s: &Setup, cam: &Camera, w: u32, h: u32, mut settings: RenderSettings) -> Vec<u8> {
+fn render_with(s: &Setup, cam: &Camera, w: u32, h: u32, settings: RenderSettings) -> Vec<u8> {
+    frame_with(s, cam, w, h, settings).rgba8
+}
+
+/// [`render_with`]'s whole frame.
+fn frame_with(s: &Setup, cam: &Camera, w: u32, h: u32, mut settings: RenderSettings) -> Frame {
     let pool = WorkerPool::new(2).unwrap();
     settings.shade.scene_diagonal = s.scene.bounds().diagonal();
     let rays = cam.primary_rays(w, h).unwrap();
@@ -105,7 +110,6 @@ fn render_with(s: &Setup, cam: &Camera, w: u32, h: u32, mut settings: RenderSett
         &settings,
     )
     .unwrap()
-    .rgba8
 }
 
 /// [`render`] with SIMD shading of coherent groups on or off (one by one).
@@ -1110,24 +1114,13 @@ fn exposure_and_tone_curves_map_the_shaded_radiance() {
     };
     let (w, h) = (96, 72);
     let frame = |s: &Setup, exposure: f32, tone_map: ToneMap, cull: bool| {
-        let pool = WorkerPool::new(2).unwrap();
-        let mut settings = RenderSettings {
+        let settings = RenderSettings {
             depth: true,
             cull_empty_tiles: cull,
             display: DisplayMapping { exposure, tone_map },
             ..RenderSettings::default()
         };
-        settings.shade.scene_diagonal = s.scene.bounds().diagonal();
-        let rays = cam.primary_rays(w, h).unwrap();
-        render_frame(
-            &pool,
-            KernelSelection::auto(),
-            &s.scene,
-            &s.shading,
-            &rays,
-            &settings,
-        )
-        .unwrap()
+        frame_with(s, &cam, w, h, settings)
     };
     let (plain, bright) = (scene(1.0), scene(8.0));
     let shown = frame(&plain, 0.0, ToneMap::Clamp, true);

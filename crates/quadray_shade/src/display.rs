@@ -80,21 +80,17 @@ impl DisplayMapping {
     /// One colour mapped. A non-finite exposure is taken as 0.
     #[inline]
     pub fn apply(&self, c: Vec3) -> Vec3 {
-        let scale = self.scale();
-        let t = self.tone_map;
-        let c = c * scale;
-        Vec3::new(t.apply(c.x), t.apply(c.y), t.apply(c.z))
+        curve(self.tone_map, c * self.scale())
     }
 
-    /// Every colour of `colors` mapped in place.
+    /// Every colour of `colors` mapped in place (the scale found once).
     pub fn apply_run(&self, colors: &mut [Vec3]) {
         if self.is_identity() {
             return;
         }
-        let (scale, t) = (self.scale(), self.tone_map);
+        let scale = self.scale();
         for c in colors {
-            let s = *c * scale;
-            *c = Vec3::new(t.apply(s.x), t.apply(s.y), t.apply(s.z));
+            *c = curve(self.tone_map, *c * scale);
         }
     }
 
@@ -105,6 +101,12 @@ impl DisplayMapping {
             1.0
         }
     }
+}
+
+/// Each channel of `c` through `t`.
+#[inline(always)]
+fn curve(t: ToneMap, c: Vec3) -> Vec3 {
+    Vec3::new(t.apply(c.x), t.apply(c.y), t.apply(c.z))
 }
 
 #[cfg(test)]

@@ -93,6 +93,20 @@ fn index_out_of_range_is_reported() {
     );
 }
 
+/// A POSITION naming an accessor past the file's is a typed error naming the mesh and the
+/// index (gltf-json's validator indexes it unchecked, which panicked inside the parser).
+#[test]
+fn a_position_past_the_accessors_is_named() {
+    let file = triangle_gltf([0, 1, 2], "").replace(r#""POSITION":0"#, r#""POSITION":5123"#);
+    let e = from_bytes(file.as_bytes()).unwrap_err();
+    let said = e.to_string();
+    assert!(
+        said.contains("mesh 0 primitive 0: POSITION names accessor 5123, but the file has 2"),
+        "{said}"
+    );
+    assert!(!said.contains("panicked"), "{said}");
+}
+
 #[test]
 fn required_draco_is_an_unsupported_extension() {
     let extra = r#""extensionsUsed":["KHR_draco_mesh_compression"],"extensionsRequired":["KHR_draco_mesh_compression"],"#;

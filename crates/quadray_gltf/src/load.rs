@@ -257,6 +257,7 @@ impl Loader<'_> {
         let mut json = document.into_json();
         json.extensions_required
             .retain(|e| e != "KHR_mesh_quantization");
+        check_what_the_validator_indexes(&json)?;
         let gltf = gltf::Gltf {
             document: gltf::Document::from_json(json).map_err(malformed)?,
             blob,
@@ -984,6 +985,28 @@ fn unlit(m: Material) -> Material {
 
 /// The `gltf` crate's accessors unwrap fields its validator does not check; refuse such
 /// files here, before any accessor runs (found by the fuzz test).
+/// `gltf-json`'s validator reads every primitive's POSITION accessor, for its `min` and
+/// `max`, without a bounds check: an index past the accessors panics inside it, which
+/// `load_from_slice` could only report as "the parser panicked".
+fn check_what_the_validator_indexes(root: &gltf::json::Root) -> Result<(), K> {
+    use gltf::json::mesh::Semantic;
+    use gltf::json::validation::Checked;
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            if let Some(a) = prim.attributes.get(&Checked::Valid(Semantic::Positions))
+                && a.value() >= root.accessors.len()
+            {
+                return Err(K::Malformed(format!(
+                    "mesh {m} primitive {p}: POSITION names accessor {}, but the file has {}",
+                    a.value(),
+                    root.accessors.len()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn check_what_the_parser_unwraps(root: &gltf::json::Root) -> Result<(), K> {
     use gltf::json::validation::Checked;
     for (i, img) in root.images.iter().enumerate() {

@@ -22,7 +22,7 @@ use quadray::kernel::{
 };
 use quadray::plugin::{
     MeshInstance, QuadraySettings, RenderStatus, RenderedImage, ShadeEnvironment, TraceCamera,
-    TraceKernel, TraceLight, TraceMaterials, TraceMesh,
+    TraceKernel, TraceLight, TraceMaterial, TraceMaterials, TraceMesh,
 };
 use quadray::sched::{RenderSettings, WorkerPool, render_frame};
 use quadray::shade::{
@@ -418,6 +418,10 @@ enum WorldOp {
     MoveLight(usize, Vec3),
     DespawnLight(usize),
     Recolour(usize, Vec3),
+    /// A `TraceMaterial` entity for a slot (0 to 2 are the meshes', 3 and 4 grow the
+    /// table): spawned, or edited if the slot has one.
+    MaterialEntity(usize, Vec3, bool),
+    DespawnMaterialEntity(usize),
     Kernel(usize),
     Resize(u32, u32),
     Workers(usize),
@@ -462,6 +466,8 @@ fn world_op() -> impl Strategy<Value = WorldOp> {
         1 => (i(), light_position()).prop_map(|(k, p)| WorldOp::MoveLight(k, p)),
         1 => i().prop_map(WorldOp::DespawnLight),
         1 => (0usize..3, (0.0f32..1.0, 0.0f32..1.0, 0.0f32..1.0)).prop_map(|(m, (r, g, b))| WorldOp::Recolour(m, Vec3::new(r, g, b))),
+        1 => (0usize..5, (0.0f32..1.0, 0.0f32..1.0, 0.0f32..1.0), any::<bool>()).prop_map(|(m, (r, g, b), mirror)| WorldOp::MaterialEntity(m, Vec3::new(r, g, b), mirror)),
+        1 => i().prop_map(WorldOp::DespawnMaterialEntity),
         1 => (0usize..Kernel::ALL.len()).prop_map(WorldOp::Kernel),
         1 => (1u32..40, 1u32..30).prop_map(|(w, h)| WorldOp::Resize(w, h)),
         1 => (1usize..4).prop_map(WorldOp::Workers),
@@ -596,9 +602,10 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: cases(200), rng_seed: seed(), ..ProptestConfig::default() })]
 
     /// Random sequences of what a game does between frames (meshes spawned, edited and
-    /// despawned, instances placed, moved and removed, lights moved, materials recoloured,
-    /// kernels swapped, the image resized, the pool resized) leave the plugin's caches
-    /// (trees, material table, image buffers, pool) as a fresh app given the final world
+    /// despawned, instances placed, moved and removed, lights moved, materials recoloured
+    /// in the table or through `TraceMaterial` entities, kernels swapped, the image
+    /// resized, the pool resized) leave the material table as the edits made it, and the
+    /// plugin's caches (trees, image buffers, pool) as a fresh app given the final world
     /// would have them: the last frame equals a fresh app's first, within one level per
     /// channel for the order in which lights are summed, and no frame fails.
     #[test]
@@ -611,6 +618,18 @@ proptest! {
         let mut lights: Vec<(Entity, Vec3)> = Vec::new();
         let (mut width, mut height, mut kernel, mut workers) = (24u32, 18u32, Kernel::Auto, 2usize);
         let mut colours = fuzz_materials();
+        // Material entities (entity, slot), one per slot, and the writes they owe the
+        // table at the next frame (`sync_materials` copies changed ones then).
+        let mut material_entities: Vec<(Entity, usize)> = Vec::new();
+        let mut owed: std::collections::BTreeMap<usize, Material> = Default::default();
+        let settle = |colours: &mut TraceMaterials, owed: &mut std::collections::BTreeMap<usize, Material>| {
+            for (slot, m) in std::mem::take(owed) {
+                if slot >= colours.materials.len() {
+                    colours.materials.resize(slot + 1, Material::default());
+                }
+                colours.materials[slot] = m;
+            }
+        };
         for op in &ops {
             match *op {
                 WorldOp::SpawnMesh(s) => {
@@ -672,16 +691,49 @@ proptest! {
                     workers = n;
                     app.world_mut().resource_mut::<QuadraySettings>().workers = n;
                 }
+                WorldOp::MaterialEntity(slot, c, mirror) => {
+                    let material = Material {
+                        base_color: c.extend(1.0),
+                        metallic: if mirror { 1.0 } else { 0.0 },
+                        roughness: if mirror { 0.0 } else { 1.0 },
+                        ..Material::default()
+                    };
+                    let component = TraceMaterial { slot, material: material.clone() };
+                    match material_entities.iter().find(|&&(_, s)| s == slot) {
+                        Some(&(e, _)) => {
+                            app.world_mut().entity_mut(e).insert(component);
+                        }
+                        None => {
+                            let e = app.world_mut().spawn(component).id();
+                            material_entities.push((e, slot));
+                        }
+                    }
+                    owed.insert(slot, material);
+                }
+                WorldOp::DespawnMaterialEntity(k) if !material_entities.is_empty() => {
+                    // The table keeps what the entity last wrote; a write it still owed
+                    // is never made.
+                    let (e, slot) = material_entities.remove(k % material_entities.len());
+                    app.world_mut().despawn(e);
+                    owed.remove(&slot);
+                }
                 WorldOp::Frame => {
                     app.update();
+                    settle(&mut colours, &mut owed);
                     prop_assert_eq!(&app.world().resource::<RenderStatus>().error, &None);
                 }
                 _ => {}
             }
         }
         app.update();
+        settle(&mut colours, &mut owed);
         prop_assert_eq!(&app.world().resource::<RenderStatus>().error, &None);
         let edited = fuzz_image(&app, camera);
+        let table = &app.world().resource::<TraceMaterials>().materials;
+        prop_assert_eq!(table.len(), colours.materials.len());
+        for (slot, (got, want)) in table.iter().zip(&colours.materials).enumerate() {
+            prop_assert!(got.base_color == want.base_color && got.metallic == want.metallic, "material {} is {:?}, the edits made it {:?}", slot, got.base_color, want.base_color);
+        }
         // The same final world, built at once in a fresh app.
         let (mut fresh, fresh_camera) = fuzz_app(width, height, kernel, workers, colours);
         let mut fresh_meshes = std::collections::HashMap::new();

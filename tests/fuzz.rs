@@ -26,8 +26,8 @@ use quadray::plugin::{
 };
 use quadray::sched::{RenderSettings, WorkerPool, render_frame};
 use quadray::shade::{
-    AlphaMode, Filter, Image, Light, LightKind, Material, Sampler, ShadingScene, Texture,
-    UvTransform, Wrap,
+    AlphaMode, DisplayMapping, Filter, Image, Light, LightKind, Material, Sampler, ShadingScene,
+    Texture, ToneMap, UvTransform, Wrap,
 };
 
 /// `PROPTEST_CASES` overrides the bounded default.
@@ -294,6 +294,63 @@ fn material() -> impl Strategy<Value = Material> {
         )
 }
 
+/// Render settings as a careless caller might set them: tiles of any side, any sample
+/// count, jitter, bounce depth, cone spread, scene size and display mapping.
+fn render_settings() -> impl Strategy<Value = (RenderSettings, Option<f32>)> {
+    let side = prop_oneof![
+        Just(0u32),
+        Just(1),
+        Just(3),
+        Just(4),
+        Just(5),
+        Just(17),
+        Just(32),
+        Just(1000),
+        Just(u32::MAX - 2),
+        Just(u32::MAX)
+    ];
+    let spp = prop_oneof![
+        Just(0u32),
+        Just(1),
+        Just(2),
+        Just(3),
+        Just(16),
+        Just(17),
+        Just(u32::MAX)
+    ];
+    let depth = prop_oneof![Just(0u32), Just(1), Just(3), Just(8), Just(64)];
+    (
+        (side, spp, (wild(), wild()), depth),
+        (any::<bool>(), any::<bool>(), any::<bool>(), any::<bool>()),
+        (wild(), proptest::option::of(wild()), wild(), 0usize..3),
+    )
+        .prop_map(
+            |(
+                (tile, samples_axis, jitter, max_depth),
+                (texture_lod, cull_empty_tiles, shadows, depth_image),
+                (pixel_spread, diagonal, exposure, tone),
+            )| {
+                let mut s = RenderSettings {
+                    tile,
+                    samples_axis,
+                    jitter,
+                    depth: depth_image,
+                    texture_lod,
+                    cull_empty_tiles,
+                    display: DisplayMapping {
+                        exposure,
+                        tone_map: ToneMap::ALL[tone],
+                    },
+                    ..RenderSettings::default()
+                };
+                s.shade.max_depth = max_depth;
+                s.shade.shadows = shadows;
+                s.shade.pixel_spread = pixel_spread;
+                (s, diagonal)
+            },
+        )
+}
+
 fn light() -> impl Strategy<Value = Light> {
     (
         0u8..3,
@@ -347,6 +404,7 @@ proptest! {
         eye in prop_oneof![3 => Just(Vec3::new(0.3, 0.2, 3.0)), 1 => wild3()],
         ambient in wild3(),
         background in wild3(),
+        settings in prop_oneof![3 => Just((RenderSettings::default(), None)), 1 => render_settings()],
     ) {
         // A 4x4 grid of vertices over [-1, 1]^2 at z = 0, in 18 triangles.
         // With `stray`, vertices 12 to 14 move to wild places (NaN, infinite, huge), so the
@@ -395,11 +453,12 @@ proptest! {
         let pool = WorkerPool::new(1).unwrap();
         for kernel in [Kernel::Auto, Kernel::Mono] {
             for simd in [true, false] {
-                let mut settings = RenderSettings::default();
+                let (mut settings, diagonal) = settings;
                 settings.shade.simd = simd;
-                settings.shade.scene_diagonal = scene.bounds().diagonal();
+                settings.shade.scene_diagonal = diagonal.unwrap_or(scene.bounds().diagonal());
                 let frame = render_frame(&pool, KernelSelection::new(kernel).unwrap(), &scene, &shading, &rays, &settings).unwrap();
                 prop_assert_eq!(frame.rgba8.len(), (w * h * 4) as usize);
+                prop_assert_eq!(frame.depth.map(|d| d.len()), settings.depth.then_some((w * h) as usize));
             }
         }
     }

@@ -501,7 +501,7 @@ impl std::ops::AddAssign for WorkerTime {
 /// Settings of a shaded render.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderSettings {
-    /// Tile side in pixels, rounded up to a multiple of 4 (at least 4).
+    /// Tile side in pixels, rounded up to a multiple of 4 (within 4 and 2^28).
     pub tile: u32,
     /// Shading settings.
     pub shade: ShadeSettings,

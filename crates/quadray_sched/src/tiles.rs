@@ -20,10 +20,11 @@ pub struct Tile {
 /// tiles); 64 was within noise of 32 and balances worse across threads.
 pub const DEFAULT_TILE: u32 = 32;
 
-/// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4),
-/// row by row; edge tiles are smaller.
+/// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4,
+/// within 4 and 2^28, the most pixels an image has), row by row; edge tiles are smaller.
 pub fn tiles(width: u32, height: u32, side: u32) -> Vec<Tile> {
-    let side = side.max(4).div_ceil(4) * 4;
+    // Clamped first: rounding `u32::MAX` up would overflow.
+    let side = side.clamp(4, 1 << 28).div_ceil(4) * 4;
     let mut out = Vec::new();
     let mut y = 0;
     while y < height {
@@ -324,6 +325,19 @@ mod tests {
     use super::*;
     use glam::Vec3;
     use quadray_kernel::Camera;
+
+    /// Any side a caller sets cuts the image: 0 to 3 act as 4, and sides past the
+    /// largest image (up to `u32::MAX`, which would overflow the rounding) as one tile.
+    #[test]
+    fn every_side_cuts_the_image() {
+        for side in [0, 1, 3, 4, 5, 31, 32, 1 << 28, u32::MAX - 2, u32::MAX] {
+            let t = tiles(37, 21, side);
+            let want = side.clamp(4, 64).div_ceil(4) * 4;
+            assert_eq!(t[0].w, want.min(37), "side {side}");
+            let area: u32 = t.iter().map(|t| t.w * t.h).sum();
+            assert_eq!(area, 37 * 21, "side {side}");
+        }
+    }
 
     /// The frame's tile jobs write into one buffer at once, which is sound only because
     /// the tiles are disjoint and inside the image.

@@ -133,6 +133,76 @@ proptest! {
     }
 }
 
+/// Builder settings as a careless caller might set them: every field from its edges.
+fn kd_settings() -> impl Strategy<Value = KdSettings> {
+    let cost = || {
+        prop_oneof![
+            Just(0.0f32),
+            Just(-1.0),
+            Just(f32::NAN),
+            Just(f32::INFINITY),
+            Just(1e-30),
+            Just(1e30),
+            0.1f32..10.0
+        ]
+    };
+    let count = || {
+        prop_oneof![
+            Just(0u32),
+            Just(1),
+            Just(2),
+            Just(3),
+            Just(8),
+            Just(256),
+            Just(u32::MAX)
+        ]
+    };
+    (
+        (cost(), cost(), cost()),
+        (
+            prop_oneof![
+                Just(0u32),
+                Just(1),
+                Just(2),
+                Just(5),
+                Just(64),
+                Just(1000),
+                Just(u32::MAX)
+            ],
+            count(),
+            count(),
+            count(),
+        ),
+        (
+            any::<bool>(),
+            any::<bool>(),
+            count(),
+            count(),
+            prop_oneof![Just(0usize), Just(1), Just(64), Just(usize::MAX)],
+        ),
+    )
+        .prop_map(
+            |(
+                (traversal_cost, intersection_cost, empty_bonus),
+                (max_depth, leaf_size, bins, exact_below),
+                (watertight, longest_axis_only, clip_from, bin_sample, treelet_min_nodes),
+            )| KdSettings {
+                traversal_cost,
+                intersection_cost,
+                empty_bonus,
+                max_depth,
+                leaf_size,
+                bins,
+                exact_below,
+                watertight,
+                longest_axis_only,
+                clip_from,
+                bin_sample,
+                treelet_min_nodes,
+            },
+        )
+}
+
 fn coord() -> impl Strategy<Value = f32> {
     prop_oneof![8 => -2.0f32..2.0, 1 => Just(0.0f32), 1 => Just(1.0f32), 1 => Just(-1.0f32)]
 }
@@ -144,15 +214,17 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: cases(64), rng_seed: seed(), ..ProptestConfig::default() })]
 
     /// Random (often degenerate, axis-aligned, shared-vertex) triangles and rays: every
-    /// preset's tree validates, and mono, every packet width and brute force agree.
+    /// preset's tree, and the tree of settings drawn from every field's edges, validates,
+    /// and mono, every packet width and brute force agree.
     #[test]
     fn kd_tree_and_packets_agree_with_brute_force(
         tris in proptest::collection::vec((point(), point(), point()), 1..120),
         rays in proptest::collection::vec((point(), point()), 32..33),
+        custom in kd_settings(),
     ) {
         let soup: Vec<[Vec3; 3]> = tris.iter().map(|(a, b, c)| [*a, *b, *c]).collect();
         let mesh = Mesh::from_soup(&soup);
-        for preset in [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD] {
+        for preset in [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD, custom] {
             let tree = KdTree::build_with(&mesh, &preset);
             prop_assert!(tree.validate(&mesh).is_ok(), "{:?}", tree.validate(&mesh));
             let scene = Scene::from_tree(Arc::new(tree));
@@ -177,7 +249,7 @@ proptest! {
                         // Packets never miss what brute force finds closer than mono's answer.
                         prop_assert_eq!(h.is_hit(), bf.is_hit(), "{:?} {:?}: {:?} vs brute {:?}", k, sel.backend(), r, bf);
                         if bf.is_hit() {
-                            prop_assert!(h.t == bf.t || h.t == mono.t, "{:?}: t {} brute {} mono {}", r, h.t, bf.t, mono.t);
+                            prop_assert!(h.t == bf.t || h.t == mono.t, "{:?} {:?}: {:?}: t {} brute {} mono {} (triangles {} {} {}, lane {})", k, sel.backend(), r, h.t, bf.t, mono.t, h.prim, bf.prim, mono.prim, i);
                         }
                         prop_assert_eq!(occluded, scene.occluded_brute(&r), "occlusion of {:?}", r);
                     }

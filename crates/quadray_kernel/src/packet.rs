@@ -168,8 +168,8 @@ fn wald_lanes<L: Lanes>(
 }
 
 /// The watertight test's shear for a whole packet: the axes come from the first live
-/// lane's direction and are shared, the scales are per lane. `None` when some live lane
-/// runs nearly perpendicular to that axis (the packet then goes lane by lane).
+/// lane's direction and are shared, the scales are per lane. `None` when some live lane's
+/// dominant axis or its sign differs from the first's (the packet then goes lane by lane).
 #[derive(Clone, Copy)]
 struct PacketShear<L: Lanes> {
     kx: usize,
@@ -178,6 +178,9 @@ struct PacketShear<L: Lanes> {
     sx: L::F,
     sy: L::F,
     sz: L::F,
+    /// The lanes it was made for. Only they take its hits: another octant's lane, riding
+    /// along in the registers, runs along other axes.
+    lanes: L::M,
 }
 
 /// `|x|` per lane, exactly (`0 - x` is `-x` for every finite `x`).
@@ -203,14 +206,14 @@ fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
         abs_lanes::<L>(p.d[2]),
     ];
     let first = live & live.wrapping_neg();
-    // `Shear::of` for the first live lane's direction: its dominant axis and sign.
-    let kz = if in_lane::<L>(L::gt(a[0], a[1]), first) {
-        if in_lane::<L>(L::gt(a[0], a[2]), first) {
-            0
-        } else {
-            2
-        }
-    } else if in_lane::<L>(L::gt(a[1], a[2]), first) {
+    // Each lane's dominant axis as `Shear::of` picks it (ties included), as lane bits.
+    let g01 = L::bits(L::gt(a[0], a[1]));
+    let g02 = L::bits(L::gt(a[0], a[2]));
+    let g12 = L::bits(L::gt(a[1], a[2]));
+    let along = [g01 & g02, !g01 & g12, (g01 & !g02) | (!g01 & !g12)];
+    let kz = if along[0] & first != 0 {
+        0
+    } else if along[1] & first != 0 {
         1
     } else {
         2
@@ -218,11 +221,11 @@ fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
     let zero = L::splat(0.0);
     let neg = L::lt(p.d[kz], zero);
     let first_neg = in_lane::<L>(neg, first);
-    // Every live lane (finite, so `max` is `f32::max`) runs along that axis with that sign.
-    let m = L::max(L::max(a[0], a[1]), a[2]);
-    let steep = L::ge(a[kz], L::mul(L::splat(0.25), m));
+    // Every live lane runs along the first's axis with its sign, so each lane's shear is
+    // the one `Shear::of` gives its ray, and its hit is mono's bit for bit. (Accepting
+    // lanes merely steep along that axis let t round apart from mono's by up to 5e-6.)
     let same = if first_neg { neg } else { L::ge(p.d[kz], zero) };
-    if L::bits(L::and(steep, same)) & live != live {
+    if along[kz] & L::bits(same) & live != live {
         return None;
     }
     let mut kx = MOD3[kz + 1];
@@ -237,6 +240,7 @@ fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
         sx: L::div(p.d[kx], p.d[kz]),
         sy: L::div(p.d[ky], p.d[kz]),
         sz: L::div(L::splat(1.0), p.d[kz]),
+        lanes: mask_from_bits::<L>(live),
     })
 }
 
@@ -291,7 +295,10 @@ fn woop_lanes<L: Lanes>(
         ),
         det,
     );
-    let m = L::and(ok, L::and(L::gt(t, p.tmin), L::lt(t, tbest)));
+    let m = L::and(
+        L::and(ok, sh.lanes),
+        L::and(L::gt(t, p.tmin), L::lt(t, tbest)),
+    );
     if L::bits(m) == 0 {
         return None;
     }
@@ -322,7 +329,11 @@ fn woop_lanes_exact<L: Lanes>(
         [0.0f32; MAX_LANES],
         [0.0f32; MAX_LANES],
     );
+    let lanes = L::bits(sh.lanes);
     for i in 0..L::N {
+        if lanes & (1 << i) == 0 {
+            continue;
+        }
         let o = [s.o[0][i], s.o[1][i], s.o[2][i]];
         let lane = Shear {
             kx: sh.kx,
@@ -1304,7 +1315,7 @@ mod tests {
     use crate::simd::portable::Portable;
 
     /// The packet shear's rule written per lane with `Shear::of`: the first live lane's
-    /// axes, and `None` when a live lane is not within 0.25 of that axis or runs against it.
+    /// axes, and `None` when a live lane's own shear (axis or sign) differs from them.
     fn scalar_shear(dirs: &[[f32; 3]], live: u32) -> Option<(usize, usize, usize)> {
         let first = live.trailing_zeros() as usize;
         let sh = Shear::of(&dirs[first]);
@@ -1312,8 +1323,8 @@ mod tests {
             if live & (1 << i) == 0 {
                 continue;
             }
-            let m = d[0].abs().max(d[1].abs()).max(d[2].abs());
-            if !(d[sh.kz].abs() >= 0.25 * m) || (d[sh.kz] < 0.0) != (dirs[first][sh.kz] < 0.0) {
+            let own = Shear::of(d);
+            if (own.kx, own.ky, own.kz) != (sh.kx, sh.ky, sh.kz) {
                 return None;
             }
         }

@@ -1088,7 +1088,7 @@ proptest! {
     /// The default scene's JSON edited as a broken exporter might (numbers set to
     /// extremes or to other enum values, keys removed, values retyped or repeated) loads
     /// or fails with an error naming the file, never a panic; what loads is prepared and
-    /// rendered.
+    /// rendered in both layouts, and spawned into an app that renders a frame.
     #[test]
     fn loader_never_panics_on_edited_json(edits in proptest::collection::vec(json_edit(), 1..5)) {
         let glb = default_glb();
@@ -1100,7 +1100,10 @@ proptest! {
         let bytes = glb_with_json(&json);
         match load_from_slice(&bytes, None, Path::new("fuzz.glb"), &LoadOptions::default()) {
             Ok(scene) => {
-                if let Ok(p) = quadray::prepare(scene, quadray::Layout::Instanced, &KdSettings::FAST) {
+                for layout in [quadray::Layout::Instanced, quadray::Layout::Flatten] {
+                    let Ok(p) = quadray::prepare(scene.clone(), layout, &KdSettings::FAST) else {
+                        continue;
+                    };
                     let cam = p.camera.unwrap_or(Camera { eye: Vec3::new(5.0, 3.0, 6.0), target: Vec3::ZERO, up: Vec3::Y, vfov_deg: 50.0 });
                     if let Ok(rays) = cam.primary_rays(12, 9) {
                         let pool = WorkerPool::new(1).unwrap();
@@ -1108,6 +1111,17 @@ proptest! {
                         settings.shade.scene_diagonal = p.bounds.diagonal();
                         let frame = render_frame(&pool, KernelSelection::auto(), &p.scene, &p.shading, &rays, &settings).unwrap();
                         prop_assert_eq!(frame.rgba8.len(), 12 * 9 * 4);
+                    }
+                    // Through the plugin as well: what spawns renders a frame, or names
+                    // what it could not draw, without a panic.
+                    let mut app = App::new();
+                    app.add_plugins(quadray::QuadrayPlugins);
+                    app.world_mut().resource_mut::<QuadraySettings>().workers = 1;
+                    if quadray::plugin::spawn_gltf(app.world_mut(), scene.clone(), 12, 9, layout).is_ok() {
+                        app.update();
+                        if let Some(e) = &app.world().resource::<RenderStatus>().error {
+                            prop_assert!(!e.to_string().is_empty());
+                        }
                     }
                 }
             }

@@ -1159,3 +1159,50 @@ fn exposure_and_tone_curves_map_the_shaded_radiance() {
     let corner = px(&clipped.rgba8, w, 0, 0);
     assert_eq!(corner, [enc(0.4), 255, 255]);
 }
+
+/// Glass facing glass splits every ray in two at each bounce; at a depth of 40 that would
+/// be 2^40 rays a pixel. The batch's budget of secondary rays bounds the work: the frame
+/// finishes with at most `SECONDARY_PER_PRIMARY` secondary rays per pixel, and at the
+/// default depth (3) nothing is dropped, so its image is the one it always was.
+#[test]
+fn facing_glass_at_any_depth_casts_a_bounded_number_of_rays() {
+    let glass = Material {
+        transmission: 1.0,
+        ior: 1.5,
+        ..Default::default()
+    };
+    let s = setup(
+        vec![quad_y(0.0, 4.0, 0), quad_y(0.5, 4.0, 0)],
+        vec![glass],
+        vec![],
+        vec![Light::point(Vec3::new(0.0, 3.0, 0.0), 5.0)],
+        Vec3::new(0.3, 0.5, 0.7),
+    );
+    let cam = Camera {
+        eye: Vec3::new(0.0, 2.0, 0.3),
+        target: Vec3::new(0.0, 0.0, 0.0),
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    };
+    let (w, h) = (24, 18);
+    let depth = |max_depth: u32| {
+        let mut settings = RenderSettings::default();
+        settings.shade.max_depth = max_depth;
+        frame_with(&s, &cam, w, h, settings)
+    };
+    let shallow = depth(3);
+    // Every pixel sees glass: 2 + 4 + 8 splits at most, all within the budget.
+    assert!(
+        shallow.secondary_rays > (w * h) as u64,
+        "{}",
+        shallow.secondary_rays
+    );
+    assert!(shallow.secondary_rays <= 14 * (w * h) as u64);
+    let deep = depth(40);
+    let budget = quadray::shade::SECONDARY_PER_PRIMARY * (w * h) as u64;
+    assert!(
+        deep.secondary_rays > shallow.secondary_rays && deep.secondary_rays <= budget,
+        "{} secondary rays at depth 40, budget {budget}",
+        deep.secondary_rays
+    );
+}

@@ -20,7 +20,8 @@ mod texture;
 pub use display::{DisplayMapping, ToneMap};
 pub use material::{AlphaMode, Light, LightError, LightKind, Material};
 pub use shade::{
-    ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint, refract, shade_batch,
+    SECONDARY_PER_PRIMARY, ShadeScratch, ShadeSettings, ShadeStats, ShadingScene, SurfacePoint,
+    refract, shade_batch,
 };
 pub use texture::{
     Filter, Image, MAX_TEXTURE_SIDE, Sampler, Srgb8Table, Texture, TextureError, UvTransform, Wrap,

@@ -430,7 +430,26 @@ struct LevelSink<'a> {
     refracted: Level<'static>,
     pass: Level<'static>,
     secondary_rays: u64,
+    /// Secondary rays the batch may still cast ([`SECONDARY_PER_PRIMARY`]).
+    budget: &'a mut u64,
 }
+
+impl LevelSink<'_> {
+    /// True when one more secondary ray fits the batch's budget, which it then takes.
+    fn afford(&mut self) -> bool {
+        if *self.budget == 0 {
+            return false;
+        }
+        *self.budget -= 1;
+        true
+    }
+}
+
+/// Secondary rays (reflection, refraction, passes through transparency) a batch may cast
+/// per primary slot, on average: glass facing glass splits every ray in two at each
+/// bounce, so a deep `max_depth` would otherwise cast 2^depth rays a pixel. The default
+/// depth of 3 casts at most 14 a pixel, and the shared scenes 0.04 a pixel on average.
+pub const SECONDARY_PER_PRIMARY: u64 = 32;
 
 /// The mirror and transmission weights Whitted shading gives a material. It has no glossy
 /// lobe: only smooth metal (roughness below 0.5) mirrors; rough metal is shaded as diffuse
@@ -485,7 +504,7 @@ fn shade_point(
         }
         AlphaMode::Blend => s.albedo.w.clamp(0.0, 1.0),
     };
-    if coverage < 1.0 && level.passes < MAX_PASSES {
+    if coverage < 1.0 && level.passes < MAX_PASSES && sink.afford() {
         sink.pass.push(
             slot,
             &Ray::new(s.p, dir, eps, f32::INFINITY),
@@ -523,7 +542,7 @@ fn shade_point(
                 // Total internal reflection.
                 reflect += w * transmission;
             }
-            Some((t_dir, f)) => {
+            Some((t_dir, f)) if sink.afford() => {
                 reflect += w * transmission * f;
                 sink.refracted.push(
                     slot,
@@ -533,9 +552,11 @@ fn shade_point(
                 );
                 sink.secondary_rays += 1;
             }
+            // Over budget: the reflected share is still cast below, if it fits.
+            Some((_, f)) => reflect += w * transmission * f,
         }
     }
-    if reflect != Vec3::ZERO {
+    if reflect != Vec3::ZERO && sink.afford() {
         sink.reflect.push(
             slot,
             &Ray::new(s.p, refl_dir, eps, f32::INFINITY),
@@ -774,6 +795,7 @@ fn shade_batch_body(
         passes: 0,
     }];
     let mut first = true;
+    let mut budget = 0;
     // Once per batch, not per level and light: it walks every material.
     let cutouts = shading.has_cutouts();
     while let Some(level) = pending.pop() {
@@ -797,7 +819,12 @@ fn shade_batch_body(
             }
         }
         let live = &scratch.live;
-        stats.shaded_slots += live.iter().filter(|&&l| l).count() as u64;
+        let live_count = live.iter().filter(|&&l| l).count() as u64;
+        stats.shaded_slots += live_count;
+        if let std::borrow::Cow::Borrowed(_) = &level.weight {
+            // The primary level: the budget counts its traceable rays, not its padding.
+            budget = SECONDARY_PER_PRIMARY * live_count;
+        }
         if scratch.hits.prim[..n].iter().all(|&p| p == u32::MAX) {
             // Nothing hit (sky around a single object): background only, no surfaces.
             for i in 0..n {
@@ -813,6 +840,7 @@ fn shade_batch_body(
             refracted: Level::lazy(level.depth + 1, level.passes),
             pass: Level::lazy(level.depth, level.passes + 1),
             secondary_rays: 0,
+            budget: &mut budget,
         };
         sink.slots.reset(n);
         let hits = &scratch.hits;

@@ -435,12 +435,14 @@ struct LevelSink<'a> {
 }
 
 impl LevelSink<'_> {
-    /// True when one more secondary ray fits the batch's budget, which it then takes.
+    /// True when one more secondary ray fits the batch's budget, which it then takes and
+    /// counts.
     fn afford(&mut self) -> bool {
         if *self.budget == 0 {
             return false;
         }
         *self.budget -= 1;
+        self.secondary_rays += 1;
         true
     }
 }
@@ -511,7 +513,6 @@ fn shade_point(
             path,
             w * (1.0 - coverage),
         );
-        sink.secondary_rays += 1;
     }
     if coverage <= 0.0 {
         return;
@@ -542,18 +543,19 @@ fn shade_point(
                 // Total internal reflection.
                 reflect += w * transmission;
             }
-            Some((t_dir, f)) if sink.afford() => {
+            Some((t_dir, f)) => {
                 reflect += w * transmission * f;
-                sink.refracted.push(
-                    slot,
-                    &Ray::new(s.p, t_dir, eps, f32::INFINITY),
-                    path,
-                    w * albedo * transmission * (1.0 - f),
-                );
-                sink.secondary_rays += 1;
+                // Over budget, the refracted share is dropped; the reflected one is still
+                // cast below, if it fits.
+                if sink.afford() {
+                    sink.refracted.push(
+                        slot,
+                        &Ray::new(s.p, t_dir, eps, f32::INFINITY),
+                        path,
+                        w * albedo * transmission * (1.0 - f),
+                    );
+                }
             }
-            // Over budget: the reflected share is still cast below, if it fits.
-            Some((_, f)) => reflect += w * transmission * f,
         }
     }
     if reflect != Vec3::ZERO && sink.afford() {
@@ -563,7 +565,6 @@ fn shade_point(
             path,
             reflect,
         );
-        sink.secondary_rays += 1;
     }
 }
 

@@ -136,10 +136,9 @@ fn sample4(t: &Texture, u: Vec4, v: Vec4, level: [u32; 4], rgb_only: bool) -> [V
         }
         None => (u, v),
     };
+    // A non-finite UV, or one past f32's range once scaled (the one-by-one path scales in
+    // f64), reads as 0 would: its weight would be `inf - inf` or NaN.
     let fin = |x: Vec4| Vec4::select(x.is_finite_mask(), x, Vec4::ZERO);
-    let (u, v) = (fin(u), fin(v));
-    // A UV past f32's range once scaled (the one-by-one path scales in f64) reads as 0
-    // would: its weight would be `inf - inf`.
     let x = fin(u * w);
     let y = fin(v * h);
     let mut out = [Vec4::ZERO; 4];

@@ -213,16 +213,19 @@ fn point() -> impl Strategy<Value = Vec3> {
 proptest! {
     #![proptest_config(ProptestConfig { cases: cases(64), rng_seed: seed(), ..ProptestConfig::default() })]
 
-    /// Random (often degenerate, axis-aligned, shared-vertex) triangles and rays: every
-    /// preset's tree, and the tree of settings drawn from every field's edges, validates,
+    /// Random (often degenerate, axis-aligned, shared-vertex) triangles and rays, at sizes
+    /// from 2^-100 to 2^100: every preset's tree, and the tree of settings drawn from every field's edges, validates,
     /// and mono, every packet width and brute force agree.
     #[test]
     fn kd_tree_and_packets_agree_with_brute_force(
         tris in proptest::collection::vec((point(), point(), point()), 1..120),
         rays in proptest::collection::vec((point(), point()), 32..33),
         custom in kd_settings(),
+        exponent in prop_oneof![3 => Just(0i32), 1 => -100i32..=100],
     ) {
-        let soup: Vec<[Vec3; 3]> = tris.iter().map(|(a, b, c)| [*a, *b, *c]).collect();
+        // Scenes of every size: a power of two scales triangles and ray origins alike.
+        let f = 2f32.powi(exponent);
+        let soup: Vec<[Vec3; 3]> = tris.iter().map(|(a, b, c)| [*a * f, *b * f, *c * f]).collect();
         let mesh = Mesh::from_soup(&soup);
         for preset in [KdSettings::FAST, KdSettings::BALANCED, KdSettings::QUALITY, KdSettings::REBUILD, custom] {
             let tree = KdTree::build_with(&mesh, &preset);
@@ -232,6 +235,7 @@ proptest! {
             for (i, (o, t)) in rays.iter().enumerate() {
                 let o = *o * 2.0;
                 let d = (*t - o).normalize_or_zero();
+                let o = o * f;
                 batch.set(i, &Ray::new(o, d, 0.0, f32::INFINITY));
             }
             let mut hits = HitBatch::default();

@@ -58,9 +58,17 @@ impl Aabb {
         }
     }
 
-    /// Length of the diagonal, the scene size `D` of CONVENTIONS.md.
+    /// Length of the diagonal, the scene size `D` of CONVENTIONS.md. Taken on the extent
+    /// scaled by a power of two, so that its square neither overflows for boxes wider than
+    /// about 1e19 nor underflows for those narrower than about 1e-19 (the result is the
+    /// plain length's, bit for bit, where that did neither).
     pub fn diagonal(&self) -> f32 {
-        self.extent().length()
+        let e = self.extent();
+        match crate::power_of_two_scale(e.abs().max_element()) {
+            Some(s) => (e * s).length() / s,
+            // Zero, below the smallest normal float, infinite or NaN.
+            None => e.length(),
+        }
     }
 
     /// Centre point.
@@ -71,6 +79,15 @@ impl Aabb {
     /// Surface area (zero for an empty box).
     pub fn surface_area(&self) -> f32 {
         let e = self.extent();
+        2.0 * (e.x * e.y + e.y * e.z + e.z * e.x)
+    }
+
+    /// [`Aabb::surface_area`] of the box's extent scaled by `unit`, a power of two: the
+    /// area times `unit^2`, exact wherever the plain area stays in range. Ratios of areas
+    /// (the SAH's) then survive boxes whose squared sizes leave f32, beyond about 1e19 or
+    /// under 1e-19.
+    pub fn scaled_surface_area(&self, unit: f32) -> f32 {
+        let e = self.extent() * unit;
         2.0 * (e.x * e.y + e.y * e.z + e.z * e.x)
     }
 

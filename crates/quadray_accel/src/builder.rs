@@ -259,14 +259,17 @@ struct AxisCost {
 }
 
 impl AxisCost {
-    fn new(s: &KdSettings, b: &Aabb, axis: usize, inv_sa: f32) -> AxisCost {
+    /// `inv_sa` is one over the node's area at `unit` ([`Aabb::scaled_surface_area`]);
+    /// the face's area and perimeter are taken at the same unit.
+    fn new(s: &KdSettings, b: &Aabb, axis: usize, inv_sa: f32, unit: f32) -> AxisCost {
         let e = b.max - b.min;
         let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
         AxisCost {
             min: b.min[axis],
             max: b.max[axis],
-            cross: e[u] * e[v],
-            perim: e[u] + e[v],
+            cross: (e[u] * unit) * (e[v] * unit),
+            // Times a length in world units in `at`, so scaled by the unit twice.
+            perim: ((e[u] + e[v]) * unit) * unit,
             traversal: s.traversal_cost,
             intersection: s.intersection_cost,
             inv_sa,
@@ -315,6 +318,8 @@ struct Builder<'a> {
     straddlers: Vec<Ref>,
     /// Scale of the whole mesh, for the thinnest cell allowed.
     scale: f32,
+    /// The power of two areas are taken at ([`Aabb::scaled_surface_area`]), from `scale`.
+    unit: f32,
     /// The tree's SAH cost so far, times the root's surface area: summed as nodes are
     /// made, which saved a walk over the finished tree.
     sah: f64,
@@ -329,6 +334,12 @@ struct Builder<'a> {
 /// crossing a sliver cell get entry and exit distances that rounding can swap, and the
 /// traversal would skip it (measured: one leaking pixel per legocar frame without this).
 const MIN_CELL: f32 = 1e-6;
+
+/// The power of two at which the builder takes areas for a mesh of size `scale`: one
+/// that brings the size near one ([`crate::power_of_two_scale`]; 1 for a size of none).
+fn area_unit(scale: f32) -> f32 {
+    crate::power_of_two_scale(scale).unwrap_or(1.0)
+}
 
 /// A node's right subtree goes to another thread only when both of its children hold at
 /// least this many references: smaller subtrees build in well under the cost of a thread.
@@ -491,7 +502,7 @@ impl KdTree {
         } else {
             nodes
         };
-        let root_sa = bounds.surface_area();
+        let root_sa = bounds.scaled_surface_area(area_unit(bounds.diagonal()));
         let bytes = nodes.len() * 8
             + leaf_tris.len() * 4
             + tris.len() * std::mem::size_of::<WaldTriangle>();
@@ -568,6 +579,7 @@ impl<'a> Builder<'a> {
             scratch: work.left,
             straddlers: work.strad,
             scale,
+            unit: area_unit(scale),
             sah: 0.0,
             idle_cores,
             parallel_subtrees: 0,
@@ -579,7 +591,8 @@ impl<'a> Builder<'a> {
     fn make_leaf(&mut self, node: usize, bounds: &Aabb, start: usize, depth: u32) {
         let off = self.leaf_tris.len() as u32;
         let refs = &self.stack[start..];
-        self.sah += (bounds.surface_area() * self.s.intersection_cost) as f64 * refs.len() as f64;
+        self.sah += (bounds.scaled_surface_area(self.unit) * self.s.intersection_cost) as f64
+            * refs.len() as f64;
         self.leaf_tris.extend(refs.iter().map(|r| r.tri));
         self.nodes[node] = KdNode::leaf(off, refs.len() as u32);
         self.leaves += 1;
@@ -666,7 +679,7 @@ impl<'a> Builder<'a> {
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes.push(KdNode::leaf(0, 0));
         self.nodes[node] = KdNode::inner(a, pos, child as u32);
-        self.sah += (bounds.surface_area() * self.s.traversal_cost) as f64;
+        self.sah += (bounds.scaled_surface_area(self.unit) * self.s.traversal_cost) as f64;
         // The left side is on top: it goes first, then the right side is the top.
         let (right_n, left_n) = (w - start, self.stack.len() - w);
         if let Some(idle) = self.idle_cores
@@ -845,7 +858,7 @@ impl<'a> Builder<'a> {
 
     #[inline(never)]
     fn binned_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
-        let sa = b.surface_area();
+        let sa = b.scaled_surface_area(self.unit);
         if !(sa > 0.0) {
             return None;
         }
@@ -906,7 +919,7 @@ impl<'a> Builder<'a> {
             if !(e[a] > 0.0) {
                 continue;
             }
-            let sah = AxisCost::new(self.s, b, a, inv_sa);
+            let sah = AxisCost::new(self.s, b, a, inv_sa, self.unit);
             // Prefix sums first, then a branch-free cost per boundary that the compiler
             // vectorises: the sweep over 3 x 31 boundaries was most of the build's time.
             let (mut nl, mut ne) = (0u32, 0u32);
@@ -969,7 +982,7 @@ impl<'a> Builder<'a> {
 
     fn small_split_n<const C: usize>(&self, refs: &[Ref], b: &Aabb) -> Option<Split> {
         debug_assert!(2 * refs.len() <= C);
-        let sa = b.surface_area();
+        let sa = b.scaled_surface_area(self.unit);
         if !(sa > 0.0) {
             return None;
         }
@@ -999,7 +1012,7 @@ impl<'a> Builder<'a> {
                     *cr += ((h > *p) | planar) as u32 as f32;
                 }
             }
-            let sah = AxisCost::new(self.s, b, a, inv_sa);
+            let sah = AxisCost::new(self.s, b, a, inv_sa, self.unit);
             let mut cost = [0.0f32; C];
             for (((c, &p), &l), &r) in cost.iter_mut().zip(&cand).zip(&nl).zip(&nr) {
                 *c = sah.at(p, l, r);
@@ -1025,7 +1038,7 @@ impl<'a> Builder<'a> {
 
     /// The exact sweep over sorted split events (Wald and Havran 2006, per node).
     fn exact_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
-        let sa = b.surface_area();
+        let sa = b.scaled_surface_area(self.unit);
         if !(sa > 0.0) {
             return None;
         }
@@ -1037,7 +1050,7 @@ impl<'a> Builder<'a> {
             if !(b.max[a] > b.min[a]) {
                 continue;
             }
-            let sah = AxisCost::new(self.s, b, a, inv_sa);
+            let sah = AxisCost::new(self.s, b, a, inv_sa, self.unit);
             // Each reference's bounds, moved off its corners (see `clear_of`), so no
             // reference is ever planar; end events sort before start events at equal
             // positions.

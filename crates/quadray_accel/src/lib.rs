@@ -21,7 +21,7 @@ pub use aabb::Aabb;
 pub use builder::{KdSettings, TREELET_PAIRS};
 pub use mesh::{Mesh, MeshError, tangent_handedness, uv_gradients};
 pub use tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, ValidateError, padded};
-pub use wald::WaldTriangle;
+pub use wald::{WaldTriangle, power_of_two_scale};
 
 /// The types most users need.
 pub mod prelude {

@@ -207,7 +207,8 @@ impl KdTree {
     /// The SAH cost by a walk over the finished tree; the builder sums the same as it goes.
     #[cfg(test)]
     pub(crate) fn compute_sah(&self) -> f32 {
-        let root_sa = self.bounds.surface_area();
+        let unit = crate::power_of_two_scale(self.bounds.diagonal()).unwrap_or(1.0);
+        let root_sa = self.bounds.scaled_surface_area(unit);
         if self.nodes.is_empty() || root_sa <= 0.0 {
             return self.settings.intersection_cost * self.leaf_tris.len() as f32;
         }
@@ -215,7 +216,7 @@ impl KdTree {
         let mut stack = vec![(0usize, self.bounds)];
         while let Some((i, b)) = stack.pop() {
             let n = &self.nodes[i];
-            let p = (b.surface_area() / root_sa) as f64;
+            let p = (b.scaled_surface_area(unit) / root_sa) as f64;
             if n.is_leaf() {
                 cost += p * self.settings.intersection_cost as f64 * n.leaf_count() as f64;
             } else {

@@ -57,12 +57,22 @@ impl WaldTriangle {
 
     /// Precomputes the test for triangle `(a, b, c)`; `None` when it has zero area or a
     /// non-finite corner, so it cannot be hit.
+    ///
+    /// The edges are first scaled by a power of two that brings their largest component
+    /// near one. Unscaled, the normal is a product of two edges and `dot(N, A)` of three,
+    /// so triangles of edges under about 1e-13 lost the plane's offset to underflow (hits
+    /// on the wrong plane) and those of edges over about 1e19 overflowed (never hit).
+    /// A power of two changes no rounding, so wherever the unscaled products stayed in
+    /// range the record is bit for bit what they gave.
     pub fn new(a: Vec3, b_vert: Vec3, c_vert: Vec3) -> Option<WaldTriangle> {
         if !(a.is_finite() && b_vert.is_finite() && c_vert.is_finite()) {
             return None;
         }
-        let c = b_vert - a;
-        let b = c_vert - a;
+        let (c, b) = (b_vert - a, c_vert - a);
+        // Edges of infinite length (corners at opposite ends of f32) or all below the
+        // smallest normal float: no plane to test against.
+        let down = power_of_two_scale(b.abs().max(c.abs()).max_element())?;
+        let (c, b) = (c * down, b * down);
         let n = b.cross(c);
         let k = if n.x.abs() > n.y.abs() {
             if n.x.abs() > n.z.abs() { 0 } else { 2 }
@@ -78,15 +88,16 @@ impl WaldTriangle {
         if nk == 0.0 || det == 0.0 || !nk.is_finite() || !det.is_finite() {
             return None;
         }
+        // `b / det` of the scaled edges is the unscaled value over `down`.
         let rec = WaldTriangle {
             k: k as u32,
             nu: n[u] / nk,
             nv: n[v] / nk,
             nd: n.dot(a) / nk,
-            bnu: b[u] / det,
-            bnv: -b[v] / det,
-            cnu: c[v] / det,
-            cnv: -c[u] / det,
+            bnu: b[u] / det * down,
+            bnv: -b[v] / det * down,
+            cnu: c[v] / det * down,
+            cnv: -c[u] / det * down,
             au: a[u],
             av: a[v],
         };
@@ -104,4 +115,17 @@ impl WaldTriangle {
     pub fn is_degenerate(&self) -> bool {
         self.k > 2
     }
+}
+
+/// The power of two that brings `largest` (a magnitude) into `[1, 4)`; `None` unless it
+/// is finite and at least `f32::MIN_POSITIVE`. Multiplying by a power of two rounds
+/// nothing, so a computation on values scaled by it gives the unscaled results exactly
+/// wherever those stayed in range, and stays in range where they would not have.
+pub fn power_of_two_scale(largest: f32) -> Option<f32> {
+    if !(largest.is_finite() && largest >= f32::MIN_POSITIVE) {
+        return None;
+    }
+    // The exponent of `largest`, kept to where its reciprocal is a normal float too.
+    let e = (((largest.to_bits() >> 23) & 0xff) as i32 - 127).clamp(-126, 126);
+    Some(f32::from_bits(((127 - e) as u32) << 23))
 }

@@ -105,7 +105,10 @@ pub fn framing_camera(bounds: &Aabb, vfov_deg: f32) -> Camera {
     } else {
         bounds.center()
     };
-    let r = (bounds.diagonal() * 0.5).max(1e-3);
+    // A fixed size only for a box of none (empty, or a single point): a floor would
+    // frame a scene much smaller than it as a speck.
+    let r = bounds.diagonal() * 0.5;
+    let r = if r > 0.0 { r } else { 1e-3 };
     let dist = r / (vfov_deg.to_radians() * 0.5).tan().max(1e-3) * 1.1;
     let dir = Vec3::new(0.55, 0.4, 0.75).normalize();
     Camera {
@@ -119,6 +122,16 @@ pub fn framing_camera(bounds: &Aabb, vfov_deg: f32) -> Camera {
 /// A white point light at `position` whose irradiance is about pi (so a white Lambert
 /// surface facing it shows about 1) at the centre of `bounds`.
 pub fn scene_light(position: Vec3, bounds: &Aabb) -> Light {
-    let d2 = (position - bounds.center()).length_squared().max(1e-6);
+    // A light at the centre is given the irradiance there of one half the scene's
+    // diagonal away (of one unit for a box of no size).
+    let d2 = (position - bounds.center()).length_squared();
+    let half = bounds.diagonal() * 0.5;
+    let d2 = if d2 > 0.0 {
+        d2
+    } else if half > 0.0 {
+        half * half
+    } else {
+        1.0
+    };
     Light::point(position, std::f32::consts::PI * d2)
 }

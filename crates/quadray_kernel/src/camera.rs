@@ -14,7 +14,8 @@ pub enum CameraError {
     },
     /// The vertical field of view is not in (0, 180) degrees.
     BadFieldOfView(f32),
-    /// Eye and target coincide, or a component is not finite.
+    /// Eye and target coincide (closer than `f32::MIN_POSITIVE` on every axis), lie
+    /// farther apart than f32 holds, or a component is not finite.
     BadViewDirection,
     /// The up vector is zero or parallel to the view direction.
     UpParallelToView,
@@ -78,17 +79,23 @@ impl Camera {
         if !(self.vfov_deg > 0.0 && self.vfov_deg < 180.0) {
             return Err(CameraError::BadFieldOfView(self.vfov_deg));
         }
-        let fwd = self.target - self.eye;
-        if !(self.eye.is_finite() && self.target.is_finite() && self.up.is_finite())
-            || fwd.length_squared() == 0.0
-        {
+        if !(self.eye.is_finite() && self.target.is_finite() && self.up.is_finite()) {
             return Err(CameraError::BadViewDirection);
         }
-        let f = fwd.normalize();
-        let c = f.cross(self.up);
-        if !(c.length_squared() > 1e-12 * self.up.length_squared().max(1e-30))
-            || c.length_squared() == 0.0
-        {
+        // Both vectors are scaled by a power of two before they are squared, which rounds
+        // nothing, so an eye 1e-20 from its target, 1e20 from it, or an up of length 1e30
+        // are not taken for a zero view or a parallel up when their squares leave f32.
+        let fwd = self.target - self.eye;
+        let Some(fwd_scale) = quadray_accel::power_of_two_scale(fwd.abs().max_element()) else {
+            return Err(CameraError::BadViewDirection);
+        };
+        let Some(up_scale) = quadray_accel::power_of_two_scale(self.up.abs().max_element()) else {
+            return Err(CameraError::UpParallelToView);
+        };
+        let f = (fwd * fwd_scale).normalize();
+        let up = self.up * up_scale;
+        let c = f.cross(up);
+        if !(c.length_squared() > 1e-12 * up.length_squared()) || c.length_squared() == 0.0 {
             return Err(CameraError::UpParallelToView);
         }
         let r = c.normalize();

@@ -358,7 +358,7 @@ pub fn trace_frames(
     };
     let mut render = settings.render;
     render.depth = settings.depth;
-    render.shade.scene_diagonal = scene.bounds().diagonal().max(1e-3);
+    render.shade.scene_diagonal = scene.bounds().diagonal();
     status.error =
         cache
             .failed_builds
@@ -373,9 +373,15 @@ pub fn trace_frames(
     status.worker_time = WorkerTime::default();
     for (entity, cam, xf, kernel, mut image) in &mut cameras {
         let eye = xf.translation();
+        // The target a step along the view that grows with the eye's distance from the
+        // origin (a power of two near it), so the view direction keeps f32's precision
+        // and scales with the scene: a step of one unit took the eye's rounding, up to a
+        // fifth of a degree at 1e5 from the origin, and at 1e8 left no direction at all.
+        let step =
+            quadray_accel::power_of_two_scale(eye.abs().max_element()).map_or(1.0, |s| 1.0 / s);
         let camera = Camera {
             eye,
-            target: eye + xf.forward().as_vec3(),
+            target: eye + xf.forward().as_vec3() * step,
             up: xf.up().as_vec3(),
             vfov_deg: cam.vfov_deg,
         };

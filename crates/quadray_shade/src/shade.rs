@@ -161,7 +161,8 @@ impl ShadingScene {
         let (u, v) = (hit.u, hit.v);
         let wa = 1.0 - u - v;
         let p = ray.at(hit.t);
-        let ng_obj = (b - a).cross(c - a);
+        let s = edge_scale(b - a, c - a);
+        let ng_obj = ((b - a) * s).cross((c - a) * s);
         let mut ng = (normal_from_object * ng_obj).normalize_or_zero();
         if ng == Vec3::ZERO {
             ng = -ray.dir.normalize_or_zero();
@@ -238,6 +239,15 @@ impl ShadingScene {
             occlusion,
         })
     }
+}
+
+/// The power of two that scales a triangle's edges `e1`, `e2` to a largest component near
+/// one (1 for edges with none), for the products of edges: unscaled, the squared length
+/// of a cross product (a fourth power of the size) left f32's range on triangles under
+/// about 1e-10 or over 1e9 units, and a power of two changes no rounding where it did not.
+#[inline(always)]
+pub(crate) fn edge_scale(e1: Vec3, e2: Vec3) -> f32 {
+    quadray_accel::power_of_two_scale(e1.abs().max(e2.abs()).max_element()).unwrap_or(1.0)
 }
 
 /// A per-vertex attribute (colours, tangents) at barycentrics `(wa, u, v)` of triangle
@@ -322,6 +332,9 @@ pub(crate) fn uv_footprint(mesh: &Mesh, tri: [u32; 3], m: &Mat3A, dir: Vec3, con
     }
     let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
     let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
+    // Edges and cone scaled alike, which leaves the footprint as it was.
+    let s = edge_scale(b - a, c - a);
+    let cone = cone * s;
     let world = |e: Vec3| {
         Vec3::new(
             (m.x_axis.x * e.x + m.y_axis.x * e.y) + m.z_axis.x * e.z,
@@ -329,7 +342,7 @@ pub(crate) fn uv_footprint(mesh: &Mesh, tri: [u32; 3], m: &Mat3A, dir: Vec3, con
             (m.x_axis.z * e.x + m.y_axis.z * e.y) + m.z_axis.z * e.z,
         )
     };
-    let (e1, e2) = (world(b - a), world(c - a));
+    let (e1, e2) = (world((b - a) * s), world((c - a) * s));
     let cross = Vec3::new(
         e1.y * e2.z - e1.z * e2.y,
         e1.z * e2.x - e1.x * e2.z,
@@ -770,7 +783,7 @@ fn shade_batch_body(
     scratch: &mut ShadeScratch,
 ) -> ShadeStats {
     let mut stats = ShadeStats::default();
-    let eps = 1e-4 * settings.scene_diagonal.max(1e-6);
+    let eps = 1e-4 * settings.scene_diagonal.max(f32::MIN_POSITIVE);
     let n = rays.len();
     if out.len() < n {
         // `out` must cover every slot of the batch (lengths are multiples of 16).

@@ -72,6 +72,14 @@ impl V3x4 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     #[inline(always)]
+    fn scaled(&self, s: Vec4) -> V3x4 {
+        V3x4 {
+            x: self.x * s,
+            y: self.y * s,
+            z: self.z * s,
+        }
+    }
+    #[inline(always)]
     fn lerp3(a: &V3x4, b: &V3x4, c: &V3x4, wa: Vec4, u: Vec4, v: Vec4) -> V3x4 {
         V3x4 {
             x: a.x * wa + b.x * u + c.x * v,
@@ -252,6 +260,31 @@ fn footprint4(
     Vec4::select(ok, x, Vec4::ZERO).to_array()
 }
 
+/// [`crate::shade::edge_scale`] of each lane's edges, by the same rule in lanes: the power
+/// of two is read off the largest component's exponent bits (`2^-e` has the biased
+/// exponent `254 - E`), which costs a few instructions a group where four scalar calls
+/// cost 70 a pixel.
+#[inline(always)]
+fn edge_scale4(e1: &V3x4, e2: &V3x4) -> Vec4 {
+    let big =
+        e1.x.abs()
+            .max(e1.y.abs())
+            .max(e1.z.abs())
+            .max(e2.x.abs())
+            .max(e2.y.abs())
+            .max(e2.z.abs());
+    let ok = big.cmpge(Vec4::splat(f32::MIN_POSITIVE)) & big.is_finite_mask();
+    // Biased exponents 1..=253, as `power_of_two_scale` clamps them.
+    let top = f32::from_bits((253 << 23) | 0x7f_ffff);
+    let clamped = big.clamp(Vec4::splat(f32::MIN_POSITIVE), Vec4::splat(top));
+    let scale = Vec4::from_array(
+        clamped
+            .to_array()
+            .map(|x| f32::from_bits(0x7f00_0000 - (x.to_bits() & 0x7f80_0000))),
+    );
+    Vec4::select(ok, scale, Vec4::ONE)
+}
+
 /// Four surfaces rebuilt together: lanes of points and normals, per-lane texture results.
 pub(crate) struct Surface4 {
     p: V3x4,
@@ -419,7 +452,8 @@ pub(crate) fn surfaces4(
         y: ld(&rays.oy) + t * dir.y,
         z: ld(&rays.oz) + t * dir.z,
     };
-    // Geometric normal: (b - a) x (c - a), through the instance's normal matrix.
+    // Geometric normal: (b - a) x (c - a), through the instance's normal matrix, from the
+    // edges scaled by each lane's `edge_scale`.
     let (e1, e2) = (
         V3x4 {
             x: b.x - a.x,
@@ -432,6 +466,8 @@ pub(crate) fn surfaces4(
             z: c.z - a.z,
         },
     );
+    let scale = edge_scale4(&e1, &e2);
+    let (e1, e2) = (e1.scaled(scale), e2.scaled(scale));
     let cross = V3x4 {
         x: e1.y * e2.z - e1.z * e2.y,
         y: e1.z * e2.x - e1.x * e2.z,
@@ -478,7 +514,7 @@ pub(crate) fn surfaces4(
             &e2,
             uv2,
             &dir,
-            Vec4::from_array(cones),
+            Vec4::from_array(cones) * scale,
         ),
         _ => [0.0; 4],
     };
@@ -1024,6 +1060,53 @@ mod tests {
     use super::*;
     use crate::{Filter, Image, Sampler, Wrap};
     use std::sync::Arc;
+
+    #[test]
+    fn lanes_scale_edges_as_one_triangle_does() {
+        // Components from zero through subnormals, every exponent and the largest
+        // floats to infinity and NaN, in random mixes across lanes and axes.
+        let mut bits = 0x1234_5678u32;
+        let mut next = || {
+            bits ^= bits << 13;
+            bits ^= bits >> 17;
+            bits ^= bits << 5;
+            let special = [
+                0.0,
+                -0.0,
+                1e-45,
+                1e-39,
+                f32::MIN_POSITIVE,
+                1.0,
+                f32::MAX,
+                -f32::MAX,
+                f32::INFINITY,
+                f32::NAN,
+            ];
+            if bits.is_multiple_of(5) {
+                special[(bits >> 8) as usize % special.len()]
+            } else {
+                f32::from_bits(bits)
+            }
+        };
+        for _ in 0..20_000 {
+            let mut v = || V3x4 {
+                x: Vec4::new(next(), next(), next(), next()),
+                y: Vec4::new(next(), next(), next(), next()),
+                z: Vec4::new(next(), next(), next(), next()),
+            };
+            let (e1, e2) = (v(), v());
+            let lanes = edge_scale4(&e1, &e2).to_array();
+            for (k, lane) in lanes.into_iter().enumerate() {
+                let a = Vec3::new(e1.x[k], e1.y[k], e1.z[k]);
+                let b = Vec3::new(e2.x[k], e2.y[k], e2.z[k]);
+                if !(a.is_finite() && b.is_finite()) {
+                    // Such edges make no surface in either path; only the finite agree.
+                    continue;
+                }
+                assert_eq!(lane, crate::shade::edge_scale(a, b), "{a} {b}");
+            }
+        }
+    }
 
     /// Seeded numbers in `0..=1` (xorshift).
     fn uniform(mut seed: u32) -> impl FnMut() -> f32 {

@@ -16,7 +16,7 @@ use quadray::kernel::{
     occluded_batch,
 };
 use quadray::sched::{RenderSettings, WorkerPool, render_frame};
-use quadray::shade::{Light, LightKind};
+use quadray::shade::{Filter, Image, Light, LightKind, Sampler, Texture, Wrap};
 use quadray::{Layout, prepare};
 
 /// The exponents checked, 0 (the reference) first.
@@ -57,6 +57,37 @@ fn scale_light(l: &mut Light, f: f32) {
         }
         LightKind::Directional { .. } => {}
     }
+}
+
+/// `data` with a bumpy normal map on every material and no vertex tangents, so that the
+/// tangent frames come from each triangle's edges and UVs.
+fn normal_mapped(mut data: GltfScene) -> GltfScene {
+    let bumps: Vec<u8> = (0..8 * 8)
+        .flat_map(|i| {
+            let (x, y) = ((i % 8) as f32, (i / 8) as f32);
+            let n = Vec3::new((x * 0.8).sin() * 0.6, (y * 1.1).cos() * 0.6, 1.0).normalize();
+            let q = |c: f32| ((c * 0.5 + 0.5) * 255.0).round() as u8;
+            [q(n.x), q(n.y), q(n.z), 255]
+        })
+        .collect();
+    data.textures.push(Texture {
+        image: Arc::new(Image::from_unorm8(8, 8, &bumps).unwrap()),
+        sampler: Sampler {
+            wrap_u: Wrap::Repeat,
+            wrap_v: Wrap::Repeat,
+            filter: Filter::Linear,
+        },
+        uv_transform: None,
+    });
+    let slot = data.textures.len() - 1;
+    for m in &mut data.materials {
+        m.normal_texture = Some(slot);
+        m.normal_scale = 1.0;
+    }
+    for m in &mut data.meshes {
+        m.tangents = None;
+    }
+    data
 }
 
 /// A directional light, and with `inverse_square` a point and a spot light placed around
@@ -217,50 +248,57 @@ fn hits_of_a_scaled_scene_scale_with_it_in_every_kernel() {
 #[test]
 fn a_scaled_scene_renders_the_same_bytes() {
     let pool = WorkerPool::new(2).unwrap();
-    // Frames at 2^0 with and without the inverse-square lights, per kernel and shading.
+    // Frames at 2^0 as shipped and normal-mapped, with and without the inverse-square
+    // lights, per kernel and shading.
     let mut reference: Vec<Vec<u8>> = Vec::new();
     for k in EXPONENTS {
         let f = 2f32.powi(k);
-        let mut p = prepare(
-            scaled(default_glb(), f),
-            Layout::Flatten,
-            &KdSettings::default(),
-        )
-        .unwrap();
-        let centre = p.bounds.center() / f;
-        let rays = p.camera.unwrap().primary_rays(96, 72).unwrap();
         let mut n = 0;
-        for inverse_square in [true, false] {
-            if inverse_square && k.abs() > 60 {
-                n += 4;
-                continue;
-            }
-            p.shading.lights = lights_for(f, centre, inverse_square);
-            for kernel in [Kernel::Mono, Kernel::Auto] {
-                for simd in [true, false] {
-                    let mut settings = RenderSettings::default();
-                    settings.shade.scene_diagonal = p.bounds.diagonal();
-                    settings.shade.pixel_spread = rays.pixel_spread();
-                    settings.shade.simd = simd;
-                    let sel = KernelSelection::new(kernel).unwrap();
-                    let frame = render_frame(&pool, sel, &p.scene, &p.shading, &rays, &settings)
-                        .unwrap()
-                        .rgba8;
-                    if k == 0 {
-                        reference.push(frame);
-                    } else {
-                        let differ = frame.iter().zip(&reference[n]).filter(|(a, b)| a != b);
+        for bumpy in [false, true] {
+            let data = if bumpy {
+                normal_mapped(default_glb())
+            } else {
+                default_glb()
+            };
+            let mut p = prepare(scaled(data, f), Layout::Flatten, &KdSettings::default()).unwrap();
+            let centre = p.bounds.center() / f;
+            let rays = p.camera.unwrap().primary_rays(96, 72).unwrap();
+            for inverse_square in [true, false] {
+                p.shading.lights = lights_for(f, centre, inverse_square);
+                for kernel in [Kernel::Mono, Kernel::Auto] {
+                    for simd in [true, false] {
+                        let this = n;
+                        n += 1;
+                        if inverse_square && k.abs() > 60 {
+                            continue;
+                        }
+                        let mut settings = RenderSettings::default();
+                        settings.shade.scene_diagonal = p.bounds.diagonal();
+                        settings.shade.pixel_spread = rays.pixel_spread();
+                        settings.shade.simd = simd;
+                        let sel = KernelSelection::new(kernel).unwrap();
+                        let frame =
+                            render_frame(&pool, sel, &p.scene, &p.shading, &rays, &settings)
+                                .unwrap()
+                                .rgba8;
+                        if k == 0 {
+                            reference.push(frame);
+                            continue;
+                        }
+                        let differ = frame.iter().zip(&reference[this]).filter(|(a, b)| a != b);
                         assert_eq!(
                             differ.count(),
                             0,
-                            "2^{k}, {kernel:?}, SIMD shading {simd}, point and spot {inverse_square}"
+                            "2^{k}, {kernel:?}, SIMD shading {simd}, point and spot \
+                             {inverse_square}, normal-mapped {bumpy}"
                         );
                     }
-                    n += 1;
                 }
             }
         }
     }
+    // The normal map is read: its frames differ from the shipped scene's.
+    assert!(reference[0] != reference[8]);
 }
 
 #[test]

@@ -295,8 +295,11 @@ pub(crate) fn mapped_normal(
             };
             let [a, b, c] = tri.map(|i| mesh.positions[i as usize]);
             let [ta, tb, tc] = tri.map(|i| uvs[i as usize]);
-            // dP/du, and dP/dv (toward the image's bottom: glTF's v runs down).
-            let (du, dv, r) = quadray_accel::uv_gradients(b - a, c - a, tb - ta, tc - ta);
+            // dP/du, and dP/dv (toward the image's bottom: glTF's v runs down), from the
+            // edges at their `edge_scale` (only directions and a sign are used).
+            let s = edge_scale(b - a, c - a);
+            let (du, dv, r) =
+                quadray_accel::uv_gradients((b - a) * s, (c - a) * s, tb - ta, tc - ta);
             let (du, dv) = (*world * du / r, *world * dv / r);
             (du, quadray_accel::tangent_handedness(n, du, dv))
         }

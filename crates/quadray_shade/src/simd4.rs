@@ -534,6 +534,7 @@ pub(crate) fn surfaces4(
             tris: &tris,
             one_tri,
             bary: [wa, u, v],
+            edge_scale: scale,
         };
         let untilted = n;
         for &(id, group) in groups {
@@ -650,6 +651,8 @@ struct LaneTriangles<'a> {
     /// The four lanes share one triangle (its corners are read once).
     one_tri: bool,
     bary: [Vec4; 3],
+    /// Each lane's [`edge_scale4`], for the products of its edges.
+    edge_scale: Vec4,
 }
 
 /// The lanes whose bits are set in `bits`.
@@ -761,7 +764,10 @@ fn mapped_normal4(
             y: p.y - q.y,
             z: p.z - q.z,
         };
-        let (e1, e2) = (sub(&pb, &pa), sub(&pc, &pa));
+        let (e1, e2) = (
+            sub(&pb, &pa).scaled(g.edge_scale),
+            sub(&pc, &pa).scaled(g.edge_scale),
+        );
         let uv = |k: usize| uv_corners(uvs, g.tris, k, g.one_tri);
         let ((u0, v0), (u1, v1), (u2, v2)) = (uv(0), uv(1), uv(2));
         let (d1x, d1y, d2x, d2y) = (u1 - u0, v1 - v0, u2 - u0, v2 - v0);
@@ -1131,8 +1137,14 @@ mod tests {
         }
         for case in 0..400 {
             let verts = 12;
+            // Sizes from 2^-100 to 2^100 in a third of the cases.
+            let size = if case % 3 == 2 {
+                2f32.powi((r() * 200.0) as i32 - 100)
+            } else {
+                1.0
+            };
             let positions: Vec<Vec3> = (0..verts)
-                .map(|_| Vec3::new(s(&mut r), s(&mut r), s(&mut r)))
+                .map(|_| Vec3::new(s(&mut r), s(&mut r), s(&mut r)) * size)
                 .collect();
             let mut tangents: Vec<Vec4> = (0..verts)
                 .map(|_| {
@@ -1195,11 +1207,19 @@ mod tests {
                 world = glam::Mat3A::from_quat(glam::Quat::from_rotation_y(s(&mut r) * 3.0));
             }
             let scale = 0.25 + r() * 1.5;
+            let corner = |k: usize| V3x4::corners(&mesh.positions, &tris, k, one_tri);
+            let (pa, pb, pc) = (corner(0), corner(1), corner(2));
+            let edge = |p: &V3x4| V3x4 {
+                x: p.x - pa.x,
+                y: p.y - pa.y,
+                z: p.z - pa.z,
+            };
             let lanes = LaneTriangles {
                 mesh: &mesh,
                 tris: &tris,
                 one_tri,
                 bary: [0, 1, 2].map(|i| Vec4::from_array(bary.map(|b| b[i]))),
+                edge_scale: edge_scale4(&edge(&pb), &edge(&pc)),
             };
             let four = mapped_normal4(&lanes, &V3x4::gather(normals), &world, &texels, scale);
             for k in 0..4 {

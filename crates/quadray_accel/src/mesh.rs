@@ -279,14 +279,23 @@ impl Mesh {
             vec![Vec3::ZERO; n],
             vec![Vec3::ZERO; n],
         );
+        // Edges at a power of two near the mesh's size, so that the face normals (squares
+        // of it) and their squared lengths stay in f32's range at any size, and are
+        // bit for bit the unscaled ones where those did.
+        // (Over every finite position: the indices are not checked yet.)
+        let mut bounds = crate::Aabb::EMPTY;
+        for p in self.positions.iter().filter(|p| p.is_finite()) {
+            bounds.grow(*p);
+        }
+        let unit = crate::power_of_two_scale(bounds.extent().max_element()).unwrap_or(1.0);
         for tri in &self.indices {
             let [a, b, c] = tri.map(|i| i as usize);
             if a >= n || b >= n || c >= n {
                 continue;
             }
             let (e1, e2) = (
-                self.positions[b] - self.positions[a],
-                self.positions[c] - self.positions[a],
+                (self.positions[b] - self.positions[a]) * unit,
+                (self.positions[c] - self.positions[a]) * unit,
             );
             let (du, dv, r) = uv_gradients(e1, e2, uvs[b] - uvs[a], uvs[c] - uvs[a]);
             let (du, dv) = (du / r, dv / r);
@@ -539,6 +548,26 @@ mod tests {
                 let b = a + seg + 1;
                 idx.push([a, b, a + 1]);
                 idx.push([a + 1, b, b + 1]);
+            }
+        }
+        // The same bits at any size, with the vertex normals and with the faces' normals.
+        for normals in [Some(nrm.clone()), None] {
+            let at = |k: i32| {
+                let f = 2f32.powi(k);
+                let p = pos.iter().map(|p| *p * f).collect();
+                let mut m =
+                    Mesh::try_new(p, idx.clone(), normals.clone(), Some(uv.clone()), vec![])
+                        .unwrap();
+                m.generate_tangents();
+                m.tangents.unwrap()
+            };
+            let reference = at(0);
+            for k in [-100, -60, -20, 20, 60, 100, 120] {
+                assert!(
+                    at(k) == reference,
+                    "2^{k}, vertex normals {}",
+                    normals.is_some()
+                );
             }
         }
         let mut sphere = Mesh::try_new(pos, idx, Some(nrm), Some(uv), vec![]).unwrap();

@@ -341,13 +341,13 @@ fn slot() -> impl Strategy<Value = Option<usize>> {
 fn material() -> impl Strategy<Value = Material> {
     (
         (wild4(), slot(), wild(), wild3(), slot()),
-        (slot(), wild(), slot(), wild()),
+        (slot(), wild(), slot(), wild(), slot()),
         (0u8..3, wild(), wild(), wild(), any::<bool>(), wild()),
     )
         .prop_map(
             |(
                 (base_color, base_tex, metallic, emissive, emissive_tex),
-                (normal_tex, normal_scale, occ_tex, occ_strength),
+                (normal_tex, normal_scale, occ_tex, occ_strength, metal_rough_tex),
                 (alpha, cutoff, transmission, ior, double_sided, roughness),
             )| Material {
                 base_color,
@@ -360,6 +360,7 @@ fn material() -> impl Strategy<Value = Material> {
                 normal_scale,
                 occlusion_texture: occ_tex,
                 occlusion_strength: occ_strength,
+                metallic_roughness_texture: metal_rough_tex,
                 alpha_mode: [AlphaMode::Opaque, AlphaMode::Mask(cutoff), AlphaMode::Blend]
                     [alpha as usize],
                 transmission,

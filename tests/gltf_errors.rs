@@ -743,6 +743,59 @@ fn png_1x1(texel: [u8; 4]) -> Vec<u8> {
     png
 }
 
+/// A metallic-roughness map's image is read as data, like a normal map's: a texture that is
+/// also a colour map gets a data copy of its own, and the map's KHR_texture_transform and
+/// the material's factors are kept.
+#[test]
+fn metallic_roughness_maps_load_as_data_with_their_factors() {
+    let png = png_1x1([128, 64, 200, 255]);
+    // Texture 0: material 0's base colour and material 1's metallic-roughness map.
+    // Texture 1: only material 2's, through a transform.
+    let doc = with_images(&[&png], &[0, 0]);
+    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
+    assert!(doc.contains(old));
+    let materials = r#""materials":[
+        {"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},
+        {"pbrMetallicRoughness":{"metallicFactor":0.25,"roughnessFactor":0.75,
+          "metallicRoughnessTexture":{"index":0}}},
+        {"pbrMetallicRoughness":{"metallicRoughnessTexture":{"index":1,
+          "extensions":{"KHR_texture_transform":{"scale":[2,2]}}}}}],"#;
+    let doc = doc.replace(old, materials).replace(
+        r#"{"asset":{"version":"2.0"},"#,
+        r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
+    );
+    let s = from_bytes(doc.as_bytes()).unwrap();
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    // The file's two textures, texture 0's data copy, texture 1's transformed copy.
+    assert_eq!(s.textures.len(), 4);
+    let texel = |t: usize| s.textures[t].image.texel(0, 0).to_array();
+    let data = [128.0 / 255.0, 64.0 / 255.0, 200.0 / 255.0, 1.0];
+    assert_eq!(texel(0)[0], quadray::shade::srgb_to_linear(128.0 / 255.0));
+    assert_eq!(s.materials[0].metallic_roughness_texture, None);
+    let m1 = &s.materials[1];
+    assert_eq!((m1.metallic, m1.roughness), (0.25, 0.75));
+    assert_eq!(m1.metallic_roughness_texture, Some(2));
+    assert_eq!(texel(2), data, "the colour map's data copy");
+    let m2 = &s.materials[2];
+    assert_eq!(
+        (m2.metallic, m2.roughness),
+        (1.0, 1.0),
+        "glTF's default factors"
+    );
+    assert_eq!(m2.metallic_roughness_texture, Some(3));
+    assert_eq!(texel(3), data);
+    assert!(Arc::ptr_eq(&s.textures[3].image, &s.textures[1].image));
+    assert_eq!(
+        s.textures[3].uv_transform.map(|t| t.area_scale()),
+        Some(4.0)
+    );
+    // Blue is metalness and green roughness, each times its factor.
+    assert_eq!(
+        m1.metal_rough_at(s.textures[2].image.texel(0, 0)),
+        (0.25 * (200.0 / 255.0), 0.75 * (64.0 / 255.0))
+    );
+}
+
 /// A normal map's image is read as data (bytes over 255, no sRGB decode), as is an
 /// occlusion map's, and a texture that is both a colour map and a normal map gets a data
 /// copy of its own; the maps' scale, strength and KHR_texture_transform are kept. TANGENT

@@ -1085,6 +1085,85 @@ fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
     );
 }
 
+/// A metallic-roughness map decides Whitted's metal lobe texel by texel: blue scales the
+/// metalness factor and green the roughness factor, and a point mirrors the background
+/// (tinted by its base colour, weighted by its metalness) only where its roughness is
+/// under 0.5. A map on a material whose metalness factor is 0 changes nothing. SIMD and
+/// one-by-one shading give the same bytes.
+#[test]
+fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
+    let cam = Camera {
+        eye: Vec3::new(0.0, 2.0, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    };
+    let (w, h) = (32, 32);
+    let bg = Vec3::new(0.2, 0.5, 0.8);
+    let grey = 0.5;
+    let ambient = 0.8;
+    // The centre pixel under a one-texel map of green `g` and blue `b` (None: no map) on
+    // a material of metalness factor `metal` and roughness factor 1.
+    let centre = |texel: Option<(u8, u8)>, metal: f32| {
+        let map = texel.map(|(g, b)| Texture {
+            image: Arc::new(Image::from_unorm8(1, 1, &[0, g, b, 255]).unwrap()),
+            sampler: Sampler::default(),
+            uv_transform: None,
+        });
+        let mat = Material {
+            base_color: Vec4::new(grey, grey, grey, 1.0),
+            metallic: metal,
+            roughness: 1.0,
+            metallic_roughness_texture: map.as_ref().map(|_| 0),
+            ..Material::default()
+        };
+        let mut s = setup(
+            vec![quad_y(0.0, 1.0, 0)],
+            vec![mat],
+            map.into_iter().collect(),
+            vec![],
+            bg,
+        );
+        s.shading.ambient = Vec3::splat(ambient);
+        let img = |simd: bool| render_simd(&s, &cam, w, h, simd);
+        let (simd, scalar) = (img(true), img(false));
+        assert!(
+            simd == scalar,
+            "{texel:?}, {metal}: SIMD and one-by-one differ"
+        );
+        px(&simd, w, w / 2, h / 2)
+    };
+    // Ambient light on the base colour, plus the mirrored background at `metalness`.
+    let expected = |metalness: f32| (grey * ambient + grey * metalness * bg).to_array().map(enc);
+    let diffuse = [enc(grey * ambient); 3];
+    assert_eq!(centre(None, 1.0), diffuse, "roughness 1 never mirrors");
+    assert_eq!(centre(Some((255, 255)), 1.0), diffuse, "rough texel");
+    assert_eq!(centre(Some((0, 0)), 1.0), diffuse, "smooth, not metal");
+    let close = |a: [u8; 3], b: [u8; 3]| a.iter().zip(&b).all(|(x, y)| x.abs_diff(*y) <= 1);
+    for (g, b, metal) in [
+        (0u8, 255u8, 1.0f32),
+        (100, 255, 1.0),
+        (0, 128, 1.0),
+        (0, 255, 0.5),
+    ] {
+        let metalness = metal * (b as f32 / 255.0);
+        let got = centre(Some((g, b)), metal);
+        assert!(
+            close(got, expected(metalness)),
+            "green {g}, blue {b}, factor {metal}: {got:?}, not {:?}",
+            expected(metalness)
+        );
+        assert_ne!(got, diffuse);
+    }
+    // Green 128 is roughness 0.502: just rough enough not to mirror.
+    assert_eq!(centre(Some((128, 255)), 1.0), diffuse);
+    assert_eq!(
+        centre(Some((0, 255)), 0.0),
+        diffuse,
+        "a metalness factor of 0"
+    );
+}
+
 /// Exposure scales the shaded radiance by a power of two ahead of the encode, exactly: a
 /// scene lit and backed 8 times brighter shown 3 stops down gives the same bytes. Tone
 /// curves map each pixel by their formula: misses (traced, or in tiles culled untraced) to

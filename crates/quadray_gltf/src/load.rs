@@ -229,7 +229,8 @@ struct Loader<'a> {
     warnings: Vec<String>,
     /// The file uses KHR_mesh_quantization: vertex attributes may be integers.
     quantized: bool,
-    /// For a texture that is both a colour map and a data (normal or occlusion) map, the
+    /// For a texture that is both a colour map and a data (normal, occlusion or
+    /// metallic-roughness) map, the
     /// entry of `textures` that reads its image as data.
     data_textures: HashMap<usize, usize>,
 }
@@ -307,13 +308,17 @@ impl Loader<'_> {
         }
 
         // Step 3: textures and materials. Each image a texture uses is decoded once per
-        // way it is read: as colour (sRGB), or as data for a normal or occlusion map.
+        // way it is read: as colour (sRGB), or as data for a normal, occlusion or
+        // metallic-roughness map.
         let data_maps: Vec<usize> = doc
             .materials()
             .flat_map(|m| {
                 [
                     m.normal_texture().map(|n| n.texture().index()),
                     m.occlusion_texture().map(|o| o.texture().index()),
+                    m.pbr_metallic_roughness()
+                        .metallic_roughness_texture()
+                        .map(|i| i.texture().index()),
                 ]
             })
             .flatten()
@@ -675,10 +680,13 @@ impl Loader<'_> {
         let pbr = m.pbr_metallic_roughness();
         let base_color_texture = pbr
             .base_color_texture()
-            .map(|info| self.texture_ref(m, &info, textures, transformed));
+            .map(|info| self.texture_ref(m, &info, false, textures, transformed));
         let emissive_texture = m
             .emissive_texture()
-            .map(|info| self.texture_ref(m, &info, textures, transformed));
+            .map(|info| self.texture_ref(m, &info, false, textures, transformed));
+        let metallic_roughness_texture = pbr
+            .metallic_roughness_texture()
+            .map(|info| self.texture_ref(m, &info, true, textures, transformed));
         let normal = m.normal_texture();
         let normal_texture = normal.as_ref().map(|n| {
             let transform = n.extension_value("KHR_texture_transform");
@@ -714,6 +722,7 @@ impl Loader<'_> {
             base_color_texture,
             metallic: pbr.metallic_factor(),
             roughness: pbr.roughness_factor(),
+            metallic_roughness_texture,
             emissive: Vec3::from_array(m.emissive_factor()) * m.emissive_strength().unwrap_or(1.0),
             emissive_texture,
             normal_texture,
@@ -731,15 +740,22 @@ impl Loader<'_> {
         if m.unlit() { unlit(material) } else { material }
     }
 
-    /// The index in `textures` of what `info` reads: its texture, or a copy of it with
+    /// The index in `textures` of what `info` reads: its texture (its data copy when
+    /// `data` asks for one and the texture is also a colour map), or a copy of that with
     /// the KHR_texture_transform of `info` (made once per texture and transform).
     fn texture_ref(
         &mut self,
         m: &gltf::Material,
         info: &gltf::texture::Info,
+        data: bool,
         textures: &mut Vec<Texture>,
         transformed: &mut HashMap<(usize, [u32; 6]), usize>,
     ) -> usize {
+        let index = info.texture().index();
+        let entry = match data {
+            true => self.data_textures.get(&index).copied().unwrap_or(index),
+            false => index,
+        };
         let transform = info.texture_transform().map(|t| {
             Ok(UvRef {
                 offset: t.offset(),
@@ -748,14 +764,7 @@ impl Loader<'_> {
                 tex_coord: t.tex_coord(),
             })
         });
-        self.texture_entry(
-            m,
-            info.texture().index(),
-            info.tex_coord(),
-            transform,
-            textures,
-            transformed,
-        )
+        self.texture_entry(m, entry, info.tex_coord(), transform, textures, transformed)
     }
 
     /// [`Self::texture_entry`] for a normal or occlusion map of texture `index`: its data
@@ -975,10 +984,11 @@ fn unlit(m: Material) -> Material {
         metallic: 0.0,
         roughness: 1.0,
         transmission: 0.0,
-        // No light is reflected, so there is nothing for a normal map to tilt, and no
-        // ambient light for an occlusion map to dim.
+        // No light is reflected, so there is nothing for a normal map to tilt, no ambient
+        // light for an occlusion map to dim, and no mirror for a metallic-roughness map.
         normal_texture: None,
         occlusion_texture: None,
+        metallic_roughness_texture: None,
         ..m
     }
 }

@@ -28,6 +28,10 @@ pub struct Material {
     pub metallic: f32,
     /// Roughness 0..1 (a Whitted tracer treats below 0.5 as shiny).
     pub roughness: f32,
+    /// Index into the scene's textures of the metallic-roughness map (glTF
+    /// `metallicRoughnessTexture`: blue is metalness and green roughness, each multiplying
+    /// its factor above; read as data like a normal map), if any.
+    pub metallic_roughness_texture: Option<usize>,
     /// Emitted linear RGB radiance (times the emissive texture, if any).
     pub emissive: Vec3,
     /// Index into the scene's textures of the emissive texture, if any.
@@ -57,30 +61,33 @@ pub struct Material {
 }
 
 impl Material {
-    /// True when the material reads a texture (base colour, emission, normals or
-    /// occlusion), so shading needs the ray cone's footprint.
+    /// True when the material reads a texture (base colour, emission, normals, occlusion
+    /// or metallic-roughness), so shading needs the ray cone's footprint.
     pub fn textured(&self) -> bool {
         self.texture_slots().iter().any(Option::is_some)
     }
 
-    /// The texture indices the material names: base colour, emission, normals, occlusion.
-    pub fn texture_slots(&self) -> [Option<usize>; 4] {
+    /// The texture indices the material names: base colour, emission, normals, occlusion,
+    /// metallic-roughness.
+    pub fn texture_slots(&self) -> [Option<usize>; 5] {
         [
             self.base_color_texture,
             self.emissive_texture,
             self.normal_texture,
             self.occlusion_texture,
+            self.metallic_roughness_texture,
         ]
     }
 
     /// [`Material::texture_slots`], to edit (to move the indices when the material joins
     /// a larger texture table).
-    pub fn texture_slots_mut(&mut self) -> [&mut Option<usize>; 4] {
+    pub fn texture_slots_mut(&mut self) -> [&mut Option<usize>; 5] {
         [
             &mut self.base_color_texture,
             &mut self.emissive_texture,
             &mut self.normal_texture,
             &mut self.occlusion_texture,
+            &mut self.metallic_roughness_texture,
         ]
     }
 
@@ -89,6 +96,19 @@ impl Material {
     #[inline(always)]
     pub fn ambient_reach(&self, texel: Vec4) -> f32 {
         1.0 + self.occlusion_strength * (texel.x - 1.0)
+    }
+
+    /// Metalness and roughness at a point whose metallic-roughness texel is `texel`: the
+    /// factors times its blue and green channels (both shading paths take these steps).
+    /// The channels are held to 0..1 (NaN to 0), which images decoded from a file always
+    /// are, so that a texture can only scale its factors down.
+    #[inline(always)]
+    pub fn metal_rough_at(&self, texel: Vec4) -> (f32, f32) {
+        let unit = |c: f32| if c > 0.0 { c.min(1.0) } else { 0.0 };
+        (
+            self.metallic * unit(texel.z),
+            self.roughness * unit(texel.y),
+        )
     }
 }
 
@@ -100,6 +120,7 @@ impl Default for Material {
             base_color_texture: None,
             metallic: 0.0,
             roughness: 1.0,
+            metallic_roughness_texture: None,
             emissive: Vec3::ZERO,
             emissive_texture: None,
             normal_texture: None,

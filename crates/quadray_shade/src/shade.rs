@@ -91,6 +91,11 @@ pub struct SurfacePoint {
     /// The fraction of the ambient light that reaches the point: 1, or what the
     /// material's occlusion map says ([`Material::ambient_reach`]).
     pub occlusion: f32,
+    /// Metalness here: the material's factor, or what its metallic-roughness map makes of
+    /// it ([`Material::metal_rough_at`]).
+    pub metallic: f32,
+    /// Roughness here, likewise.
+    pub roughness: f32,
 }
 
 static DEFAULT_MATERIAL: std::sync::LazyLock<Material> =
@@ -206,6 +211,13 @@ impl ShadingScene {
             Some(t) => mat.ambient_reach(t.sample_footprint(uv, footprint)),
             None => 1.0,
         };
+        let (metallic, roughness) = match mat
+            .metallic_roughness_texture
+            .and_then(|i| self.textures.get(i))
+        {
+            Some(t) => mat.metal_rough_at(t.sample_footprint(uv, footprint)),
+            None => (mat.metallic, mat.roughness),
+        };
         let mut albedo = mat.base_color;
         if let Some(t) = mat.base_color_texture.and_then(|i| self.textures.get(i)) {
             albedo *= t.sample_footprint(uv, footprint);
@@ -237,6 +249,8 @@ impl ShadingScene {
             albedo,
             emissive,
             occlusion,
+            metallic,
+            roughness,
         })
     }
 }
@@ -469,25 +483,31 @@ impl LevelSink<'_> {
 /// depth of 3 casts at most 14 a pixel, and the shared scenes 0.04 a pixel on average.
 pub const SECONDARY_PER_PRIMARY: u64 = 32;
 
-/// The mirror and transmission weights Whitted shading gives a material. It has no glossy
-/// lobe: only smooth metal (roughness below 0.5) mirrors; rough metal is shaded as diffuse
-/// with its base colour.
-fn whitted_lobes(mat: &Material) -> (f32, f32) {
-    let metallic = if mat.roughness < 0.5 {
-        mat.metallic.clamp(0.0, 1.0)
+/// The mirror and transmission weights Whitted shading gives a point of metalness
+/// `metallic` and roughness `roughness` (see [`SurfacePoint`]) and a material transmitting
+/// `transmission`. It has no glossy lobe: only smooth metal (roughness below 0.5) mirrors;
+/// rough metal is shaded as diffuse with its base colour.
+fn whitted_lobes(metallic: f32, roughness: f32, transmission: f32) -> (f32, f32) {
+    let metallic = if roughness < 0.5 {
+        metallic.clamp(0.0, 1.0)
     } else {
         0.0
     };
-    (
-        metallic,
-        mat.transmission.clamp(0.0, 1.0) * (1.0 - metallic),
-    )
+    (metallic, transmission.clamp(0.0, 1.0) * (1.0 - metallic))
 }
 
-/// True when a material needs nothing but its surface, emission and diffuse light: opaque,
-/// no mirror, no transmission.
+/// True when a material needs nothing but its surface, emission and diffuse light at every
+/// point: opaque, no transmission, and no mirror. With a metallic-roughness map that takes
+/// a finite metalness factor of at most 0, which no texel (0..1) can raise above 0.
 pub(crate) fn plain(mat: &Material) -> bool {
-    mat.alpha_mode == AlphaMode::Opaque && whitted_lobes(mat) == (0.0, 0.0)
+    let no_mirror = match mat.metallic_roughness_texture {
+        None => whitted_lobes(mat.metallic, mat.roughness, mat.transmission) == (0.0, 0.0),
+        Some(_) => {
+            (-f32::MAX..=0.0).contains(&mat.metallic)
+                && whitted_lobes(0.0, 1.0, mat.transmission) == (0.0, 0.0)
+        }
+    };
+    mat.alpha_mode == AlphaMode::Opaque && no_mirror
 }
 
 /// Shades slot `i` of `level` at surface `s` one by one: emission and ambient into `out`,
@@ -536,7 +556,7 @@ fn shade_point(
     let w = w * coverage;
     let albedo = s.albedo.truncate();
     *out += w * (s.emissive + albedo * (shading.ambient * s.occlusion));
-    let (metallic, transmission) = whitted_lobes(mat);
+    let (metallic, transmission) = whitted_lobes(s.metallic, s.roughness, mat.transmission);
     sink.slots
         .set(i, s, w * albedo * ((1.0 - metallic) * (1.0 - transmission)));
     if level.depth >= settings.max_depth {

@@ -303,6 +303,9 @@ pub(crate) struct Surface4 {
     pub(crate) emissive: [Vec3; 4],
     /// Each lane's [`SurfacePoint::occlusion`].
     occlusion: [f32; 4],
+    /// Each lane's [`SurfacePoint::metallic`] and [`SurfacePoint::roughness`].
+    metallic: [f32; 4],
+    roughness: [f32; 4],
 }
 
 impl Surface4 {
@@ -320,6 +323,8 @@ impl Surface4 {
             albedo: self.albedo[i],
             emissive: self.emissive[i],
             occlusion: self.occlusion[i],
+            metallic: self.metallic[i],
+            roughness: self.roughness[i],
         }
     }
 
@@ -562,6 +567,25 @@ pub(crate) fn surfaces4(
             }
         }
     }
+    // Metalness and roughness: each distinct material's factors, or its metallic-roughness
+    // texels four lanes at a time, each lane's values by the one-by-one formula.
+    let mut metallic = [0.0f32; 4];
+    let mut roughness = [0.0f32; 4];
+    for &(id, group) in groups {
+        let mat = shading.material(id);
+        let mapped = mat
+            .metallic_roughness_texture
+            .and_then(|i| shading.textures.get(i))
+            .map(|tex| sample4(tex, tu, tv, levels_for(tex, &footprint), false));
+        for k in 0..4 {
+            if group & (1 << k) != 0 {
+                (metallic[k], roughness[k]) = match &mapped {
+                    Some(texels) => mat.metal_rough_at(texels[k]),
+                    None => (mat.metallic, mat.roughness),
+                };
+            }
+        }
+    }
     let (albedo, emissive) = if uniform {
         material_lanes(shading, mat0, tu, tv, &footprint)
     } else {
@@ -603,6 +627,8 @@ pub(crate) fn surfaces4(
         albedo,
         emissive,
         occlusion,
+        metallic,
+        roughness,
     })
 }
 

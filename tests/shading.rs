@@ -1089,7 +1089,8 @@ fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
 /// metalness factor and green the roughness factor, and a point mirrors the background
 /// (tinted by its base colour, weighted by its metalness) only where its roughness is
 /// under 0.5. A map on a material whose metalness factor is 0 changes nothing. SIMD and
-/// one-by-one shading give the same bytes.
+/// one-by-one shading give the same bytes, also under a light (which lights the diffuse
+/// share that the metal lobe leaves) and with a sphere in the mirror.
 #[test]
 fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
     let cam = Camera {
@@ -1102,9 +1103,10 @@ fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
     let bg = Vec3::new(0.2, 0.5, 0.8);
     let grey = 0.5;
     let ambient = 0.8;
-    // The centre pixel under a one-texel map of green `g` and blue `b` (None: no map) on
-    // a material of metalness factor `metal` and roughness factor 1.
-    let centre = |texel: Option<(u8, u8)>, metal: f32| {
+    // The frame under a one-texel map of green `g` and blue `b` (None: no map) on a
+    // material of metalness factor `metal` and roughness factor 1; with `lit`, a point
+    // light above and a sphere over the quad.
+    let frame = |texel: Option<(u8, u8)>, metal: f32, lit: bool| {
         let map = texel.map(|(g, b)| Texture {
             image: Arc::new(Image::from_unorm8(1, 1, &[0, g, b, 255]).unwrap()),
             sampler: Sampler::default(),
@@ -1117,22 +1119,27 @@ fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
             metallic_roughness_texture: map.as_ref().map(|_| 0),
             ..Material::default()
         };
-        let mut s = setup(
-            vec![quad_y(0.0, 1.0, 0)],
-            vec![mat],
-            map.into_iter().collect(),
-            vec![],
-            bg,
-        );
+        let mut meshes = vec![quad_y(0.0, 1.0, 0)];
+        let mut lights = vec![];
+        if lit {
+            let mut ball = sphere(0.3, 16, 8);
+            for p in &mut ball.positions {
+                *p += Vec3::new(0.4, 0.9, 0.3);
+            }
+            meshes.push(ball);
+            lights.push(Light::point(Vec3::new(-0.5, 1.5, -0.5), 2.0));
+        }
+        let mut s = setup(meshes, vec![mat], map.into_iter().collect(), lights, bg);
         s.shading.ambient = Vec3::splat(ambient);
         let img = |simd: bool| render_simd(&s, &cam, w, h, simd);
         let (simd, scalar) = (img(true), img(false));
         assert!(
             simd == scalar,
-            "{texel:?}, {metal}: SIMD and one-by-one differ"
+            "{texel:?}, {metal}, lit {lit}: SIMD and one-by-one differ"
         );
-        px(&simd, w, w / 2, h / 2)
+        simd
     };
+    let centre = |texel, metal| px(&frame(texel, metal, false), w, w / 2, h / 2);
     // Ambient light on the base colour, plus the mirrored background at `metalness`.
     let expected = |metalness: f32| (grey * ambient + grey * metalness * bg).to_array().map(enc);
     let diffuse = [enc(grey * ambient); 3];
@@ -1162,6 +1169,10 @@ fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
         diffuse,
         "a metalness factor of 0"
     );
+    // Under the light the metal lobe takes its share from the diffuse light.
+    let matte = frame(Some((255, 255)), 1.0, true);
+    assert_ne!(matte, frame(Some((0, 128)), 1.0, true));
+    assert_ne!(matte, frame(Some((0, 255)), 1.0, true));
 }
 
 /// Exposure scales the shaded radiance by a power of two ahead of the encode, exactly: a

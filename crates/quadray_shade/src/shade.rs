@@ -558,16 +558,12 @@ fn shade_point(
     *out += w * (s.emissive + albedo * (shading.ambient * s.occlusion));
     let (metallic, transmission) = whitted_lobes(s.metallic, s.roughness, mat.transmission);
     sink.slots
-        .set(i, s, w * albedo * ((1.0 - metallic) * (1.0 - transmission)));
+        .set(i, s, w * albedo * diffuse_share(metallic, transmission));
     if level.depth >= settings.max_depth {
         return;
     }
-    let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
     // The mirror weight gathers the metal lobe and the glass's reflected share.
-    let mut reflect = Vec3::ZERO;
-    if metallic > 0.0 {
-        reflect += w * albedo * metallic;
-    }
+    let mut reflect = metal_reflection(w, albedo, metallic);
     if transmission > 0.0 {
         let (n1, n2) = if s.front {
             (1.0, mat.ior.max(1.0))
@@ -594,7 +590,40 @@ fn shade_point(
             }
         }
     }
+    push_reflection(eps, slot, dir, s, path, reflect, sink);
+}
+
+/// The share of a point's light left to its diffuse lobe by its metal and transmission
+/// lobes (the fast path and [`shade_point`] take the same steps).
+#[inline(always)]
+fn diffuse_share(metallic: f32, transmission: f32) -> f32 {
+    (1.0 - metallic) * (1.0 - transmission)
+}
+
+/// The mirror weight of a point's metal lobe: `w * albedo * metallic`.
+#[inline(always)]
+fn metal_reflection(w: Vec3, albedo: Vec3, metallic: f32) -> Vec3 {
+    let mut reflect = Vec3::ZERO;
+    if metallic > 0.0 {
+        reflect += w * albedo * metallic;
+    }
+    reflect
+}
+
+/// Casts the mirror ray of output slot `slot` at `s`, arriving along unit `dir`, with
+/// weight `reflect` (none for a zero weight, or over the batch's budget).
+#[inline(always)]
+fn push_reflection(
+    eps: f32,
+    slot: u32,
+    dir: Vec3,
+    s: &SurfacePoint,
+    path: f32,
+    reflect: Vec3,
+    sink: &mut LevelSink,
+) {
     if reflect != Vec3::ZERO && sink.afford() {
+        let refl_dir = dir - 2.0 * dir.dot(s.n) * s.n;
         sink.reflect.push(
             slot,
             &Ray::new(s.p, refl_dir, eps, f32::INFINITY),
@@ -602,6 +631,27 @@ fn shade_point(
             reflect,
         );
     }
+}
+
+/// The metal lobes of a group of four that every lane hit with one opaque material `mat`
+/// (not [`plain`]), when that is all the group needs beyond its diffuse light: no lane
+/// transmits, and every lane's metal lobe is a number of 0 to 1. Such groups are shaded
+/// four lanes at once, with their mirror rays cast lane by lane.
+#[inline(always)]
+fn metal_lanes(mat: &Material, s4: &crate::simd4::Surface4) -> Option<[f32; 4]> {
+    if mat.alpha_mode != AlphaMode::Opaque {
+        return None;
+    }
+    let mut lobes = [0.0f32; 4];
+    for (k, lobe) in lobes.iter_mut().enumerate() {
+        let (metallic, roughness) = s4.metal_rough(k);
+        let (m, t) = whitted_lobes(metallic, roughness, mat.transmission);
+        if t != 0.0 || !(0.0..=1.0).contains(&m) {
+            return None;
+        }
+        *lobe = m;
+    }
+    Some(lobes)
 }
 
 /// The light pass one slot at a time (the reference for [`crate::simd4::light_pass4`]).
@@ -895,11 +945,43 @@ fn shade_batch_body(
                     crate::simd4::surfaces4(shading, scene, &level.rays, hits, base, cones)
                 {
                     stats.simd_slots += u64::from(s4.hit.count_ones());
-                    match s4.one_material().map(|m| shading.material(m)) {
+                    let mat = s4.one_material().map(|m| shading.material(m));
+                    let metal = mat.filter(|m| !plain(m)).and_then(|m| metal_lanes(m, &s4));
+                    match mat {
                         Some(mat) if plain(mat) => {
                             let lit = s4.plain_light(weights, shading.ambient, sink.slots, base);
                             for (k, c) in lit.into_iter().enumerate() {
                                 out[level.out_slot(base + k) as usize] += c;
+                            }
+                        }
+                        Some(_) if let Some(lobes) = metal => {
+                            // Smooth metal: the diffuse and ambient light four lanes at
+                            // once, then each mirroring lane's ray, in slot order as the
+                            // lanes one by one would cast them.
+                            let share = lobes.map(|m| diffuse_share(m, 0.0));
+                            let lit =
+                                s4.metal_light(weights, share, shading.ambient, sink.slots, base);
+                            for (k, c) in lit.into_iter().enumerate() {
+                                out[level.out_slot(base + k) as usize] += c;
+                            }
+                            if level.depth < settings.max_depth {
+                                for (k, &m) in lobes.iter().enumerate() {
+                                    let i = base + k;
+                                    let s = s4.point(k);
+                                    let reflect =
+                                        metal_reflection(weights[k], s.albedo.truncate(), m);
+                                    let dir = level.rays.get(i).dir.normalize_or_zero();
+                                    let path = level.dist_at(i) + hits.t[i];
+                                    push_reflection(
+                                        eps,
+                                        level.out_slot(i),
+                                        dir,
+                                        &s,
+                                        path,
+                                        reflect,
+                                        &mut sink,
+                                    );
+                                }
                             }
                         }
                         _ => {

@@ -349,15 +349,45 @@ impl Surface4 {
         slots: &mut LitSlots,
         base: usize,
     ) -> [Vec3; 4] {
+        self.lit_lanes(weights, None, ambient, slots, base)
+    }
+
+    /// [`Self::plain_light`] for lanes that also mirror: each lane's diffuse weight is
+    /// `w * albedo * share[k]`, its share of the light left after the metal lobe (the
+    /// caller casts the mirror rays).
+    #[inline(always)]
+    pub(crate) fn metal_light(
+        &self,
+        weights: &[Vec3; 4],
+        share: [f32; 4],
+        ambient: Vec3,
+        slots: &mut LitSlots,
+        base: usize,
+    ) -> [Vec3; 4] {
+        self.lit_lanes(weights, Some(Vec4::from_array(share)), ambient, slots, base)
+    }
+
+    #[inline(always)]
+    fn lit_lanes(
+        &self,
+        weights: &[Vec3; 4],
+        share: Option<Vec4>,
+        ambient: Vec3,
+        slots: &mut LitSlots,
+        base: usize,
+    ) -> [Vec3; 4] {
         self.store_geometry(slots, base);
         let w = V3x4::gather(*weights);
         let a = V3x4::gather(self.albedo.map(|c| c.truncate()));
         let e = V3x4::gather(self.emissive);
-        let diffuse = V3x4 {
+        let mut diffuse = V3x4 {
             x: w.x * a.x,
             y: w.y * a.y,
             z: w.z * a.z,
         };
+        if let Some(k) = share {
+            diffuse = diffuse.scaled(k);
+        }
         store_lanes(&diffuse, &mut slots.diffuse, base);
         let occ = Vec4::from_array(self.occlusion);
         let lit = V3x4 {
@@ -366,6 +396,12 @@ impl Surface4 {
             z: w.z * (e.z + a.z * (Vec4::splat(ambient.z) * occ)),
         };
         [lit.lane(0), lit.lane(1), lit.lane(2), lit.lane(3)]
+    }
+
+    /// Lane `i`'s metalness and roughness.
+    #[inline(always)]
+    pub(crate) fn metal_rough(&self, i: usize) -> (f32, f32) {
+        (self.metallic[i], self.roughness[i])
     }
 
     /// Stores the points and normals of the four lanes at `base..base + 4` of `slots`.

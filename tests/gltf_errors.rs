@@ -743,6 +743,19 @@ fn png_1x1(texel: [u8; 4]) -> Vec<u8> {
     png
 }
 
+/// A file of two textures of one 1x1 PNG, `materials` (a JSON list) in place of its one
+/// material, and KHR_texture_transform among the extensions it uses.
+fn two_textures_with_materials(png: &[u8], materials: &str) -> String {
+    let doc = with_images(&[png], &[0, 0]);
+    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
+    assert!(doc.contains(old));
+    doc.replace(old, &format!(r#""materials":{materials},"#))
+        .replace(
+            r#"{"asset":{"version":"2.0"},"#,
+            r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
+        )
+}
+
 /// A metallic-roughness map's image is read as data, like a normal map's: a texture that is
 /// also a colour map gets a data copy of its own, and the map's KHR_texture_transform and
 /// the material's factors are kept.
@@ -751,18 +764,14 @@ fn metallic_roughness_maps_load_as_data_with_their_factors() {
     let png = png_1x1([128, 64, 200, 255]);
     // Texture 0: material 0's base colour and material 1's metallic-roughness map.
     // Texture 1: only material 2's, through a transform.
-    let doc = with_images(&[&png], &[0, 0]);
-    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
-    assert!(doc.contains(old));
-    let materials = r#""materials":[
+    let doc = two_textures_with_materials(
+        &png,
+        r#"[
         {"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},
         {"pbrMetallicRoughness":{"metallicFactor":0.25,"roughnessFactor":0.75,
           "metallicRoughnessTexture":{"index":0}}},
         {"pbrMetallicRoughness":{"metallicRoughnessTexture":{"index":1,
-          "extensions":{"KHR_texture_transform":{"scale":[2,2]}}}}}],"#;
-    let doc = doc.replace(old, materials).replace(
-        r#"{"asset":{"version":"2.0"},"#,
-        r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
+          "extensions":{"KHR_texture_transform":{"scale":[2,2]}}}}}]"#,
     );
     let s = from_bytes(doc.as_bytes()).unwrap();
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);
@@ -805,17 +814,13 @@ fn normal_maps_load_as_data_and_tangents_load_as_given() {
     let png = png_1x1([128, 64, 255, 255]);
     // Texture 0: material 0's base colour and material 1's normal map. Texture 1: only
     // material 0's normal map, through a transform.
-    let doc = with_images(&[&png], &[0, 0]);
-    let old = r#""materials":[{"pbrMetallicRoughness":{"baseColorTexture":{"index":0}}}],"#;
-    assert!(doc.contains(old));
-    let materials = r#""materials":[
+    let doc = two_textures_with_materials(
+        &png,
+        r#"[
         {"pbrMetallicRoughness":{"baseColorTexture":{"index":0}},
          "normalTexture":{"index":1,"extensions":{"KHR_texture_transform":{"scale":[2,2]}}}},
         {"normalTexture":{"index":0,"scale":0.5}},
-        {"occlusionTexture":{"index":1,"strength":0.25}}],"#;
-    let doc = doc.replace(old, materials).replace(
-        r#"{"asset":{"version":"2.0"},"#,
-        r#"{"asset":{"version":"2.0"},"extensionsUsed":["KHR_texture_transform"],"#,
+        {"occlusionTexture":{"index":1,"strength":0.25}}]"#,
     );
     let s = from_bytes(doc.as_bytes()).unwrap();
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);

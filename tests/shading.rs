@@ -119,6 +119,17 @@ fn render_simd(s: &Setup, cam: &Camera, w: u32, h: u32, simd: bool) -> Vec<u8> {
     render_with(s, cam, w, h, settings)
 }
 
+/// A camera at height `y` over the origin, looking straight down (+z up the image), 40
+/// degrees: the quads of `quad_y` fill its view.
+fn looking_down_from(y: f32) -> Camera {
+    Camera {
+        eye: Vec3::new(0.0, y, 0.0),
+        target: Vec3::ZERO,
+        up: Vec3::Z,
+        vfov_deg: 40.0,
+    }
+}
+
 fn px(img: &[u8], w: u32, x: u32, y: u32) -> [u8; 3] {
     let i = ((y * w + x) * 4) as usize;
     [img[i], img[i + 1], img[i + 2]]
@@ -189,12 +200,7 @@ fn a_mirror_shows_the_background_colour() {
         ..Default::default()
     };
     let s = setup(vec![quad_y(0.0, 5.0, 0)], vec![mirror], vec![], vec![], bg);
-    let cam = Camera {
-        eye: Vec3::new(0.0, 3.0, 0.0),
-        target: Vec3::ZERO,
-        up: Vec3::Z,
-        vfov_deg: 40.0,
-    };
+    let cam = looking_down_from(3.0);
     let img = render(&s, &cam, 32, 32);
     assert_eq!(px(&img, 32, 16, 16), [enc(bg.x), enc(bg.y), enc(bg.z)]);
 }
@@ -1020,12 +1026,7 @@ fn a_normal_map_tilts_the_surface_as_tilted_vertex_normals_do() {
 /// pixels, and a strength of 0 is no map at all.
 #[test]
 fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
-    let cam = Camera {
-        eye: Vec3::new(0.0, 2.0, 0.0),
-        target: Vec3::ZERO,
-        up: Vec3::Z,
-        vfov_deg: 40.0,
-    };
+    let cam = looking_down_from(2.0);
     let (w, h) = (32, 32);
     let red = 77u8;
     let image = Arc::new(Image::from_unorm8(2, 2, &[red, 200, 10, 255].repeat(4)).unwrap());
@@ -1093,12 +1094,7 @@ fn an_occlusion_map_dims_the_ambient_light_by_its_strength() {
 /// share that the metal lobe leaves) and with a sphere in the mirror.
 #[test]
 fn a_metallic_roughness_map_mirrors_where_it_is_smooth_metal() {
-    let cam = Camera {
-        eye: Vec3::new(0.0, 2.0, 0.0),
-        target: Vec3::ZERO,
-        up: Vec3::Z,
-        vfov_deg: 40.0,
-    };
+    let cam = looking_down_from(2.0);
     let (w, h) = (32, 32);
     let bg = Vec3::new(0.2, 0.5, 0.8);
     let grey = 0.5;

@@ -687,29 +687,30 @@ impl Loader<'_> {
         let metallic_roughness_texture = pbr
             .metallic_roughness_texture()
             .map(|info| self.texture_ref(m, &info, true, textures, transformed));
-        let normal = m.normal_texture();
-        let normal_texture = normal.as_ref().map(|n| {
-            let transform = n.extension_value("KHR_texture_transform");
-            self.data_entry(
-                m,
-                n.texture().index(),
-                n.tex_coord(),
-                transform,
-                textures,
-                transformed,
-            )
-        });
-        let occlusion = m.occlusion_texture();
-        let occlusion_texture = occlusion.as_ref().map(|o| {
-            let transform = o.extension_value("KHR_texture_transform");
-            self.data_entry(
-                m,
-                o.texture().index(),
-                o.tex_coord(),
-                transform,
-                textures,
-                transformed,
-            )
+        // The two data maps whose references `gltf` gives types of their own: each as
+        // (texture, UV set, KHR_texture_transform JSON).
+        let (normal, occlusion) = (m.normal_texture(), m.occlusion_texture());
+        const TRANSFORM: &str = "KHR_texture_transform";
+        let [normal_texture, occlusion_texture] = [
+            normal.as_ref().map(|n| {
+                (
+                    n.texture().index(),
+                    n.tex_coord(),
+                    n.extension_value(TRANSFORM),
+                )
+            }),
+            occlusion.as_ref().map(|o| {
+                (
+                    o.texture().index(),
+                    o.tex_coord(),
+                    o.extension_value(TRANSFORM),
+                )
+            }),
+        ]
+        .map(|map| {
+            map.map(|(index, tex_coord, transform)| {
+                self.data_entry(m, index, tex_coord, transform, textures, transformed)
+            })
         });
         let alpha_mode = match m.alpha_mode() {
             gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,

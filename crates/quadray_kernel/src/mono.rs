@@ -18,6 +18,14 @@ pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_acce
     // SAFETY: see above; i is a child index written by the builder.
     unsafe { *nodes.get_unchecked(i) }
 }
+/// Direction signs as bits (bit `a` set: negative along axis `a`), so that a kd step finds
+/// its near child by a shift of a register rather than a load from a sign array, which sat
+/// on the path from one node's load to the next (one worker, four alternated runs: mono's
+/// primary rays 5-9% faster on sibenik and bathroom, packet4's 3-5%, packet32's 0-3%).
+#[inline(always)]
+pub(crate) fn neg_bits(neg: [usize; 3]) -> usize {
+    neg[0] | (neg[1] << 1) | (neg[2] << 2)
+}
 /// Asks for the cache line at `p` ahead of use.
 #[inline(always)]
 fn prefetch_line(p: *const i8) {
@@ -256,6 +264,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         (r.rcp[1] < 0.0) as usize,
         (r.rcp[2] < 0.0) as usize,
     ];
+    let neg_bits = neg_bits(neg);
     // Uninitialised: zeroing the entries cost a `memset` per ray (63 of kitchen's ~1,960
     // instructions a ray). Entries below `sp` are always written.
     let mut stack = [const { MaybeUninit::<(u32, f32, f32)>::uninit() };
@@ -269,8 +278,9 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
-            let near = n.first_child() + neg[a];
-            let far = n.first_child() + (1 - neg[a]);
+            let near_side = (neg_bits >> a) & 1;
+            let near = n.first_child() + near_side;
+            let far = n.first_child() + (1 - near_side);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp].write((far as u32, tn, tf));
@@ -342,6 +352,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         (r.rcp[1] < 0.0) as usize,
         (r.rcp[2] < 0.0) as usize,
     ];
+    let neg_bits = neg_bits(neg);
     // Uninitialised, as in `intersect_tree`.
     let mut stack = [const { MaybeUninit::<(u32, f32, f32)>::uninit() };
         quadray_accel::MAX_TREE_DEPTH as usize + 4];
@@ -352,8 +363,9 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
-            let near = n.first_child() + neg[a];
-            let far = n.first_child() + (1 - neg[a]);
+            let near_side = (neg_bits >> a) & 1;
+            let near = n.first_child() + near_side;
+            let far = n.first_child() + (1 - near_side);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp].write((near as u32, tn, tf));

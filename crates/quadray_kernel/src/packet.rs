@@ -16,7 +16,8 @@ use std::mem::MaybeUninit;
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
 use crate::mono::{
-    Shear, corner_at, leaf_ids, node_at, prefetch_children, prefetch_tris, tri_at, woop_test,
+    Shear, corner_at, leaf_ids, neg_bits, node_at, prefetch_children, prefetch_tris, tri_at,
+    woop_test,
 };
 
 use crate::mono::{self, MonoRay};
@@ -419,6 +420,7 @@ fn intersect_tree<L: Lanes>(
     // in place through `out`, LLVM turned the masked updates into masked stores
     // (`vmaskmovps`), which take dozens of micro-ops each on AMD's Zen.
     let mut hit = *out;
+    let neg_bits = neg_bits(neg);
     'walk: loop {
         // Descend: a child is visited when any active lane needs it. (The same descent is
         // written out in `occluded_tree`. Tried: one shared `#[inline(always)]` function
@@ -428,8 +430,9 @@ fn intersect_tree<L: Lanes>(
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
-            let near = n.first_child() + neg[a];
-            let far = n.first_child() + (1 - neg[a]);
+            let near_side = (neg_bits >> a) & 1;
+            let near = n.first_child() + near_side;
+            let far = n.first_child() + (1 - near_side);
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());
@@ -557,13 +560,15 @@ fn occluded_tree<L: Lanes>(
     let mut sp = 0usize;
     let mut tested = Mailbox::new();
     let mut node = 0usize;
+    let neg_bits = neg_bits(neg);
     loop {
         let mut n = node_at(nodes, node);
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
-            let near = n.first_child() + neg[a];
-            let far = n.first_child() + (1 - neg[a]);
+            let near_side = (neg_bits >> a) & 1;
+            let near = n.first_child() + near_side;
+            let far = n.first_child() + (1 - near_side);
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());

@@ -337,7 +337,7 @@ const MIN_CELL: f32 = 1e-6;
 
 /// The power of two at which the builder takes areas for a mesh of size `scale`: one
 /// that brings the size near one ([`crate::power_of_two_scale`]; 1 for a size of none).
-fn area_unit(scale: f32) -> f32 {
+pub(crate) fn area_unit(scale: f32) -> f32 {
     crate::power_of_two_scale(scale).unwrap_or(1.0)
 }
 
@@ -489,6 +489,7 @@ impl KdTree {
             scratch,
             straddlers,
             parallel_subtrees,
+            unit,
             ..
         } = bld;
         WorkBuffers {
@@ -502,7 +503,7 @@ impl KdTree {
         } else {
             nodes
         };
-        let root_sa = bounds.scaled_surface_area(area_unit(bounds.diagonal()));
+        let root_sa = bounds.scaled_surface_area(unit);
         let bytes = nodes.len() * 8
             + leaf_tris.len() * 4
             + tris.len() * std::mem::size_of::<WaldTriangle>();

@@ -207,7 +207,7 @@ impl KdTree {
     /// The SAH cost by a walk over the finished tree; the builder sums the same as it goes.
     #[cfg(test)]
     pub(crate) fn compute_sah(&self) -> f32 {
-        let unit = crate::power_of_two_scale(self.bounds.diagonal()).unwrap_or(1.0);
+        let unit = crate::builder::area_unit(self.bounds.diagonal());
         let root_sa = self.bounds.scaled_surface_area(unit);
         if self.nodes.is_empty() || root_sa <= 0.0 {
             return self.settings.intersection_cost * self.leaf_tris.len() as f32;

@@ -753,10 +753,7 @@ impl Loader<'_> {
         transformed: &mut HashMap<(usize, [u32; 6]), usize>,
     ) -> usize {
         let index = info.texture().index();
-        let entry = match data {
-            true => self.data_textures.get(&index).copied().unwrap_or(index),
-            false => index,
-        };
+        let entry = if data { self.data_copy(index) } else { index };
         let transform = info.texture_transform().map(|t| {
             Ok(UvRef {
                 offset: t.offset(),
@@ -766,6 +763,12 @@ impl Loader<'_> {
             })
         });
         self.texture_entry(m, entry, info.tex_coord(), transform, textures, transformed)
+    }
+
+    /// The entry of `textures` that reads texture `index` as data: its data copy when the
+    /// texture is also a colour map, else the texture itself.
+    fn data_copy(&self, index: usize) -> usize {
+        self.data_textures.get(&index).copied().unwrap_or(index)
     }
 
     /// [`Self::texture_entry`] for a normal or occlusion map of texture `index`: its data
@@ -780,7 +783,7 @@ impl Loader<'_> {
         textures: &mut Vec<Texture>,
         transformed: &mut HashMap<(usize, [u32; 6]), usize>,
     ) -> usize {
-        let entry = self.data_textures.get(&index).copied().unwrap_or(index);
+        let entry = self.data_copy(index);
         let transform = transform.map(|v| {
             gltf::json::deserialize::from_value::<TextureTransformJson>(v.clone())
                 .map(|t| UvRef {

@@ -945,16 +945,14 @@ fn shade_batch_body(
                     crate::simd4::surfaces4(shading, scene, &level.rays, hits, base, cones)
                 {
                     stats.simd_slots += u64::from(s4.hit.count_ones());
-                    let mat = s4.one_material().map(|m| shading.material(m));
-                    let metal = mat.filter(|m| !plain(m)).and_then(|m| metal_lanes(m, &s4));
-                    match mat {
+                    match s4.one_material().map(|m| shading.material(m)) {
                         Some(mat) if plain(mat) => {
                             let lit = s4.plain_light(weights, shading.ambient, sink.slots, base);
                             for (k, c) in lit.into_iter().enumerate() {
                                 out[level.out_slot(base + k) as usize] += c;
                             }
                         }
-                        Some(_) if let Some(lobes) = metal => {
+                        Some(mat) if let Some(lobes) = metal_lanes(mat, &s4) => {
                             // Smooth metal: the diffuse and ambient light four lanes at
                             // once, then each mirroring lane's ray, in slot order as the
                             // lanes one by one would cast them.
@@ -965,7 +963,8 @@ fn shade_batch_body(
                                 out[level.out_slot(base + k) as usize] += c;
                             }
                             if level.depth < settings.max_depth {
-                                for (k, &m) in lobes.iter().enumerate() {
+                                // A lane without a metal lobe casts nothing.
+                                for (k, &m) in lobes.iter().enumerate().filter(|(_, m)| **m > 0.0) {
                                     let i = base + k;
                                     let s = s4.point(k);
                                     let reflect =

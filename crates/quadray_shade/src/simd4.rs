@@ -588,38 +588,27 @@ pub(crate) fn surfaces4(
             n = V3x4::select(lane_mask(group), &tilted, &n);
         }
     }
-    // Occlusion maps: each distinct material's texels four lanes at a time, each lane's
-    // reach by the one-by-one formula.
+    // Occlusion and metallic-roughness maps: each distinct material's texels four lanes at
+    // a time, each lane's values by the one-by-one formulas (without a map, the factors).
     let mut occlusion = [1.0f32; 4];
-    for &(id, group) in groups {
-        let mat = shading.material(id);
-        let Some(tex) = mat.occlusion_texture.and_then(|i| shading.textures.get(i)) else {
-            continue;
-        };
-        let texels = sample4(tex, tu, tv, levels_for(tex, &footprint), false);
-        for k in 0..4 {
-            if group & (1 << k) != 0 {
-                occlusion[k] = mat.ambient_reach(texels[k]);
-            }
-        }
-    }
-    // Metalness and roughness: each distinct material's factors, or its metallic-roughness
-    // texels four lanes at a time, each lane's values by the one-by-one formula.
     let mut metallic = [0.0f32; 4];
     let mut roughness = [0.0f32; 4];
     for &(id, group) in groups {
         let mat = shading.material(id);
-        let mapped = mat
-            .metallic_roughness_texture
-            .and_then(|i| shading.textures.get(i))
-            .map(|tex| sample4(tex, tu, tv, levels_for(tex, &footprint), false));
-        for k in 0..4 {
-            if group & (1 << k) != 0 {
-                (metallic[k], roughness[k]) = match &mapped {
-                    Some(texels) => mat.metal_rough_at(texels[k]),
-                    None => (mat.metallic, mat.roughness),
-                };
+        let texels = |slot: Option<usize>| {
+            let tex = shading.textures.get(slot?)?;
+            Some(sample4(tex, tu, tv, levels_for(tex, &footprint), false))
+        };
+        let occluded = texels(mat.occlusion_texture);
+        let metal_rough = texels(mat.metallic_roughness_texture);
+        for k in (0..4).filter(|k| group & (1 << k) != 0) {
+            if let Some(t) = &occluded {
+                occlusion[k] = mat.ambient_reach(t[k]);
             }
+            (metallic[k], roughness[k]) = match &metal_rough {
+                Some(t) => mat.metal_rough_at(t[k]),
+                None => (mat.metallic, mat.roughness),
+            };
         }
     }
     let (albedo, emissive) = if uniform {

@@ -107,7 +107,7 @@ struct Args {
     /// references bin about this many of them (0: every reference)
     #[arg(long)]
     bin_sample: Option<u32>,
-    /// Override the preset's deepest leaf (0: `8 + 1.3 log2(N)`)
+    /// Override the preset's deepest leaf (0: `8 + 0.9 log2(N)`)
     #[arg(long)]
     max_depth: Option<u32>,
     /// Override the preset's empty-space bonus (0..1)

@@ -34,7 +34,8 @@ pub struct KdSettings {
     /// Fraction taken off a split's cost when one side is empty (0..1): cutting off empty
     /// space early lets rays skip it in one step.
     pub empty_bonus: f32,
-    /// Deepest leaf allowed; 0 means `8 + 1.3 log2(N)`. Never more than [`MAX_TREE_DEPTH`].
+    /// Deepest leaf allowed; 0 means `8 + 0.9 log2(N)` (see [`DEPTH_PER_DOUBLING`]). Never
+    /// more than [`MAX_TREE_DEPTH`].
     pub max_depth: u32,
     /// Nodes with at most this many triangles become leaves without trying a split.
     pub leaf_size: u32,
@@ -76,6 +77,16 @@ pub struct KdSettings {
 /// blocks of 16 about as much (0.936 / 0.924).
 pub const TREELET_PAIRS: usize = 8;
 
+/// Levels of depth limit per doubling of the mesh, over a base of 8. pbrt's 1.3 let
+/// kitchen's tree (1.4M triangles) reach depth 35 with 4.8M nodes; at 26 it has 0.98M and
+/// 2.45 references per triangle instead of 4.57, for a SAH cost 0.6% higher (78.1 against
+/// 77.6). Below depth 26 the tree's splits close in on vertices that many triangles share,
+/// where no cut separates them, and each level saves rays little. One worker, interleaved
+/// runs on the Zen 5 EPYC, 0.9 (depth 26) against 1.3: kitchen's packet32 primary rays
+/// 1.08x, packet16 1.12x, mono 0.96x; bathroom (25 against 32) packet32 1.09x, mono
+/// even; the smaller scenes' packets 1.01-1.03x. See docs/measurements.md, stop 39.
+pub const DEPTH_PER_DOUBLING: f32 = 0.9;
+
 impl KdSettings {
     /// The default: binned SAH with 32 bins at every level, traversal cost twice the
     /// intersection cost (packets pay less per triangle than per node); the lowest SAH
@@ -92,8 +103,11 @@ impl KdSettings {
         longest_axis_only: false,
         clip_from: 0,
         bin_sample: 0,
-        // About 8 MB of nodes and more: bathroom (1.3M nodes) and kitchen (4.8M); the
-        // smaller shared scenes' trees ran within the noise either way.
+        // About 8 MB of nodes and more. Measured when bathroom's tree had 1.3M nodes and
+        // kitchen's 4.8M (stop 23; the smaller trees ran within the noise either way). Since
+        // the depth limit of `DEPTH_PER_DOUBLING` they have 0.43M and 0.98M, under the
+        // threshold, and treelets would not help them: forced on, packet32's primary rays
+        // ran 0.95x as fast on bathroom and 0.99x on kitchen (stop 39).
         treelet_min_nodes: 1 << 20,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
@@ -141,7 +155,7 @@ impl KdSettings {
 
     /// The depth limit for a mesh of `n` triangles.
     pub fn depth_limit(&self, n: usize) -> u32 {
-        let auto = (8.0 + 1.3 * (n.max(1) as f32).log2()).round() as u32;
+        let auto = (8.0 + DEPTH_PER_DOUBLING * (n.max(1) as f32).log2()).round() as u32;
         let d = if self.max_depth == 0 {
             auto
         } else {

@@ -18,7 +18,7 @@ mod tree;
 mod wald;
 
 pub use aabb::Aabb;
-pub use builder::{KdSettings, TREELET_PAIRS};
+pub use builder::{DEPTH_PER_DOUBLING, KdSettings, TREELET_PAIRS};
 pub use mesh::{Mesh, MeshError, tangent_handedness, uv_gradients};
 pub use tree::{BuildStats, KdNode, KdTree, MAX_TREE_DEPTH, ValidateError, padded};
 pub use wald::{WaldTriangle, power_of_two_scale};

@@ -132,12 +132,44 @@ struct Args {
     /// scene, as embree-bench's run.sh writes them in its out/
     #[arg(long)]
     reference: Option<PathBuf>,
+    /// A second tree for A/B timing: the same settings with these overrides, written as the
+    /// flags above without their dashes (`max-depth=30,empty-bonus=0.1`). Every kernel and
+    /// thread count runs on both trees (with --interleave, all in one loop, so that the
+    /// host's drift falls on both alike); each line says its tree, "a" or "b", and both
+    /// trees' kernels are checked against mono's depth image on tree a
+    #[arg(long)]
+    versus: Option<String>,
+}
+
+/// Sets the tree setting a `--versus` override names (`key=value`, a flag's name).
+fn override_setting(kd: &mut KdSettings, spec: &str) -> Result<(), String> {
+    let (key, value) = spec
+        .split_once('=')
+        .ok_or_else(|| format!("--versus: {spec:?} is not key=value"))?;
+    let bad = |e: &dyn std::fmt::Display| format!("--versus {key}: {e}");
+    match key.trim() {
+        "ct" => kd.traversal_cost = value.parse().map_err(|e| bad(&e))?,
+        "ci" => kd.intersection_cost = value.parse().map_err(|e| bad(&e))?,
+        "leaf" => kd.leaf_size = value.parse().map_err(|e| bad(&e))?,
+        "bins" => kd.bins = value.parse().map_err(|e| bad(&e))?,
+        "exact" => kd.exact_below = value.parse().map_err(|e| bad(&e))?,
+        "longest-axis-only" => kd.longest_axis_only = value.parse().map_err(|e| bad(&e))?,
+        "clip-from" => kd.clip_from = value.parse().map_err(|e| bad(&e))?,
+        "bin-sample" => kd.bin_sample = value.parse().map_err(|e| bad(&e))?,
+        "max-depth" => kd.max_depth = value.parse().map_err(|e| bad(&e))?,
+        "empty-bonus" => kd.empty_bonus = value.parse().map_err(|e| bad(&e))?,
+        "treelet-min-nodes" => kd.treelet_min_nodes = value.parse().map_err(|e| bad(&e))?,
+        other => return Err(format!("--versus: unknown setting {other:?}")),
+    }
+    Ok(())
 }
 
 /// One kernel at one thread count, with its buffers, reused frame after frame.
 struct Run {
     kernel: Kernel,
     sel: KernelSelection,
+    /// Index of its tree (0 for a, 1 for `--versus`'s b).
+    tree: usize,
     /// Index of its pool (its thread count).
     pool: usize,
     /// Its depth image, checked before timing, and how many pixels differ from mono's.
@@ -268,8 +300,8 @@ fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
 
 /// Times `runs` by embree-bench's rules: `frame(run)` traces one frame of a run and returns
 /// its primary, shadow and whole seconds. After each run's --warmup frames, one frame of
-/// every run a round, in an order reversed every other round (so that no run always
-/// follows the same one), until every run has at least --frames frames and --min-time
+/// every run a round, always in the same order, until every run has at least --frames
+/// frames and --min-time
 /// seconds of them; all redone up to --retries times while other processes take more than
 /// --noisy-pct of the CPUs, and the least disturbed attempt returned. The disturbance is
 /// measured over the whole loop and given to every run. One run at a time is the
@@ -289,23 +321,21 @@ fn time_runs<R>(
         let snap = CpuSnap::now();
         let mut parts: Vec<[Vec<f64>; 3]> = runs.iter().map(|_| Default::default()).collect();
         let mut spent = vec![0.0f64; runs.len()];
-        let mut round = 0usize;
         while parts.iter().zip(&spent).any(|(p, &s)| {
             p[0].len() < args.frames.max(1) || (s < args.min_time && p[0].len() < MAX_FRAMES)
         }) {
-            for k in 0..runs.len() {
-                let i = if round.is_multiple_of(2) {
-                    k
-                } else {
-                    runs.len() - 1 - k
-                };
+            // The same order every round, so that no run follows itself: a run's frame
+            // found its own buffers and tree still in cache after one of its own, and the
+            // order reversed every other round (until stop 33) gave the first and last runs
+            // that twice a round: the same bathroom tree timed as two runs, packet32
+            // last, made 1.11x the rays per second of its first copy.
+            for i in 0..runs.len() {
                 let t = frame(&mut runs[i])?;
                 spent[i] += t[2];
                 for (v, x) in parts[i].iter_mut().zip(t) {
                     v.push(x);
                 }
             }
-            round += 1;
         }
         let noise = snap.and_then(|s| s.noise_since());
         let timings: Vec<Timing> = parts
@@ -332,6 +362,11 @@ fn time_runs<R>(
         }
     }
     best.ok_or_else(|| "no measurement was made".to_string())
+}
+
+/// "a" for the tree of the flags, "b" for `--versus`'s.
+fn tree_name(i: usize) -> &'static str {
+    if i == 0 { "a" } else { "b" }
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -417,8 +452,16 @@ fn run(args: Args) -> Result<(), String> {
     if let Some(v) = args.treelet_min_nodes {
         kd.treelet_min_nodes = v;
     }
+    let mut trees = vec![kd];
+    if let Some(spec) = &args.versus {
+        let mut b = kd;
+        for part in spec.split(',').filter(|p| !p.trim().is_empty()) {
+            override_setting(&mut b, part)?;
+        }
+        trees.push(b);
+    }
     for job in &jobs {
-        let data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
+        let mut data = quadray::gltf::load(&job.file).map_err(|e| e.to_string())?;
         let tris = data.triangle_count();
         if args.build_only {
             let mesh = data.flatten();
@@ -453,22 +496,34 @@ fn run(args: Args) -> Result<(), String> {
             }
             continue;
         }
-        // Build once on one core, timed alone.
-        let t0 = Instant::now();
-        let prepared = prepare(data, Layout::Flatten, &kd).map_err(|e| e.to_string())?;
-        let build_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let st = &prepared.build_stats[0];
+        // Each tree built once on one core, timed alone.
+        let mut built = Vec::with_capacity(trees.len());
+        for (ti, settings) in trees.iter().enumerate() {
+            let t0 = Instant::now();
+            // The last tree takes the scene; those before it build from copies.
+            let data = if ti + 1 == trees.len() {
+                std::mem::take(&mut data)
+            } else {
+                data.clone()
+            };
+            let prepared = prepare(data, Layout::Flatten, settings).map_err(|e| e.to_string())?;
+            let build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let st = &prepared.build_stats[0];
+            eprintln!(
+                "{} (tree {}): {tris} triangles, build {build_ms:.0} ms, {} nodes, {:.2} refs/tri, SAH {:.1}, depth {}, {:.1} MB",
+                job.name,
+                tree_name(ti),
+                st.nodes,
+                st.refs_per_triangle,
+                st.sah_cost,
+                st.max_depth,
+                st.bytes as f64 / 1e6
+            );
+            built.push((prepared, build_ms));
+        }
+        let prepared = &built[0].0;
         let diag = prepared.bounds.diagonal();
         let rays = job.camera.primary_rays(w, h).map_err(|e| e.to_string())?;
-        eprintln!(
-            "{}: {tris} triangles, build {build_ms:.0} ms, {} nodes, {:.2} refs/tri, SAH {:.1}, depth {}, {:.1} MB",
-            job.name,
-            st.nodes,
-            st.refs_per_triangle,
-            st.sah_cost,
-            st.max_depth,
-            st.bytes as f64 / 1e6
-        );
         // Mono's depth image is the reference every kernel is checked against.
         let ref_pool = WorkerPool::new(2).map_err(|e| e.to_string())?;
         let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;
@@ -493,7 +548,8 @@ fn run(args: Args) -> Result<(), String> {
             .map(|&n| WorkerPool::new(n).map_err(|e| e.to_string()))
             .collect::<Result<_, _>>()?;
         let mut runs = Vec::new();
-        for (pi, &n) in threads.iter().enumerate() {
+        for (tree, pi) in (0..built.len()).flat_map(|t| (0..threads.len()).map(move |p| (t, p))) {
+            let (scene, n) = (&built[tree].0.scene, threads[pi]);
             for &k in &kernels {
                 let sel = if args.portable {
                     Some(KernelSelection::portable(k))
@@ -508,12 +564,13 @@ fn run(args: Args) -> Result<(), String> {
                     continue;
                 };
                 // Check before timing.
-                let check = trace_primary(&pools[pi], sel, &prepared.scene, &rays, args.tile)
+                let check = trace_primary(&pools[pi], sel, scene, &rays, args.tile)
                     .map_err(|e| e.to_string())?;
                 let depth = check.depth();
                 runs.push(Run {
                     kernel: k,
                     sel,
+                    tree,
                     pool: pi,
                     differ: depth_differences(&depth, &ref_depth, diag),
                     depth,
@@ -526,12 +583,13 @@ fn run(args: Args) -> Result<(), String> {
         let mut frame = |r: &mut Run| -> Result<[f64; 3], String> {
             let t = Instant::now();
             let pool = &pools[r.pool];
-            trace_primary_into(pool, r.sel, &prepared.scene, &rays, &mut r.primary)
+            let scene = &built[r.tree].0.scene;
+            trace_primary_into(pool, r.sel, scene, &rays, &mut r.primary)
                 .map_err(|e| e.to_string())?;
             r.last = trace_shadows_into(
                 pool,
                 r.sel,
-                &prepared.scene,
+                scene,
                 &r.primary,
                 job.light,
                 diag,
@@ -569,7 +627,7 @@ fn run(args: Args) -> Result<(), String> {
                 "height": h,
                 "frames": timing.frames,
                 "interleaved": args.interleave,
-                "build_ms": (build_ms * 10.0).round() / 10.0,
+                "build_ms": (built[r.tree].1 * 10.0).round() / 10.0,
                 "primary_mrays": (primary / timing.primary_s / 1e6 * 100.0).round() / 100.0,
                 "shadow_mrays": (shadow_rays as f64 / timing.shadow_s / 1e6 * 100.0).round() / 100.0,
                 "combined_mrays": ((primary + shadow_rays as f64) / timing.frame_s / 1e6 * 100.0).round() / 100.0,
@@ -582,6 +640,9 @@ fn run(args: Args) -> Result<(), String> {
                 "steal_pct": timing.steal_pct.map(|x| (x * 10.0).round() / 10.0),
                 "cpu": format!("{cpu} ({})", sel.backend().name()),
             });
+            if args.versus.is_some() {
+                line["tree"] = tree_name(r.tree).into();
+            }
             if let Some(o) = &other {
                 // Coded as embree-bench's shadow.bin: 0 lit, 1 blocked, 255 no hit.
                 let shadows: Vec<u8> = r

@@ -84,7 +84,7 @@ pub const TREELET_PAIRS: usize = 8;
 /// where no cut separates them, and each level saves rays little. One worker, interleaved
 /// runs on the Zen 5 EPYC, 0.9 (depth 26) against 1.3: kitchen's packet32 primary rays
 /// 1.08x, packet16 1.12x, mono 0.96x; bathroom (25 against 32) packet32 1.09x, mono
-/// even; the smaller scenes' packets 1.01-1.03x. See docs/measurements.md, stop 39.
+/// even; the smaller scenes' packets 1.01-1.03x. See docs/measurements.md, stop 33.
 pub const DEPTH_PER_DOUBLING: f32 = 0.9;
 
 impl KdSettings {
@@ -107,7 +107,7 @@ impl KdSettings {
         // kitchen's 4.8M (stop 23; the smaller trees ran within the noise either way). Since
         // the depth limit of `DEPTH_PER_DOUBLING` they have 0.43M and 0.98M, under the
         // threshold, and treelets would not help them: forced on, packet32's primary rays
-        // ran 0.95x as fast on bathroom and 0.99x on kitchen (stop 39).
+        // ran 0.95x as fast on bathroom and 0.99x on kitchen (stop 33).
         treelet_min_nodes: 1 << 20,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:

@@ -81,10 +81,12 @@ pub const TREELET_PAIRS: usize = 8;
 /// kitchen's tree (1.4M triangles) reach depth 35 with 4.8M nodes; at 26 it has 0.98M and
 /// 2.45 references per triangle instead of 4.57, for a SAH cost 0.6% higher (78.1 against
 /// 77.6). Below depth 26 the tree's splits close in on vertices that many triangles share,
-/// where no cut separates them, and each level saves rays little. One worker, interleaved
-/// runs on the Zen 5 EPYC, 0.9 (depth 26) against 1.3: kitchen's packet32 primary rays
-/// 1.08x, packet16 1.12x, mono 0.96x; bathroom (25 against 32) packet32 1.09x, mono
-/// even; the smaller scenes' packets 1.01-1.03x. See docs/measurements.md, stop 33.
+/// where no cut separates them, and each level saves rays little. Both trees in one
+/// process, one worker, every kernel interleaved (`bench --versus max-depth=35`, two
+/// rounds on the Zen 5 EPYC), primary rays through the new tree over the old: kitchen
+/// packet4 to packet16 1.07-1.11x, packet32 1.01-1.06x, mono 0.96x; bathroom packet8 to
+/// packet32 1.04-1.05x, packet4 1.00-1.01x, mono 0.98-0.99x; sibenik, zuk and legocar
+/// packets 1.00-1.03x, mono 0.98-0.99x. See docs/measurements.md, stop 33.
 pub const DEPTH_PER_DOUBLING: f32 = 0.9;
 
 impl KdSettings {

@@ -1,7 +1,7 @@
 //! Copies of a tree's large arrays into memory the kernel may back with 2 MiB pages.
 //!
 //! A traversal makes dependent loads all over a large scene's nodes, leaf lists and
-//! triangle records (122 MB for kitchen). With 4 KiB pages nearly every one of those loads
+//! triangle records (80 MB for kitchen). With 4 KiB pages nearly every one of those loads
 //! also misses the TLB. Linux's default transparent-huge-page mode, `madvise`, gives large
 //! pages only to memory that asks for them, so the arrays are copied into a buffer that
 //! asks before it is first written.

@@ -26,6 +26,16 @@ pub(crate) fn node_at(nodes: &[quadray_accel::KdNode], i: usize) -> quadray_acce
 pub(crate) fn neg_bits(neg: [usize; 3]) -> usize {
     neg[0] | (neg[1] << 1) | (neg[2] << 2)
 }
+/// The near and far children of inner node `n`, which splits axis `a`, for a walk whose
+/// direction signs are `neg_bits` (see [`neg_bits`]).
+#[inline(always)]
+pub(crate) fn near_far(n: &quadray_accel::KdNode, a: usize, neg_bits: usize) -> (usize, usize) {
+    let near_side = (neg_bits >> a) & 1;
+    (
+        n.first_child() + near_side,
+        n.first_child() + (1 - near_side),
+    )
+}
 /// Asks for the cache line at `p` ahead of use.
 #[inline(always)]
 fn prefetch_line(p: *const i8) {
@@ -278,9 +288,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
-            let near_side = (neg_bits >> a) & 1;
-            let near = n.first_child() + near_side;
-            let far = n.first_child() + (1 - near_side);
+            let (near, far) = near_far(&n, a, neg_bits);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp].write((far as u32, tn, tf));
@@ -363,9 +371,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         while !n.is_leaf() {
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
-            let near_side = (neg_bits >> a) & 1;
-            let near = n.first_child() + near_side;
-            let far = n.first_child() + (1 - near_side);
+            let (near, far) = near_far(&n, a, neg_bits);
             if on_plane(r, a, n.split()) {
                 // In the plane and parallel to it: both sides, whole interval.
                 stack[sp].write((near as u32, tn, tf));

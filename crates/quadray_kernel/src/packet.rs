@@ -16,8 +16,8 @@ use std::mem::MaybeUninit;
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
 use crate::mono::{
-    Shear, corner_at, leaf_ids, neg_bits, node_at, prefetch_children, prefetch_tris, tri_at,
-    woop_test,
+    Shear, corner_at, leaf_ids, near_far, neg_bits, node_at, prefetch_children, prefetch_tris,
+    tri_at, woop_test,
 };
 
 use crate::mono::{self, MonoRay};
@@ -430,9 +430,7 @@ fn intersect_tree<L: Lanes>(
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
-            let near_side = (neg_bits >> a) & 1;
-            let near = n.first_child() + near_side;
-            let far = n.first_child() + (1 - near_side);
+            let (near, far) = near_far(&n, a, neg_bits);
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());
@@ -566,9 +564,7 @@ fn occluded_tree<L: Lanes>(
         while !n.is_leaf() {
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
-            let near_side = (neg_bits >> a) & 1;
-            let near = n.first_child() + near_side;
-            let far = n.first_child() + (1 - near_side);
+            let (near, far) = near_far(&n, a, neg_bits);
             if p.flat & (1 << a) != 0 {
                 // Some lane is parallel to this axis: lanes lying in the plane take both sides.
                 let split = L::splat(n.split());

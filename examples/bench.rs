@@ -141,13 +141,11 @@ struct Args {
     versus: Option<String>,
 }
 
-/// Sets the tree setting a `--versus` override names (`key=value`, a flag's name).
-fn override_setting(kd: &mut KdSettings, spec: &str) -> Result<(), String> {
-    let (key, value) = spec
-        .split_once('=')
-        .ok_or_else(|| format!("--versus: {spec:?} is not key=value"))?;
-    let bad = |e: &dyn std::fmt::Display| format!("--versus {key}: {e}");
-    match key.trim() {
+/// Sets the tree setting named `key` (an override flag's name without its dashes, as
+/// `--versus` writes it) to `value`.
+fn set_setting(kd: &mut KdSettings, key: &str, value: &str) -> Result<(), String> {
+    let bad = |e: &dyn std::fmt::Display| format!("{key}: {e}");
+    match key {
         "ct" => kd.traversal_cost = value.parse().map_err(|e| bad(&e))?,
         "ci" => kd.intersection_cost = value.parse().map_err(|e| bad(&e))?,
         "leaf" => kd.leaf_size = value.parse().map_err(|e| bad(&e))?,
@@ -159,7 +157,7 @@ fn override_setting(kd: &mut KdSettings, spec: &str) -> Result<(), String> {
         "max-depth" => kd.max_depth = value.parse().map_err(|e| bad(&e))?,
         "empty-bonus" => kd.empty_bonus = value.parse().map_err(|e| bad(&e))?,
         "treelet-min-nodes" => kd.treelet_min_nodes = value.parse().map_err(|e| bad(&e))?,
-        other => return Err(format!("--versus: unknown setting {other:?}")),
+        other => return Err(format!("unknown setting {other:?}")),
     }
     Ok(())
 }
@@ -418,45 +416,39 @@ fn run(args: Args) -> Result<(), String> {
         "rebuild" => KdSettings::REBUILD,
         p => return Err(format!("unknown preset {p:?}")),
     };
-    if let Some(v) = args.ct {
-        kd.traversal_cost = v;
-    }
-    if let Some(v) = args.ci {
-        kd.intersection_cost = v;
-    }
-    if let Some(v) = args.leaf {
-        kd.leaf_size = v;
-    }
-    if let Some(v) = args.bins {
-        kd.bins = v;
-    }
-    if let Some(v) = args.exact {
-        kd.exact_below = v;
-    }
     kd.watertight = args.watertight;
-    if let Some(v) = args.clip_from {
-        kd.clip_from = v;
-    }
-    if let Some(v) = args.bin_sample {
-        kd.bin_sample = v;
-    }
-    if let Some(v) = args.longest_axis_only {
-        kd.longest_axis_only = v;
-    }
-    if let Some(v) = args.max_depth {
-        kd.max_depth = v;
-    }
-    if let Some(v) = args.empty_bonus {
-        kd.empty_bonus = v;
-    }
-    if let Some(v) = args.treelet_min_nodes {
-        kd.treelet_min_nodes = v;
+    // The override flags go through the one map of setting names that --versus uses.
+    for (key, value) in [
+        ("ct", args.ct.map(|v| v.to_string())),
+        ("ci", args.ci.map(|v| v.to_string())),
+        ("leaf", args.leaf.map(|v| v.to_string())),
+        ("bins", args.bins.map(|v| v.to_string())),
+        ("exact", args.exact.map(|v| v.to_string())),
+        ("clip-from", args.clip_from.map(|v| v.to_string())),
+        ("bin-sample", args.bin_sample.map(|v| v.to_string())),
+        (
+            "longest-axis-only",
+            args.longest_axis_only.map(|v| v.to_string()),
+        ),
+        ("max-depth", args.max_depth.map(|v| v.to_string())),
+        ("empty-bonus", args.empty_bonus.map(|v| v.to_string())),
+        (
+            "treelet-min-nodes",
+            args.treelet_min_nodes.map(|v| v.to_string()),
+        ),
+    ] {
+        if let Some(value) = value {
+            set_setting(&mut kd, key, &value)?;
+        }
     }
     let mut trees = vec![kd];
     if let Some(spec) = &args.versus {
         let mut b = kd;
         for part in spec.split(',').filter(|p| !p.trim().is_empty()) {
-            override_setting(&mut b, part)?;
+            let (key, value) = part
+                .split_once('=')
+                .ok_or_else(|| format!("--versus: {part:?} is not key=value"))?;
+            set_setting(&mut b, key.trim(), value).map_err(|e| format!("--versus: {e}"))?;
         }
         trees.push(b);
     }

@@ -68,9 +68,10 @@ struct Args {
     /// same moments (each keeps the frame and time minimums)
     #[arg(long)]
     interleave: bool,
-    /// Tile side in pixels
-    #[arg(long, default_value_t = DEFAULT_TILE)]
-    tile: u32,
+    /// Tile sides in pixels, comma separated (each a run of its own, as thread counts are;
+    /// with --interleave, all in one loop, for A/B timing of tile sizes)
+    #[arg(long, default_value_t = DEFAULT_TILE.to_string())]
+    tile: String,
     /// Run every packet width on the portable backend (A/B against SIMD)
     #[arg(long)]
     portable: bool,
@@ -170,6 +171,8 @@ struct Run {
     tree: usize,
     /// Index of its pool (its thread count).
     pool: usize,
+    /// Its tile side.
+    tile: u32,
     /// Its depth image, checked before timing, and how many pixels differ from mono's.
     depth: Vec<f32>,
     differ: usize,
@@ -407,6 +410,15 @@ fn run(args: Args) -> Result<(), String> {
         .split(',')
         .map(|t| t.trim().parse().map_err(|e| format!("--threads: {e}")))
         .collect::<Result<_, _>>()?;
+    let tiles: Vec<u32> = args
+        .tile
+        .split(',')
+        .map(|t| match t.trim().parse() {
+            Ok(n) if n > 0 => Ok(n),
+            Ok(_) => Err("--tile: a tile side is at least 1 pixel".to_string()),
+            Err(e) => Err(format!("--tile: {e}")),
+        })
+        .collect::<Result<_, _>>()?;
     let (w, h) = args.size;
     let cpu = cpu_model();
     let mut kd = match args.preset.as_str() {
@@ -519,7 +531,7 @@ fn run(args: Args) -> Result<(), String> {
         // Mono's depth image is the reference every kernel is checked against.
         let ref_pool = WorkerPool::new(2).map_err(|e| e.to_string())?;
         let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;
-        let reference = trace_primary(&ref_pool, mono, &prepared.scene, &rays, args.tile)
+        let reference = trace_primary(&ref_pool, mono, &prepared.scene, &rays, tiles[0])
             .map_err(|e| e.to_string())?;
         let ref_depth = reference.depth();
         if let Some(p) = &args.depth {
@@ -540,7 +552,10 @@ fn run(args: Args) -> Result<(), String> {
             .map(|&n| WorkerPool::new(n).map_err(|e| e.to_string()))
             .collect::<Result<_, _>>()?;
         let mut runs = Vec::new();
-        for (tree, pi) in (0..built.len()).flat_map(|t| (0..threads.len()).map(move |p| (t, p))) {
+        let combos = (0..built.len())
+            .flat_map(|t| (0..threads.len()).map(move |p| (t, p)))
+            .flat_map(|(t, p)| tiles.iter().map(move |&side| (t, p, side)));
+        for (tree, pi, tile) in combos {
             let (scene, n) = (&built[tree].0.scene, threads[pi]);
             for &k in &kernels {
                 let sel = if args.portable {
@@ -556,7 +571,7 @@ fn run(args: Args) -> Result<(), String> {
                     continue;
                 };
                 // Check before timing.
-                let check = trace_primary(&pools[pi], sel, scene, &rays, args.tile)
+                let check = trace_primary(&pools[pi], sel, scene, &rays, tile)
                     .map_err(|e| e.to_string())?;
                 let depth = check.depth();
                 runs.push(Run {
@@ -564,9 +579,10 @@ fn run(args: Args) -> Result<(), String> {
                     sel,
                     tree,
                     pool: pi,
+                    tile,
                     differ: depth_differences(&depth, &ref_depth, diag),
                     depth,
-                    primary: PrimaryPass::new(w, h, args.tile, sel.footprint()),
+                    primary: PrimaryPass::new(w, h, tile, sel.footprint()),
                     shadows: ShadowBuffers::default(),
                     last: ShadowPass::default(),
                 });
@@ -615,6 +631,7 @@ fn run(args: Args) -> Result<(), String> {
                 "kernel": r.kernel.name(),
                 "backend": sel.backend().name(),
                 "threads": pools[r.pool].workers(),
+                "tile": r.tile,
                 "width": w,
                 "height": h,
                 "frames": timing.frames,

@@ -105,12 +105,14 @@ impl KdSettings {
         longest_axis_only: false,
         clip_from: 0,
         bin_sample: 0,
-        // About 8 MB of nodes and more. Measured when bathroom's tree had 1.3M nodes and
-        // kitchen's 4.8M (stop 23; the smaller trees ran within the noise either way). Since
-        // the depth limit of `DEPTH_PER_DOUBLING` they have 0.43M and 0.98M, under the
-        // threshold, and treelets would not help them: forced on, packet32's primary rays
-        // ran 0.95x as fast on bathroom and 0.99x on kitchen (stop 33).
-        treelet_min_nodes: 1 << 20,
+        // 2 MB of nodes and more, twice a core's L2 on the machines measured. Both layouts
+        // of one tree in one process, every kernel interleaved (`bench --versus
+        // treelet-min-nodes=1`, one worker, three rounds on the Zen 5 EPYC, stop 34),
+        // treelets over depth first, primary rays: kitchen (0.98M nodes) packets
+        // 1.02-1.07x, mono 0.99-1.01x; bathroom (0.43M) packets 0.99-1.05x, mono 1.00-1.01x;
+        // sibenik (0.15M), zuk and legocar 0.98-1.02x. (Stop 33 had found 0.95x and 0.99x
+        // for bathroom and kitchen with one process per layout, which drift overwhelmed.)
+        treelet_min_nodes: 1 << 18,
     };
     /// Builds at under 1 µs per triangle on one core for trees that trace about as well:
     /// 16 bins, leaves of up to 2, traversal cost 4. Measured (one core): bathroom 0.34 s

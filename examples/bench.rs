@@ -43,8 +43,8 @@ struct Args {
     #[arg(long, default_value = "all")]
     kernel: String,
     /// Thread counts, comma separated
-    #[arg(long, default_value = "1,2")]
-    threads: String,
+    #[arg(long, default_value = "1,2", value_delimiter = ',', value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Vec<u16>,
     /// Timed frames at least (median reported)
     #[arg(long, default_value_t = 10)]
     frames: usize,
@@ -70,8 +70,8 @@ struct Args {
     interleave: bool,
     /// Tile sides in pixels, comma separated (each a run of its own, as thread counts are;
     /// with --interleave, all in one loop, for A/B timing of tile sizes)
-    #[arg(long, default_value_t = DEFAULT_TILE.to_string())]
-    tile: String,
+    #[arg(long, default_values_t = [DEFAULT_TILE], value_delimiter = ',', value_parser = clap::value_parser!(u32).range(1..))]
+    tile: Vec<u32>,
     /// Run every packet width on the portable backend (A/B against SIMD)
     #[arg(long)]
     portable: bool,
@@ -163,7 +163,8 @@ fn set_setting(kd: &mut KdSettings, key: &str, value: &str) -> Result<(), String
     Ok(())
 }
 
-/// One kernel at one thread count, with its buffers, reused frame after frame.
+/// One kernel at one thread count, tree and tile side, with its buffers, reused frame after
+/// frame.
 struct Run {
     kernel: Kernel,
     sel: KernelSelection,
@@ -302,8 +303,7 @@ fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
 /// Times `runs` by embree-bench's rules: `frame(run)` traces one frame of a run and returns
 /// its primary, shadow and whole seconds. After each run's --warmup frames, one frame of
 /// every run a round, always in the same order, until every run has at least --frames
-/// frames and --min-time
-/// seconds of them; all redone up to --retries times while other processes take more than
+/// frames and --min-time seconds of them; all redone up to --retries times while other processes take more than
 /// --noisy-pct of the CPUs, and the least disturbed attempt returned. The disturbance is
 /// measured over the whole loop and given to every run. One run at a time is the
 /// sequential benchmark; all of a scene's runs at once, `--interleave`.
@@ -405,20 +405,8 @@ fn run(args: Args) -> Result<(), String> {
                 .ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?,
         ]
     };
-    let threads: Vec<usize> = args
-        .threads
-        .split(',')
-        .map(|t| t.trim().parse().map_err(|e| format!("--threads: {e}")))
-        .collect::<Result<_, _>>()?;
-    let tiles: Vec<u32> = args
-        .tile
-        .split(',')
-        .map(|t| match t.trim().parse() {
-            Ok(n) if n > 0 => Ok(n),
-            Ok(_) => Err("--tile: a tile side is at least 1 pixel".to_string()),
-            Err(e) => Err(format!("--tile: {e}")),
-        })
-        .collect::<Result<_, _>>()?;
+    let threads: Vec<usize> = args.threads.iter().map(|&n| usize::from(n)).collect();
+    let tiles = &args.tile;
     let (w, h) = args.size;
     let cpu = cpu_model();
     let mut kd = match args.preset.as_str() {

@@ -17,7 +17,10 @@ pub struct Tile {
 
 /// Default tile side, chosen by measurement (bench `--tile`, packet16, 2 threads): 32x32
 /// traced legocar at 75-102 Mrays/s where 16x16 gave 53-69 (per-tile costs dominate small
-/// tiles); 64 was within noise of 32 and balances worse across threads.
+/// tiles). 64 traced a few percent faster in the throughput passes (`bench --tile 32,64
+/// --interleave`, Zen 5, stop 34: packets 1.00-1.06x at one thread) but not in shaded
+/// frames (`render --tile 64`: 0.96-1.17x on legocar, 0.97-0.98x on kitchen), and at two
+/// threads cost zuk's and legocar's shadow rays 1-5%.
 pub const DEFAULT_TILE: u32 = 32;
 
 /// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4,

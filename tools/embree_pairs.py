@@ -39,6 +39,15 @@ def json_lines(text):
     return out
 
 
+def run(cmd, env=None):
+    """stdout of `cmd`; a failure ends the script with its command and last lines of stderr."""
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if res.returncode != 0:
+        tail = "\n".join(res.stderr.strip().splitlines()[-5:])
+        sys.exit(f"embree_pairs: {' '.join(cmd)} failed (exit {res.returncode}):\n{tail}")
+    return res.stdout
+
+
 def run_embree(args, scene, threads, out_dir):
     cam = scene["camera"]
     cmd = [
@@ -60,9 +69,8 @@ def run_embree(args, scene, threads, out_dir):
         OUT_DIR=out_dir,
         BENCH_ARGS="--no-build-bench --no-fused",
     )
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     best = {}
-    for j in json_lines(res.stdout):
+    for j in json_lines(run(cmd, env)):
         if j.get("type") != "render":
             continue
         t = j["threads"]
@@ -85,9 +93,8 @@ def run_quadray(args, scene, threads):
         "--threads",
         threads,
     ]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
     best = {}
-    for j in json_lines(res.stdout):
+    for j in json_lines(run(cmd)):
         if "primary_mrays" not in j:
             continue  # a width this CPU lacks ("status": "not run")
         if j["depth_pixels_differing_from_mono"] != 0:

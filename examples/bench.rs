@@ -303,8 +303,9 @@ fn depth_differences(a: &[f32], b: &[f32], diag: f32) -> usize {
 /// Times `runs` by embree-bench's rules: `frame(run)` traces one frame of a run and returns
 /// its primary, shadow and whole seconds. After each run's --warmup frames, one frame of
 /// every run a round, always in the same order, until every run has at least --frames
-/// frames and --min-time seconds of them; all redone up to --retries times while other processes take more than
-/// --noisy-pct of the CPUs, and the least disturbed attempt returned. The disturbance is
+/// frames and --min-time seconds of them; all redone up to --retries times while other
+/// processes take more than --noisy-pct of the CPUs, and the least disturbed attempt
+/// returned. The disturbance is
 /// measured over the whole loop and given to every run. One run at a time is the
 /// sequential benchmark; all of a scene's runs at once, `--interleave`.
 fn time_runs<R>(

@@ -48,7 +48,30 @@ def run(cmd, env=None):
     return res.stdout
 
 
-def run_embree(args, scene, threads, out_dir):
+def best_per_thread_count(lines, label):
+    """For each (threads, field), the fastest line's figure and its `label` (mode or kernel)."""
+    best = {}
+    for j in lines:
+        t = j["threads"]
+        for f in ("primary_mrays", "shadow_mrays"):
+            v = j.get(f)
+            if v is not None and ((t, f) not in best or v > best[(t, f)][0]):
+                best[(t, f)] = (v, j[label])
+    return best
+
+
+def thread_counts(s):
+    """`--threads`: a comma-separated list of positive integers."""
+    try:
+        counts = [int(t) for t in s.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of integers: {s!r}")
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"thread counts must be at least 1: {s!r}")
+    return counts
+
+
+def run_embree(args, scene, out_dir):
     cam = scene["camera"]
     cmd = [
         os.path.join(args.embree_dir, "run.sh"),
@@ -63,25 +86,17 @@ def run_embree(args, scene, threads, out_dir):
         os.environ,
         NAME=scene["name"],
         MODES=args.modes,
-        THREADS=threads,
+        THREADS=fmt(args.threads),
         QUIET_MAX_WAIT="0",
         RETRIES="0",
         OUT_DIR=out_dir,
         BENCH_ARGS="--no-build-bench --no-fused",
     )
-    best = {}
-    for j in json_lines(run(cmd, env)):
-        if j.get("type") != "render":
-            continue
-        t = j["threads"]
-        for f in ("primary_mrays", "shadow_mrays"):
-            v = j.get(f)
-            if v is not None and ((t, f) not in best or v > best[(t, f)][0]):
-                best[(t, f)] = (v, j["mode"])
-    return best
+    renders = [j for j in json_lines(run(cmd, env)) if j.get("type") == "render"]
+    return best_per_thread_count(renders, "mode")
 
 
-def run_quadray(args, scene, threads):
+def run_quadray(args, scene):
     cmd = [
         args.bench,
         "--manifest",
@@ -91,19 +106,14 @@ def run_quadray(args, scene, threads):
         "--kernel",
         "all",
         "--threads",
-        threads,
+        fmt(args.threads),
     ]
-    best = {}
-    for j in json_lines(run(cmd)):
-        if "primary_mrays" not in j:
-            continue  # a width this CPU lacks ("status": "not run")
+    # Lines without figures are widths this CPU lacks ("status": "not run").
+    timed = [j for j in json_lines(run(cmd)) if "primary_mrays" in j]
+    for j in timed:
         if j["depth_pixels_differing_from_mono"] != 0:
             sys.exit(f"{scene['name']} {j['kernel']}: depth differs from mono; not timing it")
-        t = j["threads"]
-        for f in ("primary_mrays", "shadow_mrays"):
-            if (t, f) not in best or j[f] > best[(t, f)][0]:
-                best[(t, f)] = (j[f], j["kernel"])
-    return best
+    return best_per_thread_count(timed, "kernel")
 
 
 def main():
@@ -111,7 +121,7 @@ def main():
     p.add_argument("--manifest", required=True)
     p.add_argument("--only", default="", help="comma-separated scene names (default: all)")
     p.add_argument("--pairs", type=int, default=3)
-    p.add_argument("--threads", default="1,2")
+    p.add_argument("--threads", type=thread_counts, default=[1, 2])
     p.add_argument("--embree-dir", default="/tmp/embree-bench")
     p.add_argument("--bench", default="target/release/examples/bench")
     p.add_argument("--modes", default="single,packet4,packet8,packet16,stream")
@@ -127,7 +137,6 @@ def main():
     unknown = set(wanted) - {s["name"] for s in scenes}
     if unknown:
         p.error(f"no such scene in the manifest: {', '.join(sorted(unknown))}")
-    threads = [int(t) for t in args.threads.split(",")]
     with tempfile.TemporaryDirectory() as scratch:
         for scene in scenes:
             if wanted and scene["name"] not in wanted:
@@ -141,10 +150,10 @@ def main():
                     print(f"{scene['name']} pair {i + 1}: {who}", file=sys.stderr)
                     if who == "embree":
                         out_dir = os.path.join(scratch, scene["name"])
-                        got[who] = run_embree(args, scene, args.threads, out_dir)
+                        got[who] = run_embree(args, scene, out_dir)
                     else:
-                        got[who] = run_quadray(args, scene, args.threads)
-                for t in threads:
+                        got[who] = run_quadray(args, scene)
+                for t in args.threads:
                     line = {"scene": scene["name"], "threads": t, "pair": i + 1, "first": order[0]}
                     for f in ("primary_mrays", "shadow_mrays"):
                         q, e = got["quadray"][(t, f)], got["embree"][(t, f)]
@@ -154,7 +163,7 @@ def main():
                         line[f"ratio_{kind}"] = round(q[0] / e[0], 3)
                         ratios.setdefault((t, kind), []).append(q[0] / e[0])
                     print(json.dumps(line), flush=True)
-            for t in threads:
+            for t in args.threads:
                 summary = {"scene": scene["name"], "threads": t, "pairs": args.pairs}
                 for kind in ("primary", "shadow"):
                     r = ratios[(t, kind)]

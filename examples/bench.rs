@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use clap::Parser;
 use quadray::accel::KdSettings;
-use quadray::kernel::{Camera, Kernel, KernelSelection};
+use quadray::kernel::{Camera, Kernel, KernelSelection, WorkCounts, take_work_counts};
 use quadray::sched::{
     DEFAULT_TILE, PrimaryPass, ShadowBuffers, ShadowPass, WorkerPool, decode_pfm, trace_primary,
     trace_primary_into, trace_shadows_into, write_pfm,
@@ -177,6 +177,8 @@ struct Run {
     /// Its depth image, checked before timing, and how many pixels differ from mono's.
     depth: Vec<f32>,
     differ: usize,
+    /// What its check pass's closest-hit walks did (`counters` feature only).
+    work: Option<WorkCounts>,
     primary: PrimaryPass,
     shadows: ShadowBuffers,
     last: ShadowPass,
@@ -371,6 +373,23 @@ fn tree_name(i: usize) -> &'static str {
     if i == 0 { "a" } else { "b" }
 }
 
+/// A run's work counts as JSON: the totals of its check pass, and per primary ray (a
+/// packet's walk, step or test counts once for all its lanes).
+fn work_json(c: &WorkCounts, rays: f64) -> serde_json::Value {
+    let per_ray = |n: u64| (n as f64 / rays * 1000.0).round() / 1000.0;
+    serde_json::json!({
+        "walks": c.walks,
+        "node_steps": c.node_steps,
+        "leaf_visits": c.leaf_visits,
+        "triangle_tests": c.triangle_tests,
+        "lanes_tested": c.lanes_tested,
+        "node_steps_per_ray": per_ray(c.node_steps),
+        "leaf_visits_per_ray": per_ray(c.leaf_visits),
+        "triangle_tests_per_ray": per_ray(c.triangle_tests),
+        "lanes_per_test": (c.lanes_tested as f64 / c.triangle_tests.max(1) as f64 * 1000.0).round() / 1000.0,
+    })
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -559,9 +578,12 @@ fn run(args: Args) -> Result<(), String> {
                     );
                     continue;
                 };
-                // Check before timing.
+                // Check before timing; with the `counters` feature this pass's work is
+                // the run's count (the timed frames would count the warm-up too).
+                take_work_counts();
                 let check = trace_primary(&pools[pi], sel, scene, &rays, tile)
                     .map_err(|e| e.to_string())?;
+                let work = take_work_counts();
                 let depth = check.depth();
                 runs.push(Run {
                     kernel: k,
@@ -571,6 +593,7 @@ fn run(args: Args) -> Result<(), String> {
                     tile,
                     differ: depth_differences(&depth, &ref_depth, diag),
                     depth,
+                    work,
                     primary: PrimaryPass::new(w, h, tile, sel.footprint()),
                     shadows: ShadowBuffers::default(),
                     last: ShadowPass::default(),
@@ -640,6 +663,9 @@ fn run(args: Args) -> Result<(), String> {
             });
             if args.versus.is_some() {
                 line["tree"] = tree_name(r.tree).into();
+            }
+            if let Some(c) = &r.work {
+                line["work"] = work_json(c, primary);
             }
             if let Some(o) = &other {
                 // Coded as embree-bench's shadow.bin: 0 lit, 1 blocked, 255 no hit.

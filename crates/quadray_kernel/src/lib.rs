@@ -22,6 +22,7 @@ pub mod plugin;
 mod ray;
 mod scene;
 mod simd;
+mod work;
 
 pub use camera::{Camera, CameraError, PrimaryRays};
 pub use dispatch::{
@@ -31,6 +32,7 @@ pub use dispatch::{
 pub use frustum::RayFrustum;
 pub use ray::{Hit, HitBatch, Ray, RayBatch, TraceStats, safe_rcp};
 pub use scene::{Instance, Scene, SceneError};
+pub use work::{WorkCounts, take_work_counts};
 
 /// The types most users need.
 pub mod prelude {

@@ -6,6 +6,7 @@ use std::mem::MaybeUninit;
 use quadray_accel::{KdTree, WaldTriangle};
 
 use crate::Hit;
+use crate::work;
 
 const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
 
@@ -264,6 +265,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
     let Some((mut tn, mut tf)) = clip_root(tree, r, best.t) else {
         return false;
     };
+    work::count!(work::count_walk());
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
@@ -286,6 +288,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
         // Descend to a leaf, pushing far children the ray also crosses.
         let mut n = node_at(nodes, node);
         while !n.is_leaf() {
+            work::count!(work::count_step());
             let a = n.axis();
             let d = (n.split() - r.o[a]) * r.rcp[a];
             let (near, far) = near_far(&n, a, neg_bits);
@@ -307,8 +310,10 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             n = node_at(nodes, node);
         }
         // Test the leaf's triangles.
+        work::count!(work::count_leaf());
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         for &ti in leaf_ids(leaf_tris, off, cnt) {
+            work::count!(work::count_test(1));
             let h = match &shear {
                 None => wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, best.t),
                 Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, best.t),

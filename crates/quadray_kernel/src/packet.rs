@@ -24,6 +24,7 @@ use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
 use crate::scene::{InstanceData, Scene, Xform};
 use crate::simd::Lanes;
+use crate::work;
 use crate::{HitBatch, RayBatch, TraceStats};
 
 const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
@@ -392,6 +393,7 @@ fn intersect_tree<L: Lanes>(
     if live == 0 || tree.bounds().is_empty() {
         return;
     }
+    work::count!(work::count_walk());
     let nodes = tree.nodes();
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
@@ -428,6 +430,7 @@ fn intersect_tree<L: Lanes>(
         // benches of `quadray_bench`; not kept.)
         let mut n = node_at(nodes, node);
         while !n.is_leaf() {
+            work::count!(work::count_step());
             let a = n.axis();
             let d = L::mul(L::sub(L::splat(n.split()), p.o[a]), p.rcp[a]);
             let (near, far) = near_far(&n, a, neg_bits);
@@ -465,6 +468,7 @@ fn intersect_tree<L: Lanes>(
             n = node_at(nodes, node);
         }
         // Leaf: masked updates of t, u, v and ids.
+        work::count!(work::count_leaf());
         let (off, cnt) = (n.leaf_offset(), n.leaf_count());
         if shear.is_none() {
             prefetch_tris(tris, leaf_ids(leaf_tris, off, cnt));
@@ -473,6 +477,7 @@ fn intersect_tree<L: Lanes>(
             if !tested.first_time(ti) {
                 continue;
             }
+            work::count!(work::count_test(L::bits(active).count_ones()));
             let h = match &shear {
                 None => wald_lanes::<L>(tri_at(tris, ti), p, hit.t),
                 Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, hit.t),

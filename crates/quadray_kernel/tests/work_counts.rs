@@ -4,7 +4,8 @@
 //! Without the feature there are no counts.
 //!
 //! One test in this binary: the counters are global, and tests run on parallel threads.
-//! CI runs it both ways: `cargo test -p quadray_kernel --features counters --test work_counts`.
+//! CI runs it both ways: plain `cargo test`, then
+//! `cargo test --features quadray_kernel/counters --test work_counts`.
 
 mod common;
 

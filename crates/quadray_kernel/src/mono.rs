@@ -8,8 +8,6 @@ use quadray_accel::{KdTree, WaldTriangle};
 use crate::Hit;
 use crate::work;
 
-const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
-
 // Unchecked reads of a tree's arrays. The builder establishes, and `KdTree::validate`
 // checks in the tests, that child, leaf and triangle indices are in range; `KdTree` has no
 // public constructor other than the builder.
@@ -90,21 +88,41 @@ pub(crate) fn tri_at(tris: &[WaldTriangle], i: u32) -> &WaldTriangle {
     unsafe { tris.get_unchecked(i as usize) }
 }
 
+/// `[x, y, z, x, y]`: the axes after `k` at `k + 1` and `k + 2`. Read through a table
+/// (`MOD3[k + 1]`), they cost Wald's test two loads and two bounds checks a triangle; on
+/// kitchen, without them, callgrind counts 5.4% fewer instructions in packet4's closest
+/// hits and 7.5% fewer in mono's.
+#[inline(always)]
+pub(crate) fn cyclic<F: Copy>(v: [F; 3]) -> [F; 5] {
+    [v[0], v[1], v[2], v[0], v[1]]
+}
+
 /// A ray prepared for one tree: origin, direction and reciprocal direction as arrays.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct MonoRay {
-    pub o: [f32; 3],
-    pub d: [f32; 3],
+    /// Origin and direction by axis, x, y and z, then x and y again ([`cyclic`]).
+    pub o: [f32; 5],
+    pub d: [f32; 5],
     pub rcp: [f32; 3],
     pub tmin: f32,
 }
 
 impl MonoRay {
+    /// The origin's three components.
+    #[inline(always)]
+    pub fn origin(&self) -> [f32; 3] {
+        [self.o[0], self.o[1], self.o[2]]
+    }
+    /// The direction's three components.
+    #[inline(always)]
+    pub fn direction(&self) -> [f32; 3] {
+        [self.d[0], self.d[1], self.d[2]]
+    }
     #[inline(always)]
     pub fn new(o: [f32; 3], d: [f32; 3], tmin: f32) -> MonoRay {
         MonoRay {
-            o,
-            d,
+            o: cyclic(o),
+            d: cyclic(d),
             rcp: [
                 crate::safe_rcp(d[0]),
                 crate::safe_rcp(d[1]),
@@ -127,8 +145,8 @@ fn on_plane(r: &MonoRay, a: usize, split: f32) -> bool {
 #[inline(always)]
 pub(crate) fn wald_test(
     rec: &WaldTriangle,
-    o: &[f32; 3],
-    d: &[f32; 3],
+    o: &[f32; 5],
+    d: &[f32; 5],
     tmin: f32,
     tbest: f32,
 ) -> Option<(f32, f32, f32)> {
@@ -136,7 +154,7 @@ pub(crate) fn wald_test(
     if k > 2 {
         return None;
     }
-    let (ku, kv) = (MOD3[k + 1], MOD3[k + 2]);
+    let (ku, kv) = (k + 1, k + 2);
     let den = (rec.nu * d[ku] + rec.nv * d[kv]) + d[k];
     let num = ((rec.nd - o[k]) - o[ku] * rec.nu) - o[kv] * rec.nv;
     let t = num / den;
@@ -270,7 +288,8 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let corners = tree.corners();
-    let shear = tree.watertight().then(|| Shear::of(&r.d));
+    let shear = tree.watertight().then(|| Shear::of(&r.direction()));
+    let o3 = r.origin();
     let neg = [
         (r.rcp[0] < 0.0) as usize,
         (r.rcp[1] < 0.0) as usize,
@@ -316,7 +335,7 @@ pub(crate) fn intersect_tree(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u
             work::count!(work::count_test(1));
             let h = match &shear {
                 None => wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, best.t),
-                Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, best.t),
+                Some(sh) => woop_test(corner_at(corners, ti), &o3, sh, r.tmin, best.t),
             };
             if let Some((t, u, v)) = h {
                 *best = Hit {
@@ -359,7 +378,8 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
     let leaf_tris = tree.leaf_triangles();
     let tris = tree.triangles();
     let corners = tree.corners();
-    let shear = tree.watertight().then(|| Shear::of(&r.d));
+    let shear = tree.watertight().then(|| Shear::of(&r.direction()));
+    let o3 = r.origin();
     let neg = [
         (r.rcp[0] < 0.0) as usize,
         (r.rcp[1] < 0.0) as usize,
@@ -399,7 +419,7 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
         for &ti in leaf_ids(leaf_tris, off, cnt) {
             let h = match &shear {
                 None => wald_test(tri_at(tris, ti), &r.o, &r.d, r.tmin, tmax),
-                Some(sh) => woop_test(corner_at(corners, ti), &r.o, sh, r.tmin, tmax),
+                Some(sh) => woop_test(corner_at(corners, ti), &o3, sh, r.tmin, tmax),
             };
             if h.is_some() {
                 return true;
@@ -420,11 +440,12 @@ pub(crate) fn occluded_tree(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
 /// Brute force: every record of the tree, no traversal. The reference for tests.
 pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: u32) -> bool {
     let mut found = false;
-    let shear = tree.watertight().then(|| Shear::of(&r.d));
+    let shear = tree.watertight().then(|| Shear::of(&r.direction()));
+    let o3 = r.origin();
     for (i, rec) in tree.triangles().iter().enumerate() {
         let h = match &shear {
             Some(sh) if !rec.is_degenerate() => {
-                woop_test(&tree.corners()[i], &r.o, sh, r.tmin, best.t)
+                woop_test(&tree.corners()[i], &o3, sh, r.tmin, best.t)
             }
             _ => wald_test(rec, &r.o, &r.d, r.tmin, best.t),
         };
@@ -444,13 +465,14 @@ pub(crate) fn intersect_brute(tree: &KdTree, r: &MonoRay, best: &mut Hit, inst: 
 
 /// Brute-force any hit.
 pub(crate) fn occluded_brute(tree: &KdTree, r: &MonoRay, tmax: f32) -> bool {
-    let shear = tree.watertight().then(|| Shear::of(&r.d));
+    let shear = tree.watertight().then(|| Shear::of(&r.direction()));
+    let o3 = r.origin();
     tree.triangles()
         .iter()
         .enumerate()
         .any(|(i, rec)| match &shear {
             Some(sh) if !rec.is_degenerate() => {
-                woop_test(&tree.corners()[i], &r.o, sh, r.tmin, tmax).is_some()
+                woop_test(&tree.corners()[i], &o3, sh, r.tmin, tmax).is_some()
             }
             _ => wald_test(rec, &r.o, &r.d, r.tmin, tmax).is_some(),
         })

@@ -16,8 +16,8 @@ use std::mem::MaybeUninit;
 use quadray_accel::{KdTree, MAX_TREE_DEPTH};
 
 use crate::mono::{
-    Shear, corner_at, leaf_ids, near_far, neg_bits, node_at, prefetch_children, prefetch_tris,
-    tri_at, woop_test,
+    Shear, corner_at, cyclic, leaf_ids, near_far, neg_bits, node_at, prefetch_children,
+    prefetch_tris, tri_at, woop_test,
 };
 
 use crate::mono::{self, MonoRay};
@@ -35,8 +35,10 @@ const MAX_LANES: usize = 32;
 
 #[derive(Clone, Copy)]
 struct Packet<L: Lanes> {
-    o: [L::F; 3],
-    d: [L::F; 3],
+    /// Origins and directions by axis, x, y and z, then x and y again ([`cyclic`]), so
+    /// that Wald's test finds the two axes after its `k` at `k + 1` and `k + 2`.
+    o: [L::F; 5],
+    d: [L::F; 5],
     rcp: [L::F; 3],
     tmin: L::F,
     /// Per axis, lanes whose reciprocal is the large stand-in (direction parallel to it).
@@ -140,7 +142,7 @@ fn wald_lanes<L: Lanes>(
     if k > 2 {
         return None;
     }
-    let (ku, kv) = (MOD3[k + 1], MOD3[k + 2]);
+    let (ku, kv) = (k + 1, k + 2);
     let (nu, nv) = (L::splat(rec.nu), L::splat(rec.nv));
     let den = L::add(
         L::add(L::mul(L::splat(rec.nu), p.d[ku]), L::mul(nv, p.d[kv])),
@@ -771,8 +773,8 @@ fn load_packet<L: Lanes>(rays: &RayArrays, base: usize) -> (Packet<L>, L::M, L::
     let (flat_mask, flat) = flat_lanes::<L>(&rcp);
     (
         Packet {
-            o,
-            d,
+            o: cyclic(o),
+            d: cyclic(d),
             rcp,
             tmin,
             flat_mask,
@@ -787,8 +789,8 @@ fn load_packet<L: Lanes>(rays: &RayArrays, base: usize) -> (Packet<L>, L::M, L::
 /// kernel's `xform_point` and `xform_vector`).
 #[inline(always)]
 fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
-    let mut o = p.o;
-    let mut d = p.d;
+    let mut o = [p.o[0], p.o[1], p.o[2]];
+    let mut d = [p.d[0], p.d[1], p.d[2]];
     for r in 0..3 {
         let (m0, m1, m2, t) = (
             L::splat(m[r]),
@@ -815,8 +817,8 @@ fn to_object<L: Lanes>(p: &Packet<L>, m: &Xform) -> Packet<L> {
     ];
     let (flat_mask, flat) = flat_lanes::<L>(&rcp);
     Packet {
-        o,
-        d,
+        o: cyclic(o),
+        d: cyclic(d),
         rcp,
         tmin: p.tmin,
         flat_mask,

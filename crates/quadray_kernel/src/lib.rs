@@ -4,6 +4,8 @@
 //! [`Scene`] of kd-trees and instances, the mono kernel ([`Scene::intersect`],
 //! [`Scene::occluded`]), the brute-force reference, and the SIMD packet kernels behind
 //! [`intersect_batch`] and [`occluded_batch`], chosen by a [`Kernel`] value.
+//! With the `counters` feature, the closest-hit walks count their node steps, leaf
+//! visits and triangle tests ([`take_work_counts`]).
 //!
 //! Leaves to other crates: building trees (`quadray_accel`), shading (`quadray_shade`),
 //! tiles and threads (`quadray_sched`).

@@ -376,7 +376,8 @@ fn tree_name(i: usize) -> &'static str {
 /// A run's work counts as JSON: the totals of its check pass, and per primary ray (a
 /// packet's walk, step or test counts once for all its lanes).
 fn work_json(c: &WorkCounts, rays: f64) -> serde_json::Value {
-    let per_ray = |n: u64| (n as f64 / rays * 1000.0).round() / 1000.0;
+    let round3 = |x: f64| (x * 1000.0).round() / 1000.0;
+    let per_ray = |n: u64| round3(n as f64 / rays);
     serde_json::json!({
         "walks": c.walks,
         "node_steps": c.node_steps,
@@ -386,7 +387,7 @@ fn work_json(c: &WorkCounts, rays: f64) -> serde_json::Value {
         "node_steps_per_ray": per_ray(c.node_steps),
         "leaf_visits_per_ray": per_ray(c.leaf_visits),
         "triangle_tests_per_ray": per_ray(c.triangle_tests),
-        "lanes_per_test": (c.lanes_tested as f64 / c.triangle_tests.max(1) as f64 * 1000.0).round() / 1000.0,
+        "lanes_per_test": round3(c.lanes_tested as f64 / c.triangle_tests.max(1) as f64),
     })
 }
 

@@ -3,8 +3,9 @@
 //!
 //! Compiled in only with the `counters` feature, which puts a relaxed atomic add on every
 //! step and test (it slows every kernel, so its timings are not the kernels' own); without
-//! it the counting statements are compiled out and [`take_work_counts`] returns `None`. The counts are
-//! global: every thread and every scene adds to the same totals until they are taken.
+//! it the counting statements are compiled out and [`take_work_counts`] returns `None`.
+//! The counts are global: every thread and every scene adds to the same totals until they
+//! are taken.
 
 /// What the closest-hit walks did since the last [`take_work_counts`]. A packet's walk
 /// counts once however many lanes it carries; a lane that a packet kernel hands to the

@@ -14,7 +14,7 @@ use clap::Parser;
 use quadray::accel::KdSettings;
 use quadray::kernel::{Camera, Kernel, KernelSelection, WorkCounts, take_work_counts};
 use quadray::sched::{
-    DEFAULT_TILE, PrimaryPass, ShadowBuffers, ShadowPass, WorkerPool, decode_pfm, trace_primary,
+    PrimaryPass, ShadowBuffers, ShadowPass, THROUGHPUT_TILE, WorkerPool, decode_pfm, trace_primary,
     trace_primary_into, trace_shadows_into, write_pfm,
 };
 use quadray::{Layout, prepare};
@@ -69,8 +69,9 @@ struct Args {
     #[arg(long)]
     interleave: bool,
     /// Tile sides in pixels, comma separated (each a run of its own, as thread counts are;
-    /// with --interleave, all in one loop, for A/B timing of tile sizes)
-    #[arg(long, default_values_t = [DEFAULT_TILE], value_delimiter = ',', value_parser = clap::value_parser!(u32).range(1..))]
+    /// with --interleave, all in one loop, for A/B timing of tile sizes); the default is
+    /// the scheduler's tile side for throughput passes
+    #[arg(long, default_values_t = [THROUGHPUT_TILE], value_delimiter = ',', value_parser = clap::value_parser!(u32).range(1..))]
     tile: Vec<u32>,
     /// Run every packet width on the portable backend (A/B against SIMD)
     #[arg(long)]

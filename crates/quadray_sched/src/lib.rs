@@ -22,7 +22,7 @@ pub use frame::{
 pub use output::{OutputError, decode_pfm, encode_pfm, write_pfm, write_png};
 pub use pool::{PoolError, WorkerPool};
 pub use tiles::{
-    DEFAULT_TILE, Tile, fill_primary, fill_primary_packets, for_each_packet_row,
+    DEFAULT_TILE, THROUGHPUT_TILE, Tile, fill_primary, fill_primary_packets, for_each_packet_row,
     for_each_packet_slot, packet_order, packet_slots, tiles,
 };
 

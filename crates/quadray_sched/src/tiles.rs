@@ -23,6 +23,15 @@ pub struct Tile {
 /// threads cost zuk's and legocar's shadow rays 1-5%.
 pub const DEFAULT_TILE: u32 = 32;
 
+/// Tile side of the ray-throughput passes ([`crate::trace_primary`] and
+/// [`crate::trace_shadows`], which trace without shading), bench's default: 64. One
+/// interleaved `bench --tile 32,64 --threads 1,2` loop per round, three rounds on Zen 5
+/// (stop 37), 64 over 32: primary rays 1.00-1.06x at one thread and 1.00-1.13x at two,
+/// shadow rays 1.00-1.08x and 0.96-1.12x (the interiors' packets 1.02-1.12x at two
+/// threads). Shaded frames stay at [`DEFAULT_TILE`]: in `render --tile 64` they took 0.95
+/// -1.25x the time (kitchen, bathroom and sibenik slower in five of nine pairs).
+pub const THROUGHPUT_TILE: u32 = 64;
+
 /// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4,
 /// within 4 and 2^28, the most pixels an image has), row by row; edge tiles are smaller.
 pub fn tiles(width: u32, height: u32, side: u32) -> Vec<Tile> {

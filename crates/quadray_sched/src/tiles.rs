@@ -23,13 +23,12 @@ pub struct Tile {
 /// threads cost zuk's and legocar's shadow rays 1-5%.
 pub const DEFAULT_TILE: u32 = 32;
 
-/// Tile side of the ray-throughput passes ([`crate::trace_primary`] and
-/// [`crate::trace_shadows`], which trace without shading), bench's default: 64. One
-/// interleaved `bench --tile 32,64 --threads 1,2` loop per round, three rounds on Zen 5
-/// (stop 37), 64 over 32: primary rays 1.00-1.06x at one thread and 1.00-1.13x at two,
-/// shadow rays 1.00-1.08x and 0.96-1.12x (the interiors' packets 1.02-1.12x at two
-/// threads). Shaded frames stay at [`DEFAULT_TILE`]: in `render --tile 64` they took 0.95
-/// -1.25x the time (kitchen, bathroom and sibenik slower in five of nine pairs).
+/// Tile side for the ray-throughput passes ([`crate::trace_primary`] and
+/// [`crate::trace_shadows`], which trace without shading): bench's default. Three
+/// interleaved rounds of `bench --tile 32,64 --threads 1,2` on Zen 5 (stop 37), 64 over 32:
+/// primary rays 0.99-1.07x at one thread and 1.00-1.13x at two, shadow rays 1.00-1.08x
+/// and 0.96-1.12x. Shaded frames stay at [`DEFAULT_TILE`]: with `render --tile 64` they
+/// took 0.89-1.25x the time, the interiors' longer in seven of nine pairs.
 pub const THROUGHPUT_TILE: u32 = 64;
 
 /// Cuts a `width x height` image into tiles of `side` (rounded up to a multiple of 4,

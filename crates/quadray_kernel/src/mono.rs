@@ -189,11 +189,7 @@ impl Shear {
     /// The shear for direction `d` along axis `kz` (normally its dominant axis).
     #[inline(always)]
     pub fn along(d: &[f32; 3], kz: usize) -> Shear {
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        if d[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
+        let (kx, ky) = Shear::axes(kz, d[kz] < 0.0);
         Shear {
             kx,
             ky,
@@ -202,6 +198,13 @@ impl Shear {
             sy: d[ky] / d[kz],
             sz: 1.0 / d[kz],
         }
+    }
+    /// The two axes across `kz`, in winding order: the next two, swapped when the ray
+    /// runs toward negative `kz` (shared by the packets' shear, so both pick the same).
+    #[inline(always)]
+    pub fn axes(kz: usize, negative: bool) -> (usize, usize) {
+        let (kx, ky) = ((kz + 1) % 3, (kz + 2) % 3);
+        if negative { (ky, kx) } else { (kx, ky) }
     }
     /// The shear along the dominant axis of `d`.
     #[inline(always)]

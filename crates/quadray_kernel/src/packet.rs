@@ -27,7 +27,6 @@ use crate::simd::Lanes;
 use crate::work;
 use crate::{HitBatch, RayBatch, TraceStats};
 
-const MOD3: [usize; 5] = [0, 1, 2, 0, 1];
 const STACK: usize = MAX_TREE_DEPTH as usize + 4;
 const NO_ID: u32 = u32::MAX;
 /// The widest packet (lane bits are a `u32`).
@@ -232,11 +231,7 @@ fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
     if along[kz] & L::bits(same) & live != live {
         return None;
     }
-    let mut kx = MOD3[kz + 1];
-    let mut ky = MOD3[kz + 2];
-    if first_neg {
-        std::mem::swap(&mut kx, &mut ky);
-    }
+    let (kx, ky) = Shear::axes(kz, first_neg);
     Some(PacketShear {
         kx,
         ky,

@@ -1,18 +1,42 @@
 //! A persistent pool of worker threads on crossbeam channels.
 //!
-//! Threads start once and live until the pool is dropped. Each call hands the workers a
-//! closure and a job count; workers pull job indices from one atomic counter (the only
-//! shared mutable state), so fast workers take more tiles. A panicking job is caught and
-//! reported as an error for that call; the call always returns, never hangs.
+//! A pool of `n` workers is the calling thread and `n - 1` helper threads, which start once
+//! and live until the pool is dropped. Each call hands the helpers a closure and a job
+//! count and works on the same jobs itself; all pull job indices from one atomic counter
+//! (the only shared mutable state), so fast workers take more tiles. A panicking job is
+//! caught and reported as an error for that call; the call always returns, never hangs.
+//!
+//! Why the caller works and helpers spin before they sleep: on this project's 2-vCPU test
+//! host, parked workers began a call's jobs 0.1-0.6 ms after it started, 5-21% of a
+//! 2-3 ms pass of a small scene at two threads (timers around `map`'s jobs).
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
-use crossbeam::channel::{Sender, bounded, unbounded};
+use crossbeam::channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
 
 type Task = Box<dyn FnOnce() + Send + 'static>;
+
+/// How long an idle thread polls its channel before it parks: longer than the gap between
+/// a frame's passes, short enough that an idle pool frees its cores within a millisecond.
+const SPIN: Duration = Duration::from_micros(500);
+
+/// The next message on `rx`, polled for up to [`SPIN`] before blocking; `None` once every
+/// sender is gone.
+fn recv_soon<T>(rx: &Receiver<T>) -> Option<T> {
+    let deadline = Instant::now() + SPIN;
+    loop {
+        match rx.try_recv() {
+            Ok(t) => return Some(t),
+            Err(TryRecvError::Disconnected) => return None,
+            Err(TryRecvError::Empty) if Instant::now() < deadline => std::hint::spin_loop(),
+            Err(TryRecvError::Empty) => return rx.recv().ok(),
+        }
+    }
+}
 
 /// Why a parallel call failed.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -36,7 +60,8 @@ impl std::fmt::Display for PoolError {
 }
 impl std::error::Error for PoolError {}
 
-/// Worker threads that live across frames.
+/// Worker threads that live across frames: the caller of [`WorkerPool::map`] and
+/// `workers - 1` helpers.
 pub struct WorkerPool {
     senders: Vec<Sender<Task>>,
     threads: Vec<JoinHandle<()>>,
@@ -45,13 +70,13 @@ pub struct WorkerPool {
 impl std::fmt::Debug for WorkerPool {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("WorkerPool")
-            .field("workers", &self.threads.len())
+            .field("workers", &self.workers())
             .finish()
     }
 }
 
 impl WorkerPool {
-    /// Starts `workers` threads.
+    /// A pool of `workers` workers: starts `workers - 1` helper threads.
     ///
     /// # Errors
     /// [`PoolError::NoWorkers`] for zero, [`PoolError::WorkerLost`] if a thread cannot start.
@@ -59,14 +84,15 @@ impl WorkerPool {
         if workers == 0 {
             return Err(PoolError::NoWorkers);
         }
-        let mut senders = Vec::with_capacity(workers);
-        let mut threads = Vec::with_capacity(workers);
-        for i in 0..workers {
+        let helpers = workers - 1;
+        let mut senders = Vec::with_capacity(helpers);
+        let mut threads = Vec::with_capacity(helpers);
+        for i in 1..workers {
             let (tx, rx) = unbounded::<Task>();
             let handle = std::thread::Builder::new()
                 .name(format!("quadray-worker-{i}"))
                 .spawn(move || {
-                    while let Ok(task) = rx.recv() {
+                    while let Some(task) = recv_soon(&rx) {
                         task();
                     }
                 })
@@ -77,13 +103,13 @@ impl WorkerPool {
         Ok(WorkerPool { senders, threads })
     }
 
-    /// Number of workers.
+    /// Number of workers, the calling thread included.
     pub fn workers(&self) -> usize {
-        self.threads.len()
+        self.threads.len() + 1
     }
 
-    /// Runs `f(i)` for every `i` in `0..jobs` on the workers and returns the results in
-    /// order. Blocks until every worker is done with this call.
+    /// Runs `f(i)` for every `i` in `0..jobs` on the calling thread and the helpers and
+    /// returns the results in order. Returns once every helper is done with this call.
     ///
     /// # Errors
     /// [`PoolError::JobPanicked`] if any job panicked (the other jobs still finish).
@@ -138,17 +164,15 @@ impl WorkerPool {
             }
         }
         drop(done_tx);
-        let mut lost = sent == 0;
+        // The caller is a worker too: its share returns once the counter runs out, and then
+        // at most one job per helper is left.
+        body();
         for _ in 0..sent {
-            if done_rx.recv().is_err() {
-                lost = true;
-                break;
+            if recv_soon(&done_rx).is_none() {
+                // Every task has finished or was dropped unrun (all the senders are gone),
+                // so nothing still borrows `body`; its jobs all ran, here or on a helper.
+                return Err(PoolError::WorkerLost);
             }
-        }
-        if lost {
-            // Finish the remaining jobs here so nothing borrowed outlives the call.
-            body();
-            return Err(PoolError::WorkerLost);
         }
         if panicked.load(Ordering::Relaxed) {
             return Err(PoolError::JobPanicked(
@@ -194,6 +218,48 @@ mod tests {
         });
         assert_eq!(r, Err(PoolError::JobPanicked("tile 17 failed".into())));
         assert_eq!(pool.map(3, |i| i + 1).unwrap(), vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn one_worker_is_the_calling_thread() {
+        let pool = WorkerPool::new(1).unwrap();
+        let me = std::thread::current().id();
+        let ids = pool.map(20, |_| std::thread::current().id()).unwrap();
+        assert!(ids.iter().all(|&id| id == me));
+        assert_eq!(pool.workers(), 1);
+    }
+
+    #[test]
+    fn the_caller_and_the_helper_share_the_jobs() {
+        let pool = WorkerPool::new(2).unwrap();
+        let me = std::thread::current().id();
+        // Jobs long enough that the helper, even woken from sleep, takes some of them.
+        let ids = pool
+            .map(40, |_| {
+                std::thread::sleep(Duration::from_millis(2));
+                std::thread::current().id()
+            })
+            .unwrap();
+        let mine = ids.iter().filter(|&&id| id == me).count();
+        assert!(mine > 0 && mine < ids.len(), "caller ran {mine} of 40 jobs");
+        assert_eq!(pool.workers(), 2);
+    }
+
+    #[test]
+    fn two_callers_can_share_one_pool() {
+        let pool = WorkerPool::new(2).unwrap();
+        std::thread::scope(|s| {
+            let a = s.spawn(|| pool.map(500, |i| i * 2).unwrap());
+            let b = s.spawn(|| pool.map(300, |i| i + 7).unwrap());
+            assert_eq!(
+                a.join().unwrap(),
+                (0..500).map(|i| i * 2).collect::<Vec<_>>()
+            );
+            assert_eq!(
+                b.join().unwrap(),
+                (0..300).map(|i| i + 7).collect::<Vec<_>>()
+            );
+        });
     }
 
     #[test]

@@ -32,7 +32,7 @@ struct Args {
     /// Image size WxH
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
-    /// Worker threads
+    /// Threads tracing tiles (this one and N - 1 helpers)
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Kernel: mono, packet4, packet8, packet16, packet32 or auto

@@ -48,7 +48,8 @@ pub struct RenderedImage {
 /// Frame settings.
 #[derive(Resource, Clone, Debug)]
 pub struct QuadraySettings {
-    /// Worker threads (2 by default); the pool is restarted when this changes.
+    /// Threads that trace a frame's tiles (2 by default): the render system's own thread
+    /// and `workers - 1` helpers. The pool is restarted when this changes.
     pub workers: usize,
     /// Frame settings.
     pub render: RenderSettings,

@@ -2,7 +2,7 @@
 //! median over frames, one JSON line per (scene, kernel, threads).
 //!
 //! `cargo run --release --example bench -- --scene FILE --camera ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov --light x,y,z
-//!  [--size 800x600] [--kernel all] [--threads 1,2] [--frames 10] [--min-time 1] [--depth out.pfm]`
+//!  [--size 800x600] [--kernel all|mono,packet16,...] [--threads 1,2] [--frames 10] [--min-time 1] [--depth out.pfm]`
 //! or `--manifest ../shared/scenes/scenes.json [--only NAME]`.
 
 mod common;
@@ -39,7 +39,8 @@ struct Args {
     only: Option<String>,
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
-    /// mono, packet4, packet8, packet16, packet32, auto, or all
+    /// Kernels, comma separated: mono, packet4, packet8, packet16, packet32, auto, or all
+    /// (mono and every packet width)
     #[arg(long, default_value = "all")]
     kernel: String,
     /// Thread counts, comma separated
@@ -141,6 +142,27 @@ struct Args {
     /// trees' kernels are checked against mono's depth image on tree a
     #[arg(long)]
     versus: Option<String>,
+}
+
+/// The kernels of a comma-separated `--kernel` list, in its order and each once; `all` is
+/// mono and every packet width.
+fn parse_kernels(list: &str) -> Result<Vec<Kernel>, String> {
+    let mut kernels = Vec::new();
+    for name in list.split(',').map(str::trim) {
+        let named: Vec<Kernel> = if name == "all" {
+            std::iter::once(Kernel::Mono)
+                .chain(Kernel::PACKETS)
+                .collect()
+        } else {
+            vec![Kernel::from_name(name).ok_or_else(|| format!("unknown kernel {name:?}"))?]
+        };
+        for k in named {
+            if !kernels.contains(&k) {
+                kernels.push(k);
+            }
+        }
+    }
+    Ok(kernels)
 }
 
 /// Sets the tree setting named `key` (an override flag's name without its dashes, as
@@ -417,16 +439,7 @@ fn run(args: Args) -> Result<(), String> {
             light,
         }]
     };
-    let kernels: Vec<Kernel> = if args.kernel == "all" {
-        std::iter::once(Kernel::Mono)
-            .chain(Kernel::PACKETS)
-            .collect()
-    } else {
-        vec![
-            Kernel::from_name(&args.kernel)
-                .ok_or_else(|| format!("unknown kernel {:?}", args.kernel))?,
-        ]
-    };
+    let kernels = parse_kernels(&args.kernel)?;
     let threads: Vec<usize> = args.threads.iter().map(|&n| usize::from(n)).collect();
     let tiles = &args.tile;
     let (w, h) = args.size;

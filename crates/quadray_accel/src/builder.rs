@@ -150,7 +150,11 @@ impl KdSettings {
         bin_sample: 128,
         ..Self::BALANCED
     };
-    /// Slower builds: the exact event sweep for nodes of up to 256 references.
+    /// Slower builds: the exact event sweep for nodes of up to 256 references, and 64 bins
+    /// above. For static scenes: on the 2-vCPU Zen 5 EPYC of stop 39, both trees in one
+    /// process (`bench --versus bins=64,exact=256`, every kernel, one and two threads), its
+    /// rays ran 1.01-1.11x as fast as BALANCED's on every shared scene (primary; shadows
+    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s).
     pub const QUALITY: KdSettings = KdSettings {
         bins: 64,
         exact_below: 256,
@@ -252,6 +256,7 @@ impl WorkBuffers {
     }
 }
 
+#[derive(Debug)]
 struct Split {
     axis: usize,
     pos: f32,
@@ -852,14 +857,18 @@ impl<'a> Builder<'a> {
     }
 
     /// A plane position just past `p` (a corner coordinate) in direction `side` (+1 or -1),
-    /// by [`MIN_CELL`] of the scale. Exact candidates taken at corners put vertices in
+    /// by twice [`MIN_CELL`] of the scale. Exact candidates taken at corners put vertices in
     /// split planes, where a triangle that only touches the plane lies on one side and a
     /// ray through the corner of two such planes can pass between cells whose triangles do
     /// not report the shared vertex (measured: 477 of 664k rays through a sphere's vertices
-    /// leaked with the watertight test); moved off, every corner is inside its cell.
+    /// leaked with the watertight test); moved off, every corner is inside its cell. Twice
+    /// the thinnest cell, so that a corner on the node's face gives a cut that
+    /// [`Self::thick_enough`] takes: moved by exactly one, rounding rejected about half of
+    /// them, and with them the cuts that set apart triangles lying in a face (bathroom's
+    /// tiles; its QUALITY tree's SAH cost was 84.9 with one, 78.1 with two).
     #[inline]
     fn clear_of(&self, p: f32, side: f32) -> f32 {
-        p + side * self.min_cell(p)
+        p + side * (2.0 * self.min_cell(p))
     }
 
     /// The thinnest cell allowed at coordinate `p` ([`MIN_CELL`] of its size and the mesh's).
@@ -1613,6 +1622,81 @@ mod tests {
         }
         let empty = KdTree::build(&Mesh::default());
         assert_eq!(empty.stats().sah_cost, empty.compute_sah());
+    }
+
+    /// A builder over `mesh` for calling its split searches directly.
+    fn builder_for<'a>(s: &'a KdSettings, mesh: &'a Mesh, scale: f32) -> Builder<'a> {
+        Builder::start(s, mesh, 30, scale, vec![], WorkBuffers::default(), None)
+    }
+
+    #[test]
+    fn a_corner_on_the_node_face_gives_a_cut_thick_enough_to_take() {
+        let mesh = wavy_grid(2, 0.0);
+        let mut u = uniform(7);
+        for scale in [0.01f32, 1.0, 5.0, 300.0] {
+            let bld = builder_for(&KdSettings::QUALITY, &mesh, scale);
+            for _ in 0..2000 {
+                // Faces at coordinates from -1000 to 1000 times the scale, both sides.
+                let lo = (u() * 2.0 - 1.0) * scale * 10f32.powi((u() * 4.0) as i32 - 1);
+                let b = Aabb {
+                    min: Vec3::splat(lo),
+                    max: Vec3::splat(lo + scale),
+                };
+                let up = bld.clear_of(b.min.x, 1.0);
+                let down = bld.clear_of(b.max.x, -1.0);
+                assert!(bld.thick_enough(&b, 0, up), "{lo} + {scale}: {up}");
+                assert!(bld.thick_enough(&b, 0, down), "{lo} + {scale}: {down}");
+            }
+        }
+    }
+
+    #[test]
+    fn exact_sweeps_cut_off_triangles_lying_in_the_node_face() {
+        // References lying flat in the node's bottom face, and four in its upper half: the
+        // cheapest cut sets the flat ones apart just above the face (SAH about 11.3, where
+        // cutting at the upper ones costs 15.3). Binning finds a cut like it a bin up;
+        // both exact searches must find it too, wherever the face lies.
+        let mesh = wavy_grid(2, 0.0);
+        let s = KdSettings::QUALITY;
+        let mut u = uniform(11);
+        for _ in 0..500 {
+            let z0 = (u() * 2.0 - 1.0) * 100.0;
+            let b = Aabb {
+                min: Vec3::new(0.0, 0.0, z0),
+                max: Vec3::new(1.0, 1.0, z0 + 1.0),
+            };
+            let flat = |i: u32| Ref {
+                lo: [(i % 4) as f32 / 4.0, (i / 4) as f32 / 4.0, z0],
+                tri: i,
+                hi: [(i % 4) as f32 / 4.0 + 0.25, (i / 4) as f32 / 4.0 + 0.25, z0],
+                _pad: 0,
+            };
+            let upper = |i: u32| Ref {
+                lo: [0.5 * (i % 2) as f32, 0.5 * (i / 2) as f32, z0 + 0.5],
+                tri: 16 + i,
+                hi: [
+                    0.5 * (i % 2) as f32 + 0.5,
+                    0.5 * (i / 2) as f32 + 0.5,
+                    z0 + 1.0,
+                ],
+                _pad: 0,
+            };
+            let mut bld = builder_for(&s, &mesh, 105.0);
+            let refs: Vec<Ref> = (0..16).map(flat).chain((0..4).map(upper)).collect();
+            let exact = bld.exact_split(&refs, &b).expect("a cut");
+            let binned = bld.binned_split(&refs, &b).expect("a cut");
+            assert!(
+                exact.cost <= binned.cost,
+                "{z0}: {exact:?} against {binned:?}"
+            );
+            let few: Vec<Ref> = (0..8).map(flat).chain((0..4).map(upper)).collect();
+            let small = bld.small_split(&few, &b).expect("a cut");
+            let small_binned = bld.binned_split(&few, &b).expect("a cut");
+            assert!(
+                small.cost <= small_binned.cost,
+                "{z0}: {small:?} against {small_binned:?}"
+            );
+        }
     }
 
     #[test]

@@ -1682,20 +1682,27 @@ mod tests {
                 _pad: 0,
             };
             let mut bld = builder_for(&s, &mesh, 105.0);
-            let refs: Vec<Ref> = (0..16).map(flat).chain((0..4).map(upper)).collect();
-            let exact = bld.exact_split(&refs, &b).expect("a cut");
-            let binned = bld.binned_split(&refs, &b).expect("a cut");
-            assert!(
-                exact.cost <= binned.cost,
-                "{z0}: {exact:?} against {binned:?}"
-            );
+            let many: Vec<Ref> = (0..16).map(flat).chain((0..4).map(upper)).collect();
             let few: Vec<Ref> = (0..8).map(flat).chain((0..4).map(upper)).collect();
-            let small = bld.small_split(&few, &b).expect("a cut");
-            let small_binned = bld.binned_split(&few, &b).expect("a cut");
-            assert!(
-                small.cost <= small_binned.cost,
-                "{z0}: {small:?} against {small_binned:?}"
-            );
+            let found = [
+                (
+                    "exact",
+                    bld.exact_split(&many, &b),
+                    bld.binned_split(&many, &b),
+                ),
+                (
+                    "small",
+                    bld.small_split(&few, &b),
+                    bld.binned_split(&few, &b),
+                ),
+            ];
+            for (search, cut, binned) in found {
+                let (cut, binned) = (cut.expect("a cut"), binned.expect("a cut"));
+                assert!(
+                    cut.cost <= binned.cost,
+                    "{search} at {z0}: {cut:?} against {binned:?}"
+                );
+            }
         }
     }
 

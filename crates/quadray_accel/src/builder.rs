@@ -1636,7 +1636,7 @@ mod tests {
         for scale in [0.01f32, 1.0, 5.0, 300.0] {
             let bld = builder_for(&KdSettings::QUALITY, &mesh, scale);
             for _ in 0..2000 {
-                // Faces at coordinates from -1000 to 1000 times the scale, both sides.
+                // Faces at coordinates up to 100 times the scale, either sign.
                 let lo = (u() * 2.0 - 1.0) * scale * 10f32.powi((u() * 4.0) as i32 - 1);
                 let b = Aabb {
                     min: Vec3::splat(lo),

@@ -11,6 +11,11 @@ two bests taken at different moments.
     tools/embree_pairs.py --manifest ../shared/scenes/scenes.json [--only kitchen,bathroom]
         [--pairs 3] [--threads 1,2] [--embree-dir /tmp/embree-bench]
         [--bench target/release/examples/bench] [--modes single,packet4,packet8,packet16,stream]
+        [--quality medium|high]
+
+`--quality` picks both builds: medium (the default) is Embree's default build
+(`RTC_BUILD_QUALITY_MEDIUM`) against `bench`'s default preset (balanced); high is Embree's
+`--quality high` (its spatial-split build) against `--preset quality`.
 
 Build both first: `cargo build --release --example bench` and embree-bench's `build.sh`
 (see ../shared/tools/embree-bench/README.md). Prints one JSON line per pair and one
@@ -71,6 +76,10 @@ def thread_counts(s):
     return counts
 
 
+# The quadray build set against each Embree build quality.
+QUADRAY_PRESET = {"medium": "balanced", "high": "quality"}
+
+
 def run_embree(args, scene, out_dir):
     cam = scene["camera"]
     cmd = [
@@ -90,7 +99,7 @@ def run_embree(args, scene, out_dir):
         QUIET_MAX_WAIT="0",
         RETRIES="0",
         OUT_DIR=out_dir,
-        BENCH_ARGS="--no-build-bench --no-fused",
+        BENCH_ARGS=f"--no-build-bench --no-fused --quality {args.quality}",
     )
     renders = [j for j in json_lines(run(cmd, env)) if j.get("type") == "render"]
     return best_per_thread_count(renders, "mode")
@@ -107,6 +116,8 @@ def run_quadray(args, scene):
         "all",
         "--threads",
         fmt(args.threads),
+        "--preset",
+        QUADRAY_PRESET[args.quality],
     ]
     # Lines without figures are widths this CPU lacks ("status": "not run").
     timed = [j for j in json_lines(run(cmd)) if "primary_mrays" in j]
@@ -125,6 +136,12 @@ def main():
     p.add_argument("--embree-dir", default="/tmp/embree-bench")
     p.add_argument("--bench", default="target/release/examples/bench")
     p.add_argument("--modes", default="single,packet4,packet8,packet16,stream")
+    p.add_argument(
+        "--quality",
+        choices=sorted(QUADRAY_PRESET),
+        default="medium",
+        help="build quality of both tracers (high: Embree's high against quadray's quality)",
+    )
     args = p.parse_args()
     if args.pairs < 1:
         p.error("--pairs must be at least 1")
@@ -154,7 +171,13 @@ def main():
                     else:
                         got[who] = run_quadray(args, scene)
                 for t in args.threads:
-                    line = {"scene": scene["name"], "threads": t, "pair": i + 1, "first": order[0]}
+                    line = {
+                        "scene": scene["name"],
+                        "threads": t,
+                        "pair": i + 1,
+                        "first": order[0],
+                        "quality": args.quality,
+                    }
                     for f in ("primary_mrays", "shadow_mrays"):
                         q, e = got["quadray"][(t, f)], got["embree"][(t, f)]
                         kind = f.split("_")[0]
@@ -164,7 +187,12 @@ def main():
                         ratios.setdefault((t, kind), []).append(q[0] / e[0])
                     print(json.dumps(line), flush=True)
             for t in args.threads:
-                summary = {"scene": scene["name"], "threads": t, "pairs": args.pairs}
+                summary = {
+                    "scene": scene["name"],
+                    "threads": t,
+                    "pairs": args.pairs,
+                    "quality": args.quality,
+                }
                 for kind in ("primary", "shadow"):
                     r = ratios[(t, kind)]
                     summary[f"{kind}_median"] = round(statistics.median(r), 3)

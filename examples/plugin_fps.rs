@@ -6,11 +6,14 @@
 //!
 //! `cargo run --release --example plugin_fps -- --manifest ../shared/scenes/scenes.json
 //!  [--only NAME] [--kernel auto,mono] [--workers 1,2] [--layout instanced,flatten]
-//!  [--frames 15] [--size 800x600]`
+//!  [--frames 15] [--size 800x600] [--trees refined|first]`
 //!
 //! One JSON line per (scene, layout, kernel, workers): the median frame's wall time and fps, and the
 //! median of each part of it from `RenderStatus` and `TreeCache`: tree rebuilds, the top
 //! level, and the workers' time in tracing, shading and the rest (summed over workers).
+//! With `--trees refined` (the default) frames are timed once every mesh has its refined
+//! tree (`AccelSettings::refine`), and `refine_s` is how long after the first frame that
+//! took; `--trees first` turns refining off and times the trees built in the first frame.
 
 mod common;
 
@@ -21,7 +24,7 @@ use bevy_app::App;
 use bevy_ecs::prelude::*;
 use clap::Parser;
 use quadray::kernel::Kernel;
-use quadray::plugin::{QuadraySettings, RenderStatus, TreeCache, spawn_gltf};
+use quadray::plugin::{AccelSettings, QuadraySettings, RenderStatus, TreeCache, spawn_gltf};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -47,6 +50,10 @@ struct Args {
     /// under the top level), flatten (one static mesh)
     #[arg(long, default_value = "instanced,flatten", value_delimiter = ',', value_parser = common::parse_layout)]
     layout: Vec<quadray::Layout>,
+    /// Which trees frames are timed through: refined (wait for every mesh's refined tree)
+    /// or first (refining off)
+    #[arg(long, default_value = "refined", value_parser = ["refined", "first"])]
+    trees: String,
 }
 
 fn parse_kernel(s: &str) -> Result<Kernel, String> {
@@ -73,6 +80,10 @@ fn main() {
         data.lights.clear();
         let mut app = App::new();
         app.add_plugins(QuadrayPlugins);
+        let refine = args.trees == "refined";
+        if !refine {
+            app.world_mut().resource_mut::<AccelSettings>().refine = None;
+        }
         if let Err(e) = spawn_gltf(app.world_mut(), data, w, h, layout) {
             common::die(format!("{}: {e}", scene.file.display()));
         }
@@ -85,6 +96,31 @@ fn main() {
             .iter(app.world())
             .count();
         let mut skipped = Vec::new();
+        // Frames render while the refined trees build, as in an app; the time until the
+        // last one is in is reported, and the timed frames come after it.
+        let start = Instant::now();
+        let mut f = 0;
+        loop {
+            app.update();
+            common::check_frame(app.world().resource::<RenderStatus>(), f, &mut skipped);
+            f += 1;
+            let cache = app.world().resource::<TreeCache>();
+            if let Some((e, msg)) = cache.failed_refinements.first() {
+                common::die(format!(
+                    "{}: refined build of {e:?} failed: {msg}",
+                    scene.name
+                ));
+            }
+            if cache.unrefined == 0 {
+                break;
+            }
+        }
+        let refine_s = if refine {
+            Some((start.elapsed().as_secs_f64() * 100.0).round() / 100.0)
+        } else {
+            None
+        };
+        let refined = app.world().resource::<TreeCache>().refinements;
         for &kernel in &args.kernel {
             for &workers in &args.workers {
                 app.world_mut().resource_mut::<QuadraySettings>().workers = workers as usize;
@@ -128,6 +164,9 @@ fn main() {
                         "width": w,
                         "height": h,
                         "frames": args.frames,
+                        "trees": args.trees,
+                        "refined_trees": refined,
+                        "refine_s": refine_s,
                         "frame_ms": round(frame),
                         "fps": round(1e3 / frame),
                         "rebuild_ms": round(rebuild),

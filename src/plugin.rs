@@ -13,8 +13,8 @@ use quadray_kernel::SceneError;
 use crate::Layout;
 
 pub use quadray_accel::plugin::{
-    AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, TraceMesh, TreeCache,
-    drop_removed_trees, rebuild_dirty_trees,
+    AccelPlugin, AccelSettings, Deforming, MeshInstance, QuadraySystems, Refiner, TraceMesh,
+    TreeCache, drop_removed_trees, rebuild_dirty_trees, refine_static_trees,
 };
 pub use quadray_kernel::plugin::{KernelCapabilities, KernelPlugin, TraceKernel};
 pub use quadray_sched::plugin::{

@@ -7,7 +7,8 @@ use bevy_ecs::prelude::*;
 use bevy_transform::components::Transform;
 use quadray::kernel::Kernel;
 use quadray::plugin::{
-    MeshInstance, QuadraySettings, RenderStatus, TraceMaterials, TreeCache, spawn_gltf,
+    AccelSettings, Deforming, MeshInstance, QuadraySettings, RenderStatus, TraceMaterials,
+    TreeCache, spawn_gltf,
 };
 use quadray::prelude::*;
 
@@ -462,4 +463,131 @@ fn gltf_materials_are_entities_that_edit_their_slot() {
         image(&mut app) == after,
         "despawning the material changed its slot"
     );
+}
+
+/// Updates until no mesh waits for its refined tree; fails after a minute.
+fn until_refined(app: &mut App) {
+    let start = std::time::Instant::now();
+    loop {
+        app.update();
+        if app.world().resource::<TreeCache>().unrefined == 0 {
+            return;
+        }
+        assert!(
+            start.elapsed().as_secs() < 60,
+            "refined trees did not arrive within a minute"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
+
+fn tree_of(app: &App, mesh: Entity) -> Arc<quadray::accel::KdTree> {
+    app.world().resource::<TreeCache>().trees[&mesh].clone()
+}
+
+#[test]
+fn unchanged_meshes_get_refined_trees_that_draw_the_same_picture() {
+    let mut app = app();
+    app.world_mut().resource_mut::<AccelSettings>().refine_after = 3;
+    app.update();
+    let first = image(&mut app);
+    let cache = app.world().resource::<TreeCache>();
+    let meshes = cache.trees.len();
+    let before = cache.trees.clone();
+    assert!(meshes > 1);
+    assert_eq!((cache.refinements, cache.unrefined), (0, meshes));
+    // Frames 2 and 3 wait; the first refined build starts in frame 4.
+    app.update();
+    app.update();
+    let cache = app.world().resource::<TreeCache>();
+    assert_eq!((cache.refinements, cache.unrefined), (0, meshes));
+    until_refined(&mut app);
+    let cache = app.world().resource::<TreeCache>();
+    assert_eq!(cache.refinements, meshes as u64);
+    assert!(cache.failed_refinements.is_empty());
+    for (e, tree) in &cache.trees {
+        assert!(!Arc::ptr_eq(tree, &before[e]), "{e:?} kept its first tree");
+    }
+    assert_eq!(rebuilds(&app), meshes as u64, "refining is not rebuilding");
+    // The same triangles in another tree: the same hits, so the same picture, but for
+    // exact ties between triangles sharing an edge.
+    let now = image(&mut app);
+    let differ = first
+        .chunks(4)
+        .zip(now.chunks(4))
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(differ * 1000 < 160 * 120, "{differ} pixels changed");
+}
+
+/// A grid of `n` by `n` cells, two triangles each, at height `y`.
+fn grid(n: usize, y: f32) -> quadray::accel::Mesh {
+    let mut tris = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            let p = |a: usize, b: usize| glam::Vec3::new(a as f32, y, b as f32);
+            tris.push([p(i, j), p(i + 1, j), p(i, j + 1)]);
+            tris.push([p(i + 1, j), p(i + 1, j + 1), p(i, j + 1)]);
+        }
+    }
+    quadray::accel::Mesh::from_soup(&tris)
+}
+
+#[test]
+fn a_mesh_edited_while_its_refined_tree_builds_gets_one_of_its_new_triangles() {
+    let mut app = App::new();
+    app.add_plugins(QuadrayPlugins);
+    app.world_mut().resource_mut::<AccelSettings>().refine_after = 0;
+    let mesh = app
+        .world_mut()
+        .spawn(TraceMesh(Arc::new(grid(150, 0.0))))
+        .id();
+    app.world_mut()
+        .spawn((MeshInstance(mesh), Transform::default()));
+    // Frame 1 builds the first tree and starts the refined build of those triangles.
+    app.update();
+    assert_eq!(tree_of(&app, mesh).stats().triangles, 2 * 150 * 150);
+    app.world_mut().get_mut::<TraceMesh>(mesh).unwrap().0 = Arc::new(grid(20, 1.0));
+    until_refined(&mut app);
+    let cache = app.world().resource::<TreeCache>();
+    assert_eq!(
+        cache.refinements, 1,
+        "one refined tree, of the new triangles"
+    );
+    assert_eq!(tree_of(&app, mesh).stats().triangles, 2 * 20 * 20);
+}
+
+#[test]
+fn deforming_meshes_and_refining_off_keep_their_first_trees() {
+    for deforming in [true, false] {
+        let mut app = App::new();
+        app.add_plugins(QuadrayPlugins);
+        {
+            let mut s = app.world_mut().resource_mut::<AccelSettings>();
+            s.refine_after = 0;
+            if !deforming {
+                s.refine = None;
+            }
+        }
+        let mut e = app.world_mut().spawn(TraceMesh(Arc::new(grid(30, 0.0))));
+        if deforming {
+            e.insert(Deforming);
+        }
+        let mesh = e.id();
+        app.world_mut()
+            .spawn((MeshInstance(mesh), Transform::default()));
+        app.update();
+        let first = tree_of(&app, mesh);
+        for _ in 0..10 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            app.update();
+        }
+        let cache = app.world().resource::<TreeCache>();
+        assert_eq!(
+            (cache.refinements, cache.unrefined),
+            (0, 0),
+            "deforming: {deforming}"
+        );
+        assert!(Arc::ptr_eq(&first, &tree_of(&app, mesh)));
+    }
 }

@@ -1,7 +1,8 @@
 //! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, - and = change
 //! the exposure by half a stop, T cycles the tone curve, F12 saves a PNG. The title shows
 //! fps, Mrays/s traced (primary, shadow and secondary), the kernel, the worker count and
-//! the exposure and tone curve. While the camera rests, frames with jittered sub-pixel samples accumulate
+//! the exposure and tone curve, and how many meshes still wait for their refined trees.
+//! While the camera rests, frames with jittered sub-pixel samples accumulate
 //! into a smoother image.
 //!
 //! `cargo run --release --example viewer -- [--scene FILE] [--workers 2] [--frames N --out DIR]`
@@ -234,8 +235,18 @@ fn main() {
             }
             let fps = 1.0 / img.seconds.max(1e-9);
             let st = app.world().resource::<RenderStatus>();
+            // Meshes whose QUALITY trees are still building in the background.
+            let unrefined = app
+                .world()
+                .resource::<quadray::plugin::TreeCache>()
+                .unrefined;
+            let refining = if unrefined > 0 {
+                format!(" | refining {unrefined} trees")
+            } else {
+                String::new()
+            };
             win.set_title(&format!(
-                "quadray | {fps:.1} fps | {:.1} Mrays/s traced | {} | {workers} workers | {accumulated} samples | EV {:+.1} {} | trace+shade {:.1} ms, present {present_ms:.1} ms",
+                "quadray | {fps:.1} fps | {:.1} Mrays/s traced | {} | {workers} workers | {accumulated} samples | EV {:+.1} {} | trace+shade {:.1} ms, present {present_ms:.1} ms{refining}",
                 img.rays_traced as f64 * fps / 1e6,
                 kernel.name(),
                 display.exposure,

@@ -444,13 +444,8 @@ fn run(args: Args) -> Result<(), String> {
     let tiles = &args.tile;
     let (w, h) = args.size;
     let cpu = cpu_model();
-    let mut kd = match args.preset.as_str() {
-        "fast" => KdSettings::FAST,
-        "balanced" => KdSettings::BALANCED,
-        "quality" => KdSettings::QUALITY,
-        "rebuild" => KdSettings::REBUILD,
-        p => return Err(format!("unknown preset {p:?}")),
-    };
+    let mut kd = KdSettings::preset(&args.preset)
+        .ok_or_else(|| format!("unknown preset {:?}", args.preset))?;
     kd.watertight = args.watertight;
     // The override flags go through the one map of setting names that --versus uses.
     for (key, value) in [
@@ -492,13 +487,7 @@ fn run(args: Args) -> Result<(), String> {
         let tris = data.triangle_count();
         if args.build_only {
             let mesh = data.flatten();
-            for (name, preset) in [
-                ("fast", KdSettings::FAST),
-                ("balanced", KdSettings::BALANCED),
-                ("quality", KdSettings::QUALITY),
-                ("rebuild", KdSettings::REBUILD),
-                ("custom", kd),
-            ] {
+            for (name, preset) in KdSettings::PRESETS.into_iter().chain([("custom", kd)]) {
                 if !args.build_presets.split(',').any(|p| p.trim() == name) {
                     continue;
                 }

@@ -1,7 +1,8 @@
 //! Renders one shaded frame headless to a PNG (and optionally a depth PFM).
 //!
 //! `cargo run --release --example render -- [--scene FILE] [--camera ex,ey,ez:tx,ty,tz:ux,uy,uz:vfov]
-//!  [--light x,y,z] [--size 800x600] [--threads N] [--kernel auto] [--out frame.png] [--depth depth.pfm]`
+//!  [--light x,y,z] [--size 800x600] [--threads N] [--kernel auto] [--preset balanced]
+//!  [--out frame.png] [--depth depth.pfm]`
 
 mod common;
 
@@ -38,6 +39,10 @@ struct Args {
     /// Kernel: mono, packet4, packet8, packet16, packet32 or auto
     #[arg(long, default_value = "auto")]
     kernel: String,
+    /// kd-tree preset: fast, balanced or quality (about twice balanced's build time for
+    /// 1-11% faster rays), or rebuild
+    #[arg(long, default_value = "balanced", value_parser = common::parse_preset)]
+    preset: quadray::accel::KdSettings,
     /// Samples per pixel along each axis (n x n stratified), 1 to 16
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
     spp: u32,
@@ -117,8 +122,7 @@ fn run(args: Args) -> Result<(), String> {
         eprintln!("warning: {w}");
     }
     let has_lights = !data.lights.is_empty();
-    let mut prepared =
-        prepare(data, Layout::Flatten, &Default::default()).map_err(|e| e.to_string())?;
+    let mut prepared = prepare(data, Layout::Flatten, &args.preset).map_err(|e| e.to_string())?;
     let camera = args
         .camera
         .or(prepared.camera)

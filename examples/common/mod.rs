@@ -292,3 +292,14 @@ pub fn manifest_scenes(path: &Path, only: Option<&str>) -> Result<Vec<ManifestSc
     }
     Ok(scenes)
 }
+
+/// A kd-tree preset by name (`KdSettings::PRESETS`), for `--preset`.
+pub fn parse_preset(s: &str) -> Result<quadray::accel::KdSettings, String> {
+    quadray::accel::KdSettings::preset(s).ok_or_else(|| {
+        let names: Vec<_> = quadray::accel::KdSettings::PRESETS
+            .iter()
+            .map(|p| p.0)
+            .collect();
+        format!("{s:?}: not a preset ({})", names.join(", "))
+    })
+}

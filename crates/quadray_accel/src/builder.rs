@@ -165,6 +165,22 @@ impl KdSettings {
         ..Self::BALANCED
     };
 
+    /// The presets by the names command lines give them.
+    pub const PRESETS: [(&'static str, KdSettings); 4] = [
+        ("fast", Self::FAST),
+        ("balanced", Self::BALANCED),
+        ("quality", Self::QUALITY),
+        ("rebuild", Self::REBUILD),
+    ];
+
+    /// The preset named `name` (`fast`, `balanced`, `quality` or `rebuild`), if any.
+    pub fn preset(name: &str) -> Option<KdSettings> {
+        Self::PRESETS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|&(_, s)| s)
+    }
+
     /// The depth limit for a mesh of `n` triangles.
     pub fn depth_limit(&self, n: usize) -> u32 {
         let auto = (8.0 + DEPTH_PER_DOUBLING * (n.max(1) as f32).log2()).round() as u32;
@@ -1802,5 +1818,16 @@ mod tests {
         assert_ne!(dense.nodes(), sampled.nodes());
         let (d, s) = (dense.stats().sah_cost, sampled.stats().sah_cost);
         assert!(s < 1.05 * d, "sampled SAH {s} against dense {d}");
+    }
+
+    #[test]
+    fn presets_are_found_by_name_and_only_by_name() {
+        assert_eq!(KdSettings::preset("fast"), Some(KdSettings::FAST));
+        assert_eq!(KdSettings::preset("balanced"), Some(KdSettings::BALANCED));
+        assert_eq!(KdSettings::preset("quality"), Some(KdSettings::QUALITY));
+        assert_eq!(KdSettings::preset("rebuild"), Some(KdSettings::REBUILD));
+        for name in ["", "Quality", "best", "fast "] {
+            assert_eq!(KdSettings::preset(name), None, "{name:?}");
+        }
     }
 }

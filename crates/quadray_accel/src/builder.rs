@@ -154,7 +154,9 @@ impl KdSettings {
     /// above. For static scenes: on the 2-vCPU Zen 5 EPYC of stop 39, both trees in one
     /// process (`bench --versus bins=64,exact=256`, every kernel, one and two threads), its
     /// rays ran 1.01-1.11x as fast as BALANCED's on every shared scene (primary; shadows
-    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s). The ECS
+    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s). Both come
+    /// from the exact sweeps: 64 bins alone trace as BALANCED does, and inside QUALITY 32
+    /// bins give the same rays in the same time (stop 40, one process). The ECS
     /// builds it in the background for meshes that stay unchanged (`AccelSettings::refine`):
     /// against FAST's trees, in one process at stop 40 (two interleaved rounds, one
     /// thread), packet rays 1.06-1.09x primary and 1.07-1.16x shadow (medians by scene),

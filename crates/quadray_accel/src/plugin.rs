@@ -49,9 +49,10 @@ pub struct AccelSettings {
     /// ([`KdTree::build_parallel`]). 1 builds everything on the schedule's thread.
     pub threads: usize,
     /// Builder settings for the second tree of a mesh that stays unchanged (QUALITY by
-    /// default; `None` keeps the first tree): built on a background thread, one mesh at a
-    /// time, and swapped in when done, so that a static scene traces through its best
-    /// trees without waiting for them. Not for [`Deforming`] meshes.
+    /// default; `None` keeps the first tree): built on a background thread, one batch of
+    /// meshes at a time ([`REFINE_BATCH_TRIANGLES`]), and swapped in when done, so that a
+    /// static scene traces through its best trees without waiting for them. Not for
+    /// [`Deforming`] meshes.
     pub refine: Option<KdSettings>,
     /// Frames a mesh stays unchanged before its refined tree is started, so that a mesh
     /// edited every few frames does not keep a background build busy.

@@ -78,8 +78,8 @@ struct Args {
     #[arg(long)]
     portable: bool,
     /// kd-tree preset: fast, balanced, quality or rebuild
-    #[arg(long, default_value = "balanced")]
-    preset: String,
+    #[arg(long, default_value = "balanced", value_parser = common::parse_preset)]
+    preset: KdSettings,
     /// Override the preset's traversal cost
     #[arg(long)]
     ct: Option<f32>,
@@ -444,8 +444,7 @@ fn run(args: Args) -> Result<(), String> {
     let tiles = &args.tile;
     let (w, h) = args.size;
     let cpu = cpu_model();
-    let mut kd = KdSettings::preset(&args.preset)
-        .ok_or_else(|| format!("unknown preset {:?}", args.preset))?;
+    let mut kd = args.preset;
     kd.watertight = args.watertight;
     // The override flags go through the one map of setting names that --versus uses.
     for (key, value) in [

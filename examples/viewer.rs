@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use bevy_ecs::query::With;
 use bevy_transform::components::Transform;
 use clap::Parser;
-use quadray::plugin::{QuadraySettings, RenderStatus};
+use quadray::plugin::{QuadraySettings, RenderStatus, TreeCache};
 use quadray::prelude::*;
 
 #[derive(Parser)]
@@ -236,10 +236,7 @@ fn main() {
             let fps = 1.0 / img.seconds.max(1e-9);
             let st = app.world().resource::<RenderStatus>();
             // Meshes whose QUALITY trees are still building in the background.
-            let unrefined = app
-                .world()
-                .resource::<quadray::plugin::TreeCache>()
-                .unrefined;
+            let unrefined = app.world().resource::<TreeCache>().unrefined;
             let refining = if unrefined > 0 {
                 format!(" | refining {unrefined} trees")
             } else {

@@ -39,8 +39,8 @@ struct Args {
     only: Option<String>,
     #[arg(long, default_value = "800x600", value_parser = common::parse_size)]
     size: (u32, u32),
-    /// Kernels, comma separated: mono, packet4, packet8, packet16, packet32, auto, or all
-    /// (mono and every packet width)
+    /// Kernels, comma separated: mono, packet4, packet8, packet16, packet32, packet64, auto,
+    /// or all (mono and every packet width)
     #[arg(long, default_value = "all")]
     kernel: String,
     /// Thread counts, comma separated

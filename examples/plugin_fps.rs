@@ -35,7 +35,7 @@ struct Args {
     /// Only this scene of the manifest
     #[arg(long)]
     only: Option<String>,
-    /// Kernels, comma-separated (mono, packet4, packet8, packet16, packet32, auto)
+    /// Kernels, comma-separated (mono, packet4, packet8, packet16, packet32, packet64, auto)
     #[arg(long, default_value = "auto,mono", value_delimiter = ',', value_parser = parse_kernel)]
     kernel: Vec<Kernel>,
     /// Worker counts, comma-separated

@@ -36,7 +36,7 @@ struct Args {
     /// Threads tracing tiles (this one and N - 1 helpers)
     #[arg(long, default_value_t = 2)]
     threads: usize,
-    /// Kernel: mono, packet4, packet8, packet16, packet32 or auto
+    /// Kernel: mono, packet4, packet8, packet16, packet32, packet64 or auto
     #[arg(long, default_value = "auto")]
     kernel: String,
     /// kd-tree preset: fast, balanced or quality (about twice balanced's build time for

@@ -32,29 +32,36 @@ pub enum Kernel {
     Packet16,
     /// 8x4 rays in 32 lanes (two AVX-512 registers, or four AVX2 registers).
     Packet32,
-    /// The fastest packet this CPU runs natively: Packet32 with AVX-512, Packet16 with
-    /// AVX2 (whose 32 lanes need four registers a value and spill: 5-15% slower,
-    /// measured on Zen 1), else Packet4.
+    /// 8x8 rays in 64 lanes (four AVX-512 registers; no AVX2 or NEON build, whose eight
+    /// and sixteen registers a value would not fit their register files). For small,
+    /// coherent scenes: on the Zen 5 EPYC, against Packet32 in one process, legocar and
+    /// zuk 1.02-1.09x, sibenik 1.01-1.06x, but bathroom 0.93-0.97x and kitchen 0.85-0.88x.
+    Packet64,
+    /// The fastest packet this CPU runs natively: Packet32 with AVX-512 (not Packet64,
+    /// which loses on large interiors), Packet16 with AVX2 (whose 32 lanes need four
+    /// registers a value and spill: 5-15% slower, measured on Zen 1), else Packet4.
     #[default]
     Auto,
 }
 
 impl Kernel {
     /// The packet kernels, narrowest first.
-    pub const PACKETS: [Kernel; 4] = [
+    pub const PACKETS: [Kernel; 5] = [
         Kernel::Packet4,
         Kernel::Packet8,
         Kernel::Packet16,
         Kernel::Packet32,
+        Kernel::Packet64,
     ];
 
     /// Every kernel, in the order benchmarks list them.
-    pub const ALL: [Kernel; 6] = [
+    pub const ALL: [Kernel; 7] = [
         Kernel::Mono,
         Kernel::Packet4,
         Kernel::Packet8,
         Kernel::Packet16,
         Kernel::Packet32,
+        Kernel::Packet64,
         Kernel::Auto,
     ];
 
@@ -66,6 +73,7 @@ impl Kernel {
             Kernel::Packet8 => "packet8",
             Kernel::Packet16 => "packet16",
             Kernel::Packet32 => "packet32",
+            Kernel::Packet64 => "packet64",
             Kernel::Auto => "auto",
         }
     }
@@ -184,7 +192,7 @@ fn runs(backend: Backend, kernel: Kernel) -> bool {
             matches!(kernel, Packet4 | Packet8 | Packet16) && cfg!(target_arch = "aarch64")
         }
         Backend::Avx2 => matches!(kernel, Packet8 | Packet16 | Packet32) && f.avx2,
-        Backend::Avx512 => matches!(kernel, Packet16 | Packet32) && f.avx512f,
+        Backend::Avx512 => matches!(kernel, Packet16 | Packet32 | Packet64) && f.avx512f,
     }
 }
 
@@ -198,8 +206,8 @@ pub struct KernelSelection {
 impl KernelSelection {
     /// The native backend for `kernel` on this CPU; `None` when the CPU lacks the SIMD
     /// unit for that width: on x86_64, Packet8 to Packet32 need AVX2 (Packet16 and Packet32
-    /// run on AVX-512F where present); on aarch64, NEON runs Packet4 to Packet16. `Auto`
-    /// always resolves.
+    /// run on AVX-512F where present) and Packet64 needs AVX-512F; on aarch64, NEON runs
+    /// Packet4 to Packet16. `Auto` always resolves.
     /// With scalar forced (see [`scalar_forced`]) every width runs on the portable backend.
     pub fn new(kernel: Kernel) -> Option<KernelSelection> {
         let f = cpu_features();
@@ -302,16 +310,18 @@ impl KernelSelection {
             Kernel::Packet8 => 8,
             Kernel::Packet16 => 16,
             Kernel::Packet32 => 32,
+            Kernel::Packet64 => 64,
         }
     }
-    /// Pixel footprint `(w, h)` of one packet: 1x1, 2x2, 4x2 or 4x4.
+    /// Pixel footprint `(w, h)` of one packet: 1x1, 2x2, 4x2, 4x4, 8x4 or 8x8.
     pub fn footprint(&self) -> (u32, u32) {
         match self.lanes() {
             1 => (1, 1),
             4 => (2, 2),
             8 => (4, 2),
             16 => (4, 4),
-            _ => (8, 4),
+            32 => (8, 4),
+            _ => (8, 8),
         }
     }
 }
@@ -377,6 +387,9 @@ pub fn intersect_batch(
         (Backend::Avx512, 32) => unsafe { intersect_avx512x2(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
+        (Backend::Avx512, 64) => unsafe { intersect_avx512x4(scene, rays, hits, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, 4) => intersect_loop::<Neon>(scene, rays, hits, &mut stats),
@@ -387,7 +400,8 @@ pub fn intersect_batch(
         (_, 4) => intersect_loop::<Portable<4>>(scene, rays, hits, &mut stats),
         (_, 8) => intersect_loop::<Portable<8>>(scene, rays, hits, &mut stats),
         (_, 16) => intersect_loop::<Portable<16>>(scene, rays, hits, &mut stats),
-        (_, _) => intersect_loop::<Portable<32>>(scene, rays, hits, &mut stats),
+        (_, 32) => intersect_loop::<Portable<32>>(scene, rays, hits, &mut stats),
+        (_, _) => intersect_loop::<Portable<64>>(scene, rays, hits, &mut stats),
     }
     stats
 }
@@ -450,6 +464,9 @@ pub fn occluded_batch_first(
         (Backend::Avx512, 32) => unsafe { occluded_avx512x2(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
+        (Backend::Avx512, 64) => unsafe { occluded_avx512x4(scene, rays, out, &mut stats) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
         (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, 4) => occluded_loop::<Neon>(scene, rays, out, &mut stats),
@@ -460,7 +477,8 @@ pub fn occluded_batch_first(
         (_, 4) => occluded_loop::<Portable<4>>(scene, rays, out, &mut stats),
         (_, 8) => occluded_loop::<Portable<8>>(scene, rays, out, &mut stats),
         (_, 16) => occluded_loop::<Portable<16>>(scene, rays, out, &mut stats),
-        (_, _) => occluded_loop::<Portable<32>>(scene, rays, out, &mut stats),
+        (_, 32) => occluded_loop::<Portable<32>>(scene, rays, out, &mut stats),
+        (_, _) => occluded_loop::<Portable<64>>(scene, rays, out, &mut stats),
     }
     stats
 }
@@ -568,4 +586,24 @@ unsafe fn occluded_avx512x2(
     stats: &mut TraceStats,
 ) {
     occluded_loop::<crate::simd::avx512x2::Avx512x2>(scene, rays, out, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn intersect_avx512x4(
+    scene: &Scene,
+    rays: &RayBatch,
+    hits: &mut HitBatch,
+    stats: &mut TraceStats,
+) {
+    intersect_loop::<Pair<crate::simd::avx512x2::Avx512x2>>(scene, rays, hits, stats)
+}
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn occluded_avx512x4(
+    scene: &Scene,
+    rays: &RayBatch,
+    out: &mut [bool],
+    stats: &mut TraceStats,
+) {
+    occluded_loop::<Pair<crate::simd::avx512x2::Avx512x2>>(scene, rays, out, stats)
 }

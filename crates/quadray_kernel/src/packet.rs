@@ -23,14 +23,14 @@ use crate::mono::{
 use crate::mono::{self, MonoRay};
 use crate::ray::{RCP_BIG, RCP_TINY};
 use crate::scene::{InstanceData, Scene, Xform};
-use crate::simd::Lanes;
+use crate::simd::{LaneBits, Lanes};
 use crate::work;
 use crate::{HitBatch, RayBatch, TraceStats};
 
 const STACK: usize = MAX_TREE_DEPTH as usize + 4;
 const NO_ID: u32 = u32::MAX;
-/// The widest packet (lane bits are a `u32`).
-const MAX_LANES: usize = 32;
+/// The widest packet (one bit per lane in [`LaneBits`]).
+const MAX_LANES: usize = 64;
 
 #[derive(Clone, Copy)]
 struct Packet<L: Lanes> {
@@ -98,7 +98,7 @@ fn all_finite<L: Lanes>(o: &[L::F; 3], d: &[L::F; 3]) -> L::M {
 
 /// Negative-direction flags per axis if every live lane agrees (the seed's movemask test).
 #[inline(always)]
-fn coherent_signs<L: Lanes>(rcp: &[L::F; 3], live: u32) -> Option<[usize; 3]> {
+fn coherent_signs<L: Lanes>(rcp: &[L::F; 3], live: LaneBits) -> Option<[usize; 3]> {
     let mut neg = [0usize; 3];
     for a in 0..3 {
         let s = L::sign_bits(rcp[a]) & live;
@@ -194,12 +194,12 @@ fn abs_lanes<L: Lanes>(x: L::F) -> L::F {
 
 /// True when the mask is set in the lane whose bit is `lane`.
 #[inline(always)]
-fn in_lane<L: Lanes>(m: L::M, lane: u32) -> bool {
+fn in_lane<L: Lanes>(m: L::M, lane: LaneBits) -> bool {
     L::bits(m) & lane != 0
 }
 
 #[inline(always)]
-fn packet_shear<L: Lanes>(p: &Packet<L>, live: u32) -> Option<PacketShear<L>> {
+fn packet_shear<L: Lanes>(p: &Packet<L>, live: LaneBits) -> Option<PacketShear<L>> {
     // Lane-wise, without spilling the packet: spilled, this took 64 more instructions of
     // every packet4 packet on zuk, where LLVM ran it ahead of the `watertight` test
     // (callgrind).
@@ -847,7 +847,7 @@ fn spill<L: Lanes>(p: &Packet<L>) -> Spilled {
 fn instance_fallback<L: Lanes>(
     tree: &KdTree,
     p: &Packet<L>,
-    live: u32,
+    live: LaneBits,
     hit: &mut PacketHit<L>,
     inst: u32,
 ) {
@@ -899,9 +899,9 @@ fn instance_fallback<L: Lanes>(
 fn instance_fallback_occluded<L: Lanes>(
     tree: &KdTree,
     p: &Packet<L>,
-    live: u32,
+    live: LaneBits,
     tmax: L::F,
-    occ: &mut u32,
+    occ: &mut LaneBits,
 ) {
     let s = spill(p);
     let mut tm = [0.0f32; MAX_LANES];
@@ -992,7 +992,11 @@ fn intersect_lanes<L: Lanes>(
 /// its octant (see [`octant_signs`]) and its lanes. Counts the packet as coherent or
 /// fallen back.
 #[inline(always)]
-fn sign_groups<L: Lanes>(rcp: &[L::F; 3], live: u32, stats: &mut TraceStats) -> Option<SignGroups> {
+fn sign_groups<L: Lanes>(
+    rcp: &[L::F; 3],
+    live: LaneBits,
+    stats: &mut TraceStats,
+) -> Option<SignGroups> {
     let groups = SignGroups {
         signs: [
             L::sign_bits(rcp[0]) & live,
@@ -1018,24 +1022,24 @@ fn sign_groups<L: Lanes>(rcp: &[L::F; 3], live: u32, stats: &mut TraceStats) -> 
 /// (callgrind).
 struct SignGroups {
     /// Per axis, the lanes whose direction runs toward negative coordinates.
-    signs: [u32; 3],
+    signs: [LaneBits; 3],
     /// Lanes not yet in a group.
-    left: u32,
+    left: LaneBits,
 }
 
 impl Iterator for SignGroups {
-    type Item = (u32, u32);
+    type Item = (u32, LaneBits);
     #[inline(always)]
-    fn next(&mut self) -> Option<(u32, u32)> {
+    fn next(&mut self) -> Option<(u32, LaneBits)> {
         if self.left == 0 {
             return None;
         }
         // The lowest lane's sign per axis, and the lanes whose three signs all match it.
         let lane = self.left.trailing_zeros();
         let [x, y, z] = self.signs.map(|s| s >> lane & 1);
-        let [mx, my, mz] = [x, y, z].map(u32::wrapping_neg);
+        let [mx, my, mz] = [x, y, z].map(LaneBits::wrapping_neg);
         let differ = (self.signs[0] ^ mx) | (self.signs[1] ^ my) | (self.signs[2] ^ mz);
-        let (octant, lanes) = (x | y << 1 | z << 2, self.left & !differ);
+        let (octant, lanes) = ((x | y << 1 | z << 2) as u32, self.left & !differ);
         self.left &= !lanes;
         Some((octant, lanes))
     }
@@ -1304,7 +1308,7 @@ pub(crate) fn occluded_packet<L: Lanes>(
 
 /// A lane mask from a bit pattern (rare path: instance fallback).
 #[inline(always)]
-fn mask_from_bits<L: Lanes>(bits: u32) -> L::M {
+fn mask_from_bits<L: Lanes>(bits: LaneBits) -> L::M {
     let mut v = [0.0f32; MAX_LANES];
     for (i, x) in v.iter_mut().enumerate() {
         *x = if bits & (1 << i) != 0 { 1.0 } else { 0.0 };
@@ -1319,7 +1323,7 @@ mod tests {
 
     /// The packet shear's rule written per lane with `Shear::of`: the first live lane's
     /// axes, and `None` when a live lane's own shear (axis or sign) differs from them.
-    fn scalar_shear(dirs: &[[f32; 3]], live: u32) -> Option<(usize, usize, usize)> {
+    fn scalar_shear(dirs: &[[f32; 3]], live: LaneBits) -> Option<(usize, usize, usize)> {
         let first = live.trailing_zeros() as usize;
         let sh = Shear::of(&dirs[first]);
         for (i, d) in dirs.iter().enumerate() {
@@ -1334,7 +1338,7 @@ mod tests {
         Some((sh.kx, sh.ky, sh.kz))
     }
 
-    fn check<L: Lanes>(dirs: &[[f32; 3]], live: u32) {
+    fn check<L: Lanes>(dirs: &[[f32; 3]], live: LaneBits) {
         let mut rays = RayBatch::new(L::N);
         for (i, d) in dirs.iter().enumerate() {
             rays.set(
@@ -1354,19 +1358,24 @@ mod tests {
 
     #[test]
     fn sign_groups_split_the_live_lanes_by_octant() {
-        let mut seed = 0x2545_f491u32;
+        let mut seed = 0x2545_f491_9e37_79b9u64;
         for round in 0..5000 {
             seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            let live = if round % 3 == 0 { u32::MAX } else { seed | 1 };
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            // Every lane live, then random live sets of 64 and of 32 lanes.
+            let live = match round % 3 {
+                0 => LaneBits::MAX,
+                1 => seed | 1,
+                _ => (seed | 1) & 0xffff_ffff,
+            };
             let signs = [
                 seed.rotate_left(7),
                 seed.rotate_left(19),
-                seed.rotate_left(26),
+                seed.rotate_left(42),
             ]
             .map(|s| s & live);
-            let mut seen = 0u32;
+            let mut seen: LaneBits = 0;
             let mut octants = 0u32;
             for (octant, lanes) in (SignGroups { signs, left: live }) {
                 assert!(
@@ -1375,9 +1384,9 @@ mod tests {
                 );
                 assert!(octants & (1 << octant) == 0, "octant {octant} split in two");
                 octants |= 1 << octant;
-                for i in (0..32).filter(|i| lanes & (1 << i) != 0) {
-                    let own = (0..3).map(|a| (signs[a] >> i & 1) << a).sum::<u32>();
-                    assert_eq!(own, octant, "lane {i} in the wrong group");
+                for i in (0..64).filter(|i| lanes & (1 << i) != 0) {
+                    let own = (0..3).map(|a| (signs[a] >> i & 1) << a).sum::<LaneBits>();
+                    assert_eq!(own, LaneBits::from(octant), "lane {i} in the wrong group");
                 }
                 seen |= lanes;
             }
@@ -1413,7 +1422,7 @@ mod tests {
             dirs.push([next(), next(), next()]);
         }
         for group in dirs.chunks_exact(4) {
-            for live in 1..16u32 {
+            for live in 1..16 {
                 check::<Portable<4>>(group, live);
             }
         }

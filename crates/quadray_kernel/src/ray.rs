@@ -117,7 +117,7 @@ pub struct RayBatch {
 
 impl RayBatch {
     /// Batch lengths are multiples of this (the widest packet).
-    pub const ALIGN: usize = 32;
+    pub const ALIGN: usize = 64;
 
     /// A batch holding at least `n` rays, all untraceable until set.
     pub fn new(n: usize) -> RayBatch {

@@ -115,12 +115,7 @@ fn counts_bound_a_packets_work_by_its_rays_alone() {
         "take starts again from zero"
     );
 
-    for kernel in [
-        Kernel::Packet4,
-        Kernel::Packet8,
-        Kernel::Packet16,
-        Kernel::Packet32,
-    ] {
+    for kernel in Kernel::PACKETS {
         let mut sels = vec![KernelSelection::portable(kernel)];
         sels.extend(KernelSelection::new(kernel));
         for sel in sels {

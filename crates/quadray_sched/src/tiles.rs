@@ -201,6 +201,7 @@ pub fn fill_primary_packets(
         (4, 2) => fill_packets::<4, 2>(rays, camera, tile, footprint),
         (4, 4) => fill_packets::<4, 4>(rays, camera, tile, footprint),
         (8, 4) => fill_packets::<8, 4>(rays, camera, tile, footprint),
+        (8, 8) => fill_packets::<8, 8>(rays, camera, tile, footprint),
         _ => fill_packets::<0, 0>(rays, camera, tile, footprint),
     }
 }

@@ -2,7 +2,7 @@
 
 use std::arch::x86_64::*;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Eight lanes in an `__m256`.
 #[derive(Clone, Copy)]
@@ -83,12 +83,12 @@ unsafe impl Lanes for Avx2 {
         unsafe { _mm256_andnot_ps(b, a) }
     }
     #[inline(always)]
-    fn bits(m: __m256) -> u32 {
-        unsafe { _mm256_movemask_ps(m) as u32 }
+    fn bits(m: __m256) -> LaneBits {
+        unsafe { _mm256_movemask_ps(m) as u32 as LaneBits }
     }
     #[inline(always)]
-    fn sign_bits(v: __m256) -> u32 {
-        unsafe { _mm256_movemask_ps(v) as u32 }
+    fn sign_bits(v: __m256) -> LaneBits {
+        unsafe { _mm256_movemask_ps(v) as u32 as LaneBits }
     }
     #[inline(always)]
     fn select(m: __m256, a: __m256, b: __m256) -> __m256 {

@@ -3,7 +3,7 @@
 
 use std::arch::x86_64::*;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Sixteen lanes in an `__m512`.
 #[derive(Clone, Copy)]
@@ -85,13 +85,13 @@ unsafe impl Lanes for Avx512 {
         a & !b
     }
     #[inline(always)]
-    fn bits(m: __mmask16) -> u32 {
-        m as u32
+    fn bits(m: __mmask16) -> LaneBits {
+        LaneBits::from(m)
     }
     #[inline(always)]
-    fn sign_bits(v: __m512) -> u32 {
+    fn sign_bits(v: __m512) -> LaneBits {
         unsafe {
-            _mm512_test_epi32_mask(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)) as u32
+            _mm512_test_epi32_mask(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)) as LaneBits
         }
     }
     #[inline(always)]

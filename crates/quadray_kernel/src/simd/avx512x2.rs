@@ -8,7 +8,7 @@
 
 use std::arch::x86_64::*;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Thirty-two lanes: lanes 0-15 in the first register, 16-31 in the second.
 #[derive(Clone, Copy)]
@@ -109,16 +109,16 @@ unsafe impl Lanes for Avx512x2 {
         (a.0 & !b.0, a.1 & !b.1)
     }
     #[inline(always)]
-    fn bits(m: (__mmask16, __mmask16)) -> u32 {
-        m.0 as u32 | (m.1 as u32) << 16
+    fn bits(m: (__mmask16, __mmask16)) -> LaneBits {
+        LaneBits::from(m.0) | LaneBits::from(m.1) << 16
     }
     #[inline(always)]
-    fn sign_bits(v: [__m512; 2]) -> u32 {
+    fn sign_bits(v: [__m512; 2]) -> LaneBits {
         unsafe {
             let sign = _mm512_set1_epi32(i32::MIN);
             let lo = _mm512_test_epi32_mask(_mm512_castps_si512(v[0]), sign);
             let hi = _mm512_test_epi32_mask(_mm512_castps_si512(v[1]), sign);
-            lo as u32 | (hi as u32) << 16
+            LaneBits::from(lo) | LaneBits::from(hi) << 16
         }
     }
     #[inline(always)]

@@ -19,6 +19,9 @@ pub(crate) mod portable;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod sse;
 
+/// One bit per lane of a packet, lane `i` as bit `i`: 64 bits hold the widest packet.
+pub(crate) type LaneBits = u64;
+
 /// A SIMD register of `N` f32 lanes and its comparison mask.
 ///
 /// # Safety
@@ -54,9 +57,9 @@ pub(crate) unsafe trait Lanes: Copy + 'static {
     /// `a & !b`.
     fn andnot(a: Self::M, b: Self::M) -> Self::M;
     /// Lane `i` of the mask as bit `i`.
-    fn bits(m: Self::M) -> u32;
+    fn bits(m: Self::M) -> LaneBits;
     /// The sign bit of lane `i` as bit `i` (movemask).
-    fn sign_bits(v: Self::F) -> u32;
+    fn sign_bits(v: Self::F) -> LaneBits;
     /// `a` where the mask is set, else `b`.
     fn select(m: Self::M, a: Self::F, b: Self::F) -> Self::F;
     /// Mask with every lane set.

@@ -2,7 +2,7 @@
 
 use std::arch::aarch64::*;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Four lanes in a `float32x4_t`.
 #[derive(Clone, Copy)]
@@ -85,17 +85,17 @@ unsafe impl Lanes for Neon {
         unsafe { vbicq_u32(a, b) }
     }
     #[inline(always)]
-    fn bits(m: uint32x4_t) -> u32 {
-        unsafe { vaddvq_u32(vandq_u32(m, vld1q_u32(LANE_BITS.as_ptr()))) }
+    fn bits(m: uint32x4_t) -> LaneBits {
+        LaneBits::from(unsafe { vaddvq_u32(vandq_u32(m, vld1q_u32(LANE_BITS.as_ptr()))) })
     }
     #[inline(always)]
-    fn sign_bits(v: float32x4_t) -> u32 {
-        unsafe {
+    fn sign_bits(v: float32x4_t) -> LaneBits {
+        LaneBits::from(unsafe {
             vaddvq_u32(vmulq_u32(
                 vshrq_n_u32::<31>(vreinterpretq_u32_f32(v)),
                 vld1q_u32(LANE_BITS.as_ptr()),
             ))
-        }
+        })
     }
     #[inline(always)]
     fn select(m: uint32x4_t, a: float32x4_t, b: float32x4_t) -> float32x4_t {

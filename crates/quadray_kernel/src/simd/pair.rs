@@ -8,7 +8,7 @@
 
 use std::marker::PhantomData;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Lanes `0..L::N` in the first register, `L::N..2 * L::N` in the second.
 #[derive(Clone, Copy)]
@@ -87,11 +87,11 @@ unsafe impl<L: Lanes> Lanes for Pair<L> {
         [L::andnot(a[0], b[0]), L::andnot(a[1], b[1])]
     }
     #[inline(always)]
-    fn bits(m: [L::M; 2]) -> u32 {
+    fn bits(m: [L::M; 2]) -> LaneBits {
         L::bits(m[0]) | L::bits(m[1]) << L::N
     }
     #[inline(always)]
-    fn sign_bits(v: [L::F; 2]) -> u32 {
+    fn sign_bits(v: [L::F; 2]) -> LaneBits {
         L::sign_bits(v[0]) | L::sign_bits(v[1]) << L::N
     }
     #[inline(always)]

@@ -1,7 +1,7 @@
 //! Portable backend: plain arrays of `N` lanes, on every target. The reference the SIMD
 //! backends are tested against, and the `force-scalar` path.
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// `N` lanes in a plain array.
 #[derive(Clone, Copy)]
@@ -83,18 +83,18 @@ unsafe impl<const N: usize> Lanes for Portable<N> {
         std::array::from_fn(|i| a[i] & !b[i])
     }
     #[inline]
-    fn bits(m: [bool; N]) -> u32 {
+    fn bits(m: [bool; N]) -> LaneBits {
         let mut b = 0;
         for (i, &x) in m.iter().enumerate() {
-            b |= (x as u32) << i;
+            b |= LaneBits::from(x) << i;
         }
         b
     }
     #[inline]
-    fn sign_bits(v: [f32; N]) -> u32 {
+    fn sign_bits(v: [f32; N]) -> LaneBits {
         let mut b = 0;
         for (i, x) in v.iter().enumerate() {
-            b |= (x.to_bits() >> 31) << i;
+            b |= LaneBits::from(x.to_bits() >> 31) << i;
         }
         b
     }

@@ -2,7 +2,7 @@
 
 use std::arch::x86_64::*;
 
-use super::Lanes;
+use super::{LaneBits, Lanes};
 
 /// Four lanes in an `__m128`.
 #[derive(Clone, Copy)]
@@ -82,12 +82,12 @@ unsafe impl Lanes for Sse {
         unsafe { _mm_andnot_ps(b, a) }
     }
     #[inline(always)]
-    fn bits(m: __m128) -> u32 {
-        unsafe { _mm_movemask_ps(m) as u32 }
+    fn bits(m: __m128) -> LaneBits {
+        unsafe { _mm_movemask_ps(m) as u32 as LaneBits }
     }
     #[inline(always)]
-    fn sign_bits(v: __m128) -> u32 {
-        unsafe { _mm_movemask_ps(v) as u32 }
+    fn sign_bits(v: __m128) -> LaneBits {
+        unsafe { _mm_movemask_ps(v) as u32 as LaneBits }
     }
     #[inline(always)]
     fn select(m: __m128, a: __m128, b: __m128) -> __m128 {

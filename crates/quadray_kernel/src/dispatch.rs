@@ -34,8 +34,9 @@ pub enum Kernel {
     Packet32,
     /// 8x8 rays in 64 lanes (four AVX-512 registers; no AVX2 or NEON build, whose eight
     /// and sixteen registers a value would not fit their register files). For small,
-    /// coherent scenes: on the Zen 5 EPYC, against Packet32 in one process, legocar and
-    /// zuk 1.02-1.09x, sibenik 1.01-1.06x, but bathroom 0.93-0.97x and kitchen 0.85-0.88x.
+    /// coherent scenes: on the Zen 5 EPYC, primary rays against Packet32 in one process
+    /// (three interleaved rounds), legocar 1.02-1.10x, zuk 1.02-1.03x, sibenik
+    /// 1.01-1.05x, but bathroom 0.90-0.97x and kitchen 0.83-0.89x.
     Packet64,
     /// The fastest packet this CPU runs natively: Packet32 with AVX-512 (not Packet64,
     /// which loses on large interiors), Packet16 with AVX2 (whose 32 lanes need four

@@ -156,7 +156,7 @@ fn main() {
             if f % 50 == 49 {
                 let mut q = world.query::<&mut TraceKernel>();
                 for mut k in q.iter_mut(world) {
-                    k.0 = k.0.next();
+                    k.0 = k.0.next_runnable();
                 }
             }
         }

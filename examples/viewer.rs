@@ -1,7 +1,8 @@
-//! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernel, - and = change
-//! the exposure by half a stop, T cycles the tone curve, F12 saves a PNG. The title shows
-//! fps, Mrays/s traced (primary, shadow and secondary), the kernel, the worker count and
-//! the exposure and tone curve, and how many meshes still wait for their refined trees.
+//! An interactive viewer: WASD/QE fly, arrow keys turn, K cycles the kernels this CPU
+//! runs, - and = change the exposure by half a stop, T cycles the tone curve, F12 saves a
+//! PNG. The title shows fps, Mrays/s traced (primary, shadow and secondary), the kernel,
+//! the worker count and the exposure and tone curve, and how many meshes still wait for
+//! their refined trees.
 //! While the camera rests, frames with jittered sub-pixel samples accumulate
 //! into a smoother image.
 //!
@@ -131,7 +132,7 @@ fn main() {
                         t.rotate_local_x(-0.03);
                     }
                     if win.is_key_pressed(Key::K, minifb::KeyRepeat::No) {
-                        k.0 = k.0.next();
+                        k.0 = k.0.next_runnable();
                     }
                 } else {
                     // Headless: orbit the centre.

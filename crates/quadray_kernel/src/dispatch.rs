@@ -84,10 +84,30 @@ impl Kernel {
         Kernel::ALL.into_iter().find(|k| k.name() == s)
     }
 
-    /// The next kernel in [`Kernel::ALL`], wrapping (the viewer's K key).
+    /// The next kernel in [`Kernel::ALL`], wrapping.
     pub fn next(&self) -> Kernel {
         let i = Kernel::ALL.iter().position(|k| k == self).unwrap_or(0);
         Kernel::ALL[(i + 1) % Kernel::ALL.len()]
+    }
+
+    /// The next kernel in [`Kernel::ALL`] that this CPU runs natively (or, with scalar
+    /// forced, on the portable backend), wrapping: the viewer's K key, which would
+    /// otherwise stop on a width the CPU lacks and run it on the slow portable backend.
+    pub fn next_runnable(&self) -> Kernel {
+        self.next_where(|k| KernelSelection::new(k).is_some())
+    }
+
+    /// The next kernel in [`Kernel::ALL`] for which `runs` holds, wrapping; `self` when
+    /// no other does.
+    fn next_where(&self, runs: impl Fn(Kernel) -> bool) -> Kernel {
+        let mut k = self.next();
+        for _ in 0..Kernel::ALL.len() {
+            if runs(k) {
+                return k;
+            }
+            k = k.next();
+        }
+        *self
     }
 }
 
@@ -607,4 +627,56 @@ unsafe fn occluded_avx512x4(
     stats: &mut TraceStats,
 ) {
     occluded_loop::<Pair<crate::simd::avx512x2::Avx512x2>>(scene, rays, out, stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn next_runnable_visits_every_runnable_kernel_and_only_those() {
+        let runnable: Vec<Kernel> = Kernel::ALL
+            .into_iter()
+            .filter(|&k| KernelSelection::new(k).is_some())
+            .collect();
+        // Mono, Packet4 and Auto run everywhere, so the cycle is never empty.
+        assert!(runnable.len() >= 3, "{runnable:?}");
+        let mut seen = Vec::new();
+        let mut k = Kernel::Mono;
+        for _ in 0..runnable.len() {
+            k = k.next_runnable();
+            assert!(
+                KernelSelection::new(k).is_some(),
+                "{k:?} is not runnable here"
+            );
+            seen.push(k);
+        }
+        assert_eq!(k, Kernel::Mono, "one lap ends where it began");
+        seen.sort_by_key(|k| Kernel::ALL.iter().position(|a| a == k));
+        assert_eq!(seen, runnable, "every runnable kernel once a lap");
+    }
+
+    #[test]
+    fn next_where_skips_the_kernels_a_cpu_lacks() {
+        // As if this CPU lacked packet8, packet32 and packet64.
+        let runs = |k: Kernel| !matches!(k, Kernel::Packet8 | Kernel::Packet32 | Kernel::Packet64);
+        let lap: Vec<Kernel> = std::iter::successors(Some(Kernel::Mono), |k| {
+            Some(k.next_where(runs)).filter(|&n| n != Kernel::Mono)
+        })
+        .collect();
+        assert_eq!(
+            lap,
+            [
+                Kernel::Mono,
+                Kernel::Packet4,
+                Kernel::Packet16,
+                Kernel::Auto
+            ]
+        );
+        assert_eq!(Kernel::Packet8.next_where(runs), Kernel::Packet16);
+        assert_eq!(
+            Kernel::Packet4.next_where(|k| k == Kernel::Packet4),
+            Kernel::Packet4
+        );
+    }
 }

@@ -17,6 +17,8 @@ use crate::simd::neon::Neon;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 use crate::simd::pair::Pair;
 use crate::simd::portable::Portable;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::{avx512::Avx512, avx512x2::Avx512x2};
 use crate::{HitBatch, RayBatch, Scene, TraceStats};
 
 /// The ray kernel a caller asks for.
@@ -405,13 +407,19 @@ pub fn intersect_batch(
         },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: a selection with the AVX-512 backend is only made after detecting AVX-512F.
-        (Backend::Avx512, 32) => unsafe { intersect_avx512x2(scene, rays, hits, &mut stats) },
+        (Backend::Avx512, 32) => unsafe {
+            intersect_avx512::<Avx512x2>(scene, rays, hits, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        (Backend::Avx512, 64) => unsafe { intersect_avx512x4(scene, rays, hits, &mut stats) },
+        (Backend::Avx512, 64) => unsafe {
+            intersect_avx512::<Pair<Avx512x2>>(scene, rays, hits, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        (Backend::Avx512, _) => unsafe { intersect_avx512(scene, rays, hits, &mut stats) },
+        (Backend::Avx512, _) => unsafe {
+            intersect_avx512::<Avx512>(scene, rays, hits, &mut stats)
+        },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, 4) => intersect_loop::<Neon>(scene, rays, hits, &mut stats),
         #[cfg(target_arch = "aarch64")]
@@ -482,13 +490,17 @@ pub fn occluded_batch_first(
         },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: made only after detecting AVX-512F.
-        (Backend::Avx512, 32) => unsafe { occluded_avx512x2(scene, rays, out, &mut stats) },
+        (Backend::Avx512, 32) => unsafe {
+            occluded_avx512::<Avx512x2>(scene, rays, out, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        (Backend::Avx512, 64) => unsafe { occluded_avx512x4(scene, rays, out, &mut stats) },
+        (Backend::Avx512, 64) => unsafe {
+            occluded_avx512::<Pair<Avx512x2>>(scene, rays, out, &mut stats)
+        },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        (Backend::Avx512, _) => unsafe { occluded_avx512(scene, rays, out, &mut stats) },
+        (Backend::Avx512, _) => unsafe { occluded_avx512::<Avx512>(scene, rays, out, &mut stats) },
         #[cfg(target_arch = "aarch64")]
         (Backend::Neon, 4) => occluded_loop::<Neon>(scene, rays, out, &mut stats),
         #[cfg(target_arch = "aarch64")]
@@ -570,63 +582,23 @@ unsafe fn intersect_evex<L: Lanes>(
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn intersect_avx512(
+unsafe fn intersect_avx512<L: Lanes>(
     scene: &Scene,
     rays: &RayBatch,
     hits: &mut HitBatch,
     stats: &mut TraceStats,
 ) {
-    intersect_loop::<crate::simd::avx512::Avx512>(scene, rays, hits, stats)
+    intersect_loop::<L>(scene, rays, hits, stats)
 }
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn occluded_avx512(
+unsafe fn occluded_avx512<L: Lanes>(
     scene: &Scene,
     rays: &RayBatch,
     out: &mut [bool],
     stats: &mut TraceStats,
 ) {
-    occluded_loop::<crate::simd::avx512::Avx512>(scene, rays, out, stats)
-}
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn intersect_avx512x2(
-    scene: &Scene,
-    rays: &RayBatch,
-    hits: &mut HitBatch,
-    stats: &mut TraceStats,
-) {
-    intersect_loop::<crate::simd::avx512x2::Avx512x2>(scene, rays, hits, stats)
-}
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn occluded_avx512x2(
-    scene: &Scene,
-    rays: &RayBatch,
-    out: &mut [bool],
-    stats: &mut TraceStats,
-) {
-    occluded_loop::<crate::simd::avx512x2::Avx512x2>(scene, rays, out, stats)
-}
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn intersect_avx512x4(
-    scene: &Scene,
-    rays: &RayBatch,
-    hits: &mut HitBatch,
-    stats: &mut TraceStats,
-) {
-    intersect_loop::<Pair<crate::simd::avx512x2::Avx512x2>>(scene, rays, hits, stats)
-}
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn occluded_avx512x4(
-    scene: &Scene,
-    rays: &RayBatch,
-    out: &mut [bool],
-    stats: &mut TraceStats,
-) {
-    occluded_loop::<Pair<crate::simd::avx512x2::Avx512x2>>(scene, rays, out, stats)
+    occluded_loop::<L>(scene, rays, out, stats)
 }
 
 #[cfg(test)]

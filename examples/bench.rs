@@ -12,10 +12,13 @@ use std::time::Instant;
 
 use clap::Parser;
 use quadray::accel::KdSettings;
-use quadray::kernel::{Camera, Kernel, KernelSelection, WorkCounts, take_work_counts};
+use quadray::kernel::{
+    Camera, HitBatch, Kernel, KernelSelection, PrimaryRays, RayBatch, WorkCounts, intersect_batch,
+    take_work_counts,
+};
 use quadray::sched::{
-    PrimaryPass, ShadowBuffers, ShadowPass, THROUGHPUT_TILE, WorkerPool, decode_pfm, trace_primary,
-    trace_primary_into, trace_shadows_into, write_pfm,
+    PrimaryPass, ShadowBuffers, ShadowPass, THROUGHPUT_TILE, WorkerPool, decode_pfm, fill_primary,
+    packet_order, trace_primary, trace_primary_into, trace_shadows_into, write_pfm,
 };
 use quadray::{Layout, prepare};
 
@@ -142,6 +145,15 @@ struct Args {
     /// trees' kernels are checked against mono's depth image on tree a
     #[arg(long)]
     versus: Option<String>,
+    /// Instead of the timed passes: how much of each kernel's one-thread time on a scene is
+    /// waiting for the memory its tiles first touch. Every tile's primary rays are traced
+    /// as a throughput pass meets them ("cold"), at once again ("again": the tile's data in
+    /// cache and its branches just taken) and, in a second sweep, right after mono traced
+    /// the same tile ("after_mono": the data in cache, not the kernel's branches); the
+    /// median over --frames sweeps of each, with the after-mono pass's hits checked against
+    /// mono's. One thread, primary rays, tree a and the first --tile only
+    #[arg(long)]
+    cache_probe: bool,
 }
 
 /// The kernels of a comma-separated `--kernel` list, in its order and each once; `all` is
@@ -392,6 +404,92 @@ fn time_runs<R>(
 }
 
 /// "a" for the tree of the flags, "b" for `--versus`'s.
+/// `--cache-probe` (see its flag): one JSON line per kernel with the three passes' primary
+/// rays per second, on the calling thread.
+fn cache_probe(
+    name: &str,
+    scene: &quadray::kernel::Scene,
+    camera: &PrimaryRays,
+    kernels: &[Kernel],
+    side: u32,
+    sweeps: usize,
+) -> Result<(), String> {
+    let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;
+    let tiles = quadray::sched::tiles(camera.width(), camera.height(), side);
+    let pixels: usize = tiles.iter().map(|t| (t.w * t.h) as usize).sum();
+    let (mut rays, mut mono_rays) = (RayBatch::new(0), RayBatch::new(0));
+    let (mut hits, mut mono_hits) = (HitBatch::new(0), HitBatch::new(0));
+    for &k in kernels {
+        let Some(sel) = KernelSelection::new(k) else {
+            println!(
+                "{}",
+                serde_json::json!({"scene": name, "kernel": k.name(), "probe": "cache", "status": "not run: this CPU lacks the SIMD width"})
+            );
+            continue;
+        };
+        let orders: Vec<_> = tiles
+            .iter()
+            .map(|t| (packet_order(t, sel.footprint()), packet_order(t, (1, 1))))
+            .collect();
+        // Seconds of each sweep's cold, again and after-mono passes; hits unlike mono's.
+        let mut secs: [Vec<f64>; 3] = Default::default();
+        let mut differing = 0usize;
+        for _ in 0..sweeps {
+            let mut sweep = [0.0f64; 3];
+            for (t, (order, _)) in tiles.iter().zip(&orders) {
+                fill_primary(&mut rays, camera, t, order);
+                for pass in sweep.iter_mut().take(2) {
+                    let t0 = Instant::now();
+                    intersect_batch(sel, scene, &rays, &mut hits);
+                    *pass += t0.elapsed().as_secs_f64();
+                }
+            }
+            // Mono after mono would be "again"; its line leaves after_mono out.
+            for (t, (order, mono_order)) in tiles.iter().zip(&orders).filter(|_| k != Kernel::Mono)
+            {
+                fill_primary(&mut rays, camera, t, order);
+                fill_primary(&mut mono_rays, camera, t, mono_order);
+                intersect_batch(mono, scene, &mono_rays, &mut mono_hits);
+                let t0 = Instant::now();
+                intersect_batch(sel, scene, &rays, &mut hits);
+                sweep[2] += t0.elapsed().as_secs_f64();
+                // Mono's order is the tile's pixels row by row.
+                for (i, px) in order.iter().enumerate() {
+                    let Some((x, y)) = *px else { continue };
+                    let j = ((y - t.y0) * t.w + (x - t.x0)) as usize;
+                    let (a, b) = (hits.get(i), mono_hits.get(j));
+                    if a.is_hit() != b.is_hit()
+                        || (a.is_hit() && (a.t - b.t).abs() > 1e-6 * b.t.abs())
+                    {
+                        differing += 1;
+                    }
+                }
+            }
+            for (v, s) in secs.iter_mut().zip(sweep) {
+                v.push(s);
+            }
+        }
+        let mrays = |v: &mut Vec<f64>| pixels as f64 / median(v) / 1e6;
+        let (cold, again, after) = (
+            mrays(&mut secs[0]),
+            mrays(&mut secs[1]),
+            (k != Kernel::Mono).then(|| mrays(&mut secs[2])),
+        );
+        let r2 = |x: f64| (x * 100.0).round() / 100.0;
+        println!(
+            "{}",
+            serde_json::json!({
+                "scene": name, "kernel": k.name(), "backend": sel.backend().name(), "probe": "cache",
+                "threads": 1, "tile": side, "sweeps": sweeps,
+                "cold_mrays": r2(cold), "again_mrays": r2(again), "after_mono_mrays": after.map(r2),
+                "again_over_cold": r2(again / cold), "after_mono_over_cold": after.map(|a| r2(a / cold)),
+                "pixels_differing_from_mono": differing,
+            })
+        );
+    }
+    Ok(())
+}
+
 fn tree_name(i: usize) -> &'static str {
     if i == 0 { "a" } else { "b" }
 }
@@ -539,6 +637,18 @@ fn run(args: Args) -> Result<(), String> {
         let prepared = &built[0].0;
         let diag = prepared.bounds.diagonal();
         let rays = job.camera.primary_rays(w, h).map_err(|e| e.to_string())?;
+        if args.cache_probe {
+            let scene = &prepared.scene;
+            cache_probe(
+                &job.name,
+                scene,
+                &rays,
+                &kernels,
+                tiles[0],
+                args.frames.max(1),
+            )?;
+            continue;
+        }
         // Mono's depth image is the reference every kernel is checked against.
         let ref_pool = WorkerPool::new(2).map_err(|e| e.to_string())?;
         let mono = KernelSelection::new(Kernel::Mono).ok_or("no mono kernel")?;

@@ -404,6 +404,9 @@ fn time_runs<R>(
 }
 
 /// "a" for the tree of the flags, "b" for `--versus`'s.
+/// The status of a kernel's line when this CPU lacks its SIMD width.
+const NOT_RUN: &str = "not run: this CPU lacks the SIMD width";
+
 /// `--cache-probe` (see its flag): one JSON line per kernel with the three passes' primary
 /// rays per second, on the calling thread.
 fn cache_probe(
@@ -419,24 +422,25 @@ fn cache_probe(
     let pixels: usize = tiles.iter().map(|t| (t.w * t.h) as usize).sum();
     let (mut rays, mut mono_rays) = (RayBatch::new(0), RayBatch::new(0));
     let (mut hits, mut mono_hits) = (HitBatch::new(0), HitBatch::new(0));
+    let mono_orders: Vec<_> = tiles.iter().map(|t| packet_order(t, (1, 1))).collect();
     for &k in kernels {
         let Some(sel) = KernelSelection::new(k) else {
             println!(
                 "{}",
-                serde_json::json!({"scene": name, "kernel": k.name(), "probe": "cache", "status": "not run: this CPU lacks the SIMD width"})
+                serde_json::json!({"scene": name, "kernel": k.name(), "probe": "cache", "status": NOT_RUN})
             );
             continue;
         };
         let orders: Vec<_> = tiles
             .iter()
-            .map(|t| (packet_order(t, sel.footprint()), packet_order(t, (1, 1))))
+            .map(|t| packet_order(t, sel.footprint()))
             .collect();
         // Seconds of each sweep's cold, again and after-mono passes; hits unlike mono's.
         let mut secs: [Vec<f64>; 3] = Default::default();
         let mut differing = 0usize;
         for _ in 0..sweeps {
             let mut sweep = [0.0f64; 3];
-            for (t, (order, _)) in tiles.iter().zip(&orders) {
+            for (t, order) in tiles.iter().zip(&orders) {
                 fill_primary(&mut rays, camera, t, order);
                 for pass in sweep.iter_mut().take(2) {
                     let t0 = Instant::now();
@@ -445,8 +449,8 @@ fn cache_probe(
                 }
             }
             // Mono after mono would be "again"; its line leaves after_mono out.
-            for (t, (order, mono_order)) in tiles.iter().zip(&orders).filter(|_| k != Kernel::Mono)
-            {
+            let after_mono = tiles.iter().zip(orders.iter().zip(&mono_orders));
+            for (t, (order, mono_order)) in after_mono.filter(|_| k != Kernel::Mono) {
                 fill_primary(&mut rays, camera, t, order);
                 fill_primary(&mut mono_rays, camera, t, mono_order);
                 intersect_batch(mono, scene, &mono_rays, &mut mono_hits);
@@ -687,7 +691,7 @@ fn run(args: Args) -> Result<(), String> {
                 let Some(sel) = sel else {
                     println!(
                         "{}",
-                        serde_json::json!({"scene": job.name, "kernel": k.name(), "threads": n, "status": "not run: this CPU lacks the SIMD width"})
+                        serde_json::json!({"scene": job.name, "kernel": k.name(), "threads": n, "status": NOT_RUN})
                     );
                     continue;
                 };

@@ -130,7 +130,9 @@ fn clip_box<L: Lanes>(
 }
 
 /// SIMD Wald test of every lane against one record; returns the lanes hit in
-/// `(tmin, hit.t)` with their `t`, `u`, `v`.
+/// `(tmin, hit.t)` with their `t`, `u`, `v`. `None` when no lane's distance is in range;
+/// up to 32 lanes the lanes hit may then be none, and the callers blend or merge the
+/// empty mask rather than branch on it.
 #[inline(always)]
 fn wald_lanes<L: Lanes>(
     rec: &quadray_accel::WaldTriangle,
@@ -163,7 +165,11 @@ fn wald_lanes<L: Lanes>(
     let zero = L::splat(0.0);
     let m = L::and(m, L::and(L::ge(u, zero), L::ge(v, zero)));
     let m = L::and(m, L::le(L::add(u, v), L::splat(1.0)));
-    if L::bits(m) == 0 {
+    // Whether any lane hit is a coin toss the branch predictor loses; blending the hits
+    // under an empty mask costs less up to two registers a value (stop 43, in one process
+    // against the branch: primary rays packet4 1.00-1.06x, packet16 1.03-1.17x, packet32
+    // 1.01-1.15x on the shared scenes; packet64, four registers a value, 0.76-1.04x).
+    if L::N > 32 && L::bits(m) == 0 {
         None
     } else {
         Some((m, t, u, v))
@@ -613,7 +619,9 @@ fn occluded_tree<L: Lanes>(
                 Some(sh) => woop_lanes::<L>(corner_at(corners, ti), p, sh, tmax),
             };
             if let Some((m, _, _, _)) = h {
-                *blocker = ti;
+                // No branch on whether a lane was hit (see `wald_lanes`): the blocker by a
+                // conditional move, and one branch, taken once, on every lane blocked.
+                *blocker = if L::bits(m) != 0 { ti } else { *blocker };
                 *occ = L::or(*occ, L::and(m, started));
                 // Stop as soon as every lane that started is blocked.
                 if L::bits(*occ) & live == live {

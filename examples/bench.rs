@@ -403,7 +403,6 @@ fn time_runs<R>(
     best.ok_or_else(|| "no measurement was made".to_string())
 }
 
-/// "a" for the tree of the flags, "b" for `--versus`'s.
 /// The status of a kernel's line when this CPU lacks its SIMD width.
 const NOT_RUN: &str = "not run: this CPU lacks the SIMD width";
 
@@ -494,6 +493,7 @@ fn cache_probe(
     Ok(())
 }
 
+/// "a" for the tree of the flags, "b" for `--versus`'s.
 fn tree_name(i: usize) -> &'static str {
     if i == 0 { "a" } else { "b" }
 }

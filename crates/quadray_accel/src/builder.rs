@@ -154,9 +154,11 @@ impl KdSettings {
     /// above. For static scenes: on the 2-vCPU Zen 5 EPYC of stop 39, both trees in one
     /// process (`bench --versus bins=64,exact=256`, every kernel, one and two threads), its
     /// rays ran 1.01-1.11x as fast as BALANCED's on every shared scene (primary; shadows
-    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s). Both come
-    /// from the exact sweeps: 64 bins alone trace as BALANCED does, and inside QUALITY 32
-    /// bins give the same rays in the same time (stop 40, one process). The ECS
+    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s; since stop
+    /// 44's integer-key sweep, 1.7-2.0x: kitchen 1.97-2.34 s against 0.98-1.15 s in one of
+    /// the host's slow phases, where the sweep of (position, kind) pairs took 2.8-3.2 s).
+    /// Both come from the exact sweeps: 64 bins alone trace as BALANCED does, and inside
+    /// QUALITY 32 bins give the same rays in the same time (stop 40, one process). The ECS
     /// builds it in the background for meshes that stay unchanged (`AccelSettings::refine`):
     /// against FAST's trees, in one process at stop 40 (two interleaved rounds, one
     /// thread), packet rays 1.06-1.09x primary and 1.07-1.16x shadow (medians by scene),
@@ -346,7 +348,9 @@ struct Builder<'a> {
     leaves: usize,
     empty_leaves: usize,
     depth_limit: u32,
-    events: Vec<(f32, u8)>,
+    /// The exact sweep's start and end events of one axis, as [`order_key`]s.
+    starts: Vec<u32>,
+    ends: Vec<u32>,
     counts: Vec<u32>,
     /// `fractions[i] = i / bins`: the place of bin boundary `i` in a node, from a table so
     /// that the sweep has no int-to-float conversion and vectorises.
@@ -617,7 +621,8 @@ impl<'a> Builder<'a> {
             leaves: 0,
             empty_leaves: 0,
             depth_limit,
-            events: Vec::new(),
+            starts: Vec::new(),
+            ends: Vec::new(),
             counts: Vec::new(),
             costs: Vec::new(),
             fractions: (0..s.bins).map(|i| i as f32 / s.bins as f32).collect(),
@@ -1086,7 +1091,9 @@ impl<'a> Builder<'a> {
         best
     }
 
-    /// The exact sweep over sorted split events (Wald and Havran 2006, per node).
+    /// The exact sweep over sorted split events (Wald and Havran 2006, per node). Starts
+    /// and ends are sorted apart, as integer keys: a plain integer sort, where one sort of
+    /// (position, kind) pairs through a comparator took two fifths of a QUALITY build.
     fn exact_split(&mut self, refs: &[Ref], b: &Aabb) -> Option<Split> {
         let sa = b.scaled_surface_area(self.unit);
         if !(sa > 0.0) {
@@ -1095,51 +1102,78 @@ impl<'a> Builder<'a> {
         let inv_sa = 1.0 / sa;
         let n = refs.len();
         let mut best: Option<Split> = None;
-        let mut ev = std::mem::take(&mut self.events);
+        let (mut starts, mut ends) = (
+            std::mem::take(&mut self.starts),
+            std::mem::take(&mut self.ends),
+        );
+
         for a in 0..3 {
             if !(b.max[a] > b.min[a]) {
                 continue;
             }
             let sah = AxisCost::new(self.s, b, a, inv_sa, self.unit);
             // Each reference's bounds, moved off its corners (see `clear_of`), so no
-            // reference is ever planar; end events sort before start events at equal
-            // positions.
-            ev.clear();
+            // reference is ever planar.
+            starts.clear();
+            ends.clear();
             for r in refs {
-                ev.push((self.clear_of(r.lo[a], -1.0), 1));
-                ev.push((self.clear_of(r.hi[a], 1.0), 0));
+                starts.push(order_key(self.clear_of(r.lo[a], -1.0)));
+                ends.push(order_key(self.clear_of(r.hi[a], 1.0)));
             }
-            ev.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-            let (mut nl, mut nr) = (0usize, n);
-            let mut i = 0;
-            while i < ev.len() {
-                let p = ev[i].0;
-                let (mut pe, mut ps) = (0, 0);
-                while i < ev.len() && ev[i].0 == p && ev[i].1 == 0 {
-                    pe += 1;
-                    i += 1;
+            starts.sort_unstable();
+            ends.sort_unstable();
+            // Past the last key of either list, so the merge needs no bounds test.
+            starts.push(u32::MAX);
+            ends.push(u32::MAX);
+            // One pass over the events merged, ends before starts at equal keys. An end is
+            // priced once counted, a start before: so the last end and the first start at
+            // a position see the exact counts (left, the references starting below it;
+            // right, those not ending at or below it), and the other events there see more
+            // references, which never costs less. The cheapest event is then the first
+            // position of the cheapest cut, as a sweep position by position finds it, with
+            // no branch on which list an event comes from.
+            let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
+            let mut best_p = None;
+            let (mut i, mut j) = (0usize, 0usize);
+            for _ in 0..2 * n {
+                // i and j never pass n, where the sentinels sit.
+                let (s_key, e_key) = (starts[i], ends[j]);
+                let take_end = e_key <= s_key;
+                j += take_end as usize;
+                let pos = from_order_key(if take_end { e_key } else { s_key });
+                let c = sah.at(pos, i as f32, (n - j) as f32);
+                i += !take_end as usize;
+                if c < best_c && self.thick_enough(b, a, pos) {
+                    best_c = c;
+                    best_p = Some(pos);
                 }
-                while i < ev.len() && ev[i].0 == p && ev[i].1 == 1 {
-                    ps += 1;
-                    i += 1;
-                }
-                nr -= pe;
-                if self.thick_enough(b, a, p) {
-                    let c = sah.at(p, nl as f32, nr as f32);
-                    if best.as_ref().is_none_or(|s| c < s.cost) {
-                        best = Some(Split {
-                            axis: a,
-                            pos: p,
-                            cost: c,
-                        });
-                    }
-                }
-                nl += ps;
+            }
+            if let Some(pos) = best_p {
+                best = Some(Split {
+                    axis: a,
+                    pos,
+                    cost: best_c,
+                });
             }
         }
-        self.events = ev;
+        self.starts = starts;
+        self.ends = ends;
         best
     }
+}
+
+/// `x`'s bits as an integer in `f32::total_cmp`'s order.
+#[inline(always)]
+fn order_key(x: f32) -> u32 {
+    // One key for both zeros: they are one plane.
+    let b = (x + 0.0).to_bits();
+    if b >> 31 == 1 { !b } else { b | 1 << 31 }
+}
+
+/// The `f32` of an [`order_key`].
+#[inline(always)]
+fn from_order_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & !(1 << 31) } else { !k })
 }
 
 /// The first pass of a partition across `AXIS` at `pos`: each reference of `refs` is
@@ -1725,6 +1759,64 @@ mod tests {
                     "{search} at {z0}: {cut:?} against {binned:?}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn the_exact_sweep_finds_the_cheapest_cut_over_every_event() {
+        // Against a count of every candidate directly: on each axis, each reference's
+        // moved bounds; left, the references starting below the cut; right, those ending
+        // above it. Coordinates on a coarse grid make many events share a position.
+        let mesh = wavy_grid(2, 0.0);
+        let s = KdSettings::QUALITY;
+        let mut u = uniform(5);
+        let mut bld = builder_for(&s, &mesh, 8.0);
+        for round in 0..300 {
+            let n = 13 + (u() * 280.0) as usize;
+            let grid = if round % 2 == 0 { 8.0 } else { 4096.0 };
+            let snap = |x: f32| (x * grid).round() / grid;
+            let b = Aabb {
+                min: Vec3::splat(-4.0),
+                max: Vec3::splat(4.0),
+            };
+            let refs: Vec<Ref> = (0..n as u32)
+                .map(|tri| {
+                    let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
+                    for a in 0..3 {
+                        let (x, y) = (snap(u() * 8.0 - 4.0), snap(u() * 8.0 - 4.0));
+                        (lo[a], hi[a]) = (x.min(y), x.max(y));
+                    }
+                    Ref {
+                        lo,
+                        tri,
+                        hi,
+                        _pad: 0,
+                    }
+                })
+                .collect();
+            let cut = bld.exact_split(&refs, &b).expect("a cut");
+            let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
+            let mut cheapest = f32::INFINITY;
+            for a in 0..3 {
+                let sah = AxisCost::new(&s, &b, a, inv_sa, bld.unit);
+                let moved: Vec<(f32, f32)> = refs
+                    .iter()
+                    .map(|r| (bld.clear_of(r.lo[a], -1.0), bld.clear_of(r.hi[a], 1.0)))
+                    .collect();
+                for &p in moved.iter().flat_map(|(l, h)| [l, h]) {
+                    if !bld.thick_enough(&b, a, p) {
+                        continue;
+                    }
+                    let nl = moved.iter().filter(|m| m.0 < p).count();
+                    let nr = moved.iter().filter(|m| m.1 > p).count();
+                    let c = sah.at(p, nl as f32, nr as f32);
+                    cheapest = cheapest.min(c);
+                    if a == cut.axis && p == cut.pos {
+                        assert_eq!(c, cut.cost, "round {round}: the cut's own cost");
+                    }
+                }
+            }
+            assert_eq!(cut.cost, cheapest, "round {round}, {n} references");
         }
     }
 

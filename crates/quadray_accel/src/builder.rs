@@ -1106,7 +1106,6 @@ impl<'a> Builder<'a> {
             std::mem::take(&mut self.starts),
             std::mem::take(&mut self.ends),
         );
-
         for a in 0..3 {
             if !(b.max[a] > b.min[a]) {
                 continue;

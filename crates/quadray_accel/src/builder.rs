@@ -1072,23 +1072,36 @@ impl<'a> Builder<'a> {
             for (((c, &p), &l), &r) in cost.iter_mut().zip(&cand).zip(&nl).zip(&nr) {
                 *c = sah.at(p, l, r);
             }
-            let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
-            let mut best_p = None;
-            for (&c, &p) in cost.iter().zip(&cand) {
-                if c < best_c && self.thick_enough(b, a, p) {
-                    best_c = c;
-                    best_p = Some(p);
-                }
-            }
-            if let Some(pos) = best_p {
-                best = Some(Split {
-                    axis: a,
-                    pos,
-                    cost: best_c,
-                });
-            }
+            best = self.cheapest(b, a, best, cand.iter().copied().zip(cost.iter().copied()));
         }
         best
+    }
+
+    /// The cheaper of `best` and the first cheapest of `cuts` (position, cost) across
+    /// `axis` that leaves both cells thick enough.
+    #[inline(always)]
+    fn cheapest(
+        &self,
+        b: &Aabb,
+        axis: usize,
+        best: Option<Split>,
+        cuts: impl Iterator<Item = (f32, f32)>,
+    ) -> Option<Split> {
+        let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
+        let mut best_p = None;
+        for (p, c) in cuts {
+            if c < best_c && self.thick_enough(b, axis, p) {
+                best_c = c;
+                best_p = Some(p);
+            }
+        }
+        best_p
+            .map(|pos| Split {
+                axis,
+                pos,
+                cost: best_c,
+            })
+            .or(best)
     }
 
     /// The exact sweep over sorted split events (Wald and Havran 2006, per node). Starts
@@ -1131,10 +1144,8 @@ impl<'a> Builder<'a> {
             // references, which never costs less. The cheapest event is then the first
             // position of the cheapest cut, as a sweep position by position finds it, with
             // no branch on which list an event comes from.
-            let mut best_c = best.as_ref().map_or(f32::INFINITY, |s| s.cost);
-            let mut best_p = None;
             let (mut i, mut j) = (0usize, 0usize);
-            for _ in 0..2 * n {
+            let events = (0..2 * n).map(|_| {
                 // i and j never pass n, where the sentinels sit.
                 let (s_key, e_key) = (starts[i], ends[j]);
                 let take_end = e_key <= s_key;
@@ -1142,18 +1153,9 @@ impl<'a> Builder<'a> {
                 let pos = from_order_key(if take_end { e_key } else { s_key });
                 let c = sah.at(pos, i as f32, (n - j) as f32);
                 i += !take_end as usize;
-                if c < best_c && self.thick_enough(b, a, pos) {
-                    best_c = c;
-                    best_p = Some(pos);
-                }
-            }
-            if let Some(pos) = best_p {
-                best = Some(Split {
-                    axis: a,
-                    pos,
-                    cost: best_c,
-                });
-            }
+                (pos, c)
+            });
+            best = self.cheapest(b, a, best, events);
         }
         self.starts = starts;
         self.ends = ends;

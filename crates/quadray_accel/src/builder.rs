@@ -155,7 +155,7 @@ impl KdSettings {
     /// process (`bench --versus bins=64,exact=256`, every kernel, one and two threads), its
     /// rays ran 1.01-1.11x as fast as BALANCED's on every shared scene (primary; shadows
     /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s; since stop
-    /// 44's integer-key sweep, 1.7-2.0x: kitchen 1.97-2.34 s against 0.98-1.15 s in one of
+    /// 44's integer-key sweep, 1.7-2.4x: kitchen 1.97-2.34 s against 0.98-1.15 s in one of
     /// the host's slow phases, where the sweep of (position, kind) pairs took 2.8-3.2 s).
     /// Both come from the exact sweeps: 64 bins alone trace as BALANCED does, and inside
     /// QUALITY 32 bins give the same rays in the same time (stop 40, one process). The ECS

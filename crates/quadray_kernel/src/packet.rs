@@ -130,9 +130,9 @@ fn clip_box<L: Lanes>(
 }
 
 /// SIMD Wald test of every lane against one record; returns the lanes hit in
-/// `(tmin, hit.t)` with their `t`, `u`, `v`. `None` when no lane's distance is in range;
-/// up to 32 lanes the lanes hit may then be none, and the callers blend or merge the
-/// empty mask rather than branch on it.
+/// `(tmin, hit.t)` with their `t`, `u`, `v`. `None` when no lane's distance is in range,
+/// and past 32 lanes also when no lane is hit; up to 32 lanes the mask returned may be
+/// empty, and the callers blend or merge it rather than branch on it.
 #[inline(always)]
 fn wald_lanes<L: Lanes>(
     rec: &quadray_accel::WaldTriangle,

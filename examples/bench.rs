@@ -98,6 +98,10 @@ struct Args {
     /// Override the preset's exact-sweep threshold
     #[arg(long)]
     exact: Option<u32>,
+    /// Override the preset's refinement threshold: binned nodes of at most this many
+    /// references move their cut to the cheapest split event within a bin of it (0: none)
+    #[arg(long)]
+    refine: Option<u32>,
     /// Use the watertight triangle test (Woop, Benthin and Wald 2013)
     #[arg(long)]
     watertight: bool,
@@ -187,6 +191,7 @@ fn set_setting(kd: &mut KdSettings, key: &str, value: &str) -> Result<(), String
         "leaf" => kd.leaf_size = value.parse().map_err(|e| bad(&e))?,
         "bins" => kd.bins = value.parse().map_err(|e| bad(&e))?,
         "exact" => kd.exact_below = value.parse().map_err(|e| bad(&e))?,
+        "refine" => kd.refine_below = value.parse().map_err(|e| bad(&e))?,
         "longest-axis-only" => kd.longest_axis_only = value.parse().map_err(|e| bad(&e))?,
         "clip-from" => kd.clip_from = value.parse().map_err(|e| bad(&e))?,
         "bin-sample" => kd.bin_sample = value.parse().map_err(|e| bad(&e))?,
@@ -555,6 +560,7 @@ fn run(args: Args) -> Result<(), String> {
         ("leaf", args.leaf.map(|v| v.to_string())),
         ("bins", args.bins.map(|v| v.to_string())),
         ("exact", args.exact.map(|v| v.to_string())),
+        ("refine", args.refine.map(|v| v.to_string())),
         ("clip-from", args.clip_from.map(|v| v.to_string())),
         ("bin-sample", args.bin_sample.map(|v| v.to_string())),
         (

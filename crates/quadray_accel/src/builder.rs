@@ -1,7 +1,9 @@
 //! SAH kd-tree construction in O(N log N).
 //!
 //! Large nodes choose their split from binned counts (one pass over the references for
-//! all three axes, then a sweep over the bin boundaries); nodes of at most
+//! all three axes, then a sweep over the bin boundaries), and those of at most
+//! `refine_below` references then look for a cheaper cut among the split events within
+//! a bin of the cheapest boundary (one more pass, on that axis); nodes of at most
 //! `exact_below` references sort their split events and sweep every candidate plane, as
 //! Wald and Havran (2006, "On building fast kd-trees for ray tracing") do for the whole
 //! tree; nodes of at most [`SMALL_NODE`] references count every candidate directly. Each
@@ -43,6 +45,10 @@ pub struct KdSettings {
     pub bins: u32,
     /// Nodes with at most this many references use the exact event sweep.
     pub exact_below: u32,
+    /// Binned nodes with at most this many references refine their cheapest bin boundary:
+    /// an exact sweep over the split events within one bin of it, on its axis, takes the
+    /// cheapest event there when that costs less. 0 keeps the bin boundaries.
+    pub refine_below: u32,
     /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)
     /// and have every kernel use it on this tree, instead of Wald's projection test.
     pub watertight: bool,
@@ -101,6 +107,9 @@ impl KdSettings {
         leaf_size: 1,
         bins: 32,
         exact_below: 0,
+        // Refined cuts lower the SAH cost as the exact sweep does, for a fraction of its
+        // time: see docs/measurements.md, stop 45.
+        refine_below: 4096,
         watertight: false,
         longest_axis_only: false,
         clip_from: 0,
@@ -123,6 +132,7 @@ impl KdSettings {
         bins: 16,
         leaf_size: 2,
         traversal_cost: 4.0,
+        refine_below: 0,
         ..Self::BALANCED
     };
     /// Builds for meshes rebuilt every frame (deforming characters, cloth): high traversal
@@ -148,24 +158,19 @@ impl KdSettings {
         longest_axis_only: true,
         clip_from: 256,
         bin_sample: 128,
+        refine_below: 0,
         ..Self::BALANCED
     };
-    /// Slower builds: the exact event sweep for nodes of up to 256 references, and 64 bins
-    /// above. For static scenes: on the 2-vCPU Zen 5 EPYC of stop 39, both trees in one
-    /// process (`bench --versus bins=64,exact=256`, every kernel, one and two threads), its
-    /// rays ran 1.01-1.11x as fast as BALANCED's on every shared scene (primary; shadows
-    /// 1.01-1.13x) for about twice the build time (kitchen 1.7 s against 0.86 s; since stop
-    /// 44's integer-key sweep, 1.7-2.4x: kitchen 1.97-2.34 s against 0.98-1.15 s in one of
-    /// the host's slow phases, where the sweep of (position, kind) pairs took 2.8-3.2 s).
-    /// Both come from the exact sweeps: 64 bins alone trace as BALANCED does, and inside
-    /// QUALITY 32 bins give the same rays in the same time (stop 40, one process). The ECS
-    /// builds it in the background for meshes that stay unchanged (`AccelSettings::refine`):
-    /// against FAST's trees, in one process at stop 40 (two interleaved rounds, one
-    /// thread), packet rays 1.06-1.09x primary and 1.07-1.16x shadow (medians by scene),
-    /// mono 1.10-1.23x.
+    /// Slower builds for static scenes: every binned node refines its cut, not only those of
+    /// up to 4096 references. Measured at stop 45 (docs/measurements.md): lower SAH costs
+    /// than BALANCED's (bathroom 76.1 against 76.8, kitchen 74.4 against 74.7) for about a
+    /// sixth more build instructions and a fifth more nodes. Until stop 44 this preset ran
+    /// the exact event sweep on nodes of up to 256 references, with 64 bins above; the
+    /// refined cuts give a lower cost than that did (bathroom 78.1, kitchen 75.6) in less
+    /// time, and with them the exact sweep lowers it no further. The ECS builds it in the
+    /// background for meshes that stay unchanged (`AccelSettings::refine`).
     pub const QUALITY: KdSettings = KdSettings {
-        bins: 64,
-        exact_below: 256,
+        refine_below: u32::MAX,
         ..Self::BALANCED
     };
 
@@ -280,7 +285,7 @@ impl WorkBuffers {
     }
 }
 
-#[derive(Debug)]
+#[derive(Clone, Copy, Debug)]
 struct Split {
     axis: usize,
     pos: f32,
@@ -668,7 +673,13 @@ impl<'a> Builder<'a> {
         } else if n <= self.s.exact_below as usize {
             self.exact_split(refs, &bounds)
         } else {
-            self.binned_split(refs, &bounds)
+            let binned = self.binned_split(refs, &bounds);
+            match binned {
+                Some(cut) if n <= self.s.refine_below as usize => {
+                    Some(self.refine_split(refs, &bounds, cut))
+                }
+                _ => binned,
+            }
         };
         self.stack = stack;
         let leaf_cost = self.s.intersection_cost * n as f32;
@@ -1134,32 +1145,96 @@ impl<'a> Builder<'a> {
             }
             starts.sort_unstable();
             ends.sort_unstable();
-            // Past the last key of either list, so the merge needs no bounds test.
-            starts.push(u32::MAX);
-            ends.push(u32::MAX);
-            // One pass over the events merged, ends before starts at equal keys. An end is
-            // priced once counted, a start before: so the last end and the first start at
-            // a position see the exact counts (left, the references starting below it;
-            // right, those not ending at or below it), and the other events there see more
-            // references, which never costs less. The cheapest event is then the first
-            // position of the cheapest cut, as a sweep position by position finds it, with
-            // no branch on which list an event comes from.
-            let (mut i, mut j) = (0usize, 0usize);
-            let events = (0..2 * n).map(|_| {
-                // i and j never pass n, where the sentinels sit.
-                let (s_key, e_key) = (starts[i], ends[j]);
-                let take_end = e_key <= s_key;
-                j += take_end as usize;
-                let pos = from_order_key(if take_end { e_key } else { s_key });
-                let c = sah.at(pos, i as f32, (n - j) as f32);
-                i += !take_end as usize;
-                (pos, c)
-            });
-            best = self.cheapest(b, a, best, events);
+            best = self.sweep(b, a, best, &sah, &mut starts, &mut ends, (0, 0), n);
         }
         self.starts = starts;
         self.ends = ends;
         best
+    }
+
+    /// `cut` (a binned node's cheapest bin boundary), or the cheapest split event within
+    /// one bin of it on its axis where that costs less: the exact sweep over the events of
+    /// a window, with the references starting and ending below the window counted in the
+    /// same pass that gathers the window's events. Binned cuts sit at fixed fractions of
+    /// the node; the events are where the references' bounds are, which is where empty
+    /// space and sliver cells are cut off.
+    fn refine_split(&mut self, refs: &[Ref], b: &Aabb, cut: Split) -> Split {
+        let a = cut.axis;
+        let sa = b.scaled_surface_area(self.unit);
+        let half = (b.max[a] - b.min[a]) / self.s.bins as f32;
+        let (k0, k1) = (order_key(cut.pos - half), order_key(cut.pos + half));
+        let span = k1.wrapping_sub(k0);
+        let (mut starts, mut ends) = (
+            std::mem::take(&mut self.starts),
+            std::mem::take(&mut self.ends),
+        );
+        let n = refs.len();
+        starts.resize(n + 1, 0);
+        ends.resize(n + 1, 0);
+        let (mut starts_below, mut ends_below, mut ns, mut ne) = (0, 0, 0, 0);
+        for r in refs {
+            let s_key = order_key(self.clear_of(r.lo[a], -1.0));
+            let e_key = order_key(self.clear_of(r.hi[a], 1.0));
+            starts_below += (s_key < k0) as usize;
+            ends_below += (e_key < k0) as usize;
+            // Written every time and kept when inside the window, without a branch: which
+            // references fall in it is close to a coin toss.
+            starts[ns] = s_key;
+            ends[ne] = e_key;
+            ns += (s_key.wrapping_sub(k0) <= span) as usize;
+            ne += (e_key.wrapping_sub(k0) <= span) as usize;
+        }
+        starts.truncate(ns);
+        ends.truncate(ne);
+        starts.sort_unstable();
+        ends.sort_unstable();
+        let sah = AxisCost::new(self.s, b, a, 1.0 / sa, self.unit);
+        let below = (starts_below, ends_below);
+        let best = self.sweep(b, a, Some(cut), &sah, &mut starts, &mut ends, below, n);
+        self.starts = starts;
+        self.ends = ends;
+        best.unwrap_or(cut)
+    }
+
+    /// The cheaper of `best` and the cheapest of the events of sorted `starts` and `ends`
+    /// (as [`order_key`]s) across `axis`, with `below` (starts, ends) of the node's `n`
+    /// references below the first of them. Appends a sentinel to each list.
+    #[allow(clippy::too_many_arguments)]
+    fn sweep(
+        &self,
+        b: &Aabb,
+        axis: usize,
+        best: Option<Split>,
+        sah: &AxisCost,
+        starts: &mut Vec<u32>,
+        ends: &mut Vec<u32>,
+        below: (usize, usize),
+        n: usize,
+    ) -> Option<Split> {
+        let events = starts.len() + ends.len();
+        // Past the last key of either list, so the merge needs no bounds test.
+        starts.push(u32::MAX);
+        ends.push(u32::MAX);
+        // One pass over the events merged, ends before starts at equal keys. An end is
+        // priced once counted, a start before: so the last end and the first start at a
+        // position see the exact counts (left, the references starting below it; right,
+        // those not ending at or below it), and the other events there see more
+        // references, which never costs less. The cheapest event is then the first
+        // position of the cheapest cut, as a sweep position by position finds it, with no
+        // branch on which list an event comes from.
+        let (mut i, mut j) = (0usize, 0usize);
+        let (left0, right0) = (below.0, n - below.1);
+        let priced = (0..events).map(|_| {
+            // i and j never pass the lists' lengths, where the sentinels sit.
+            let (s_key, e_key) = (starts[i], ends[j]);
+            let take_end = e_key <= s_key;
+            j += take_end as usize;
+            let pos = from_order_key(if take_end { e_key } else { s_key });
+            let c = sah.at(pos, (left0 + i) as f32, (right0 - j) as f32);
+            i += !take_end as usize;
+            (pos, c)
+        });
+        self.cheapest(b, axis, best, priced)
     }
 }
 
@@ -1818,6 +1893,71 @@ mod tests {
                 }
             }
             assert_eq!(cut.cost, cheapest, "round {round}, {n} references");
+        }
+    }
+
+    #[test]
+    fn a_refined_cut_is_the_cheapest_event_within_a_bin_of_the_binned_cut() {
+        // Against a direct count of every event within one bin of the binned cut on its
+        // axis, as in the exact sweep's test; the refined cut is also never costlier than
+        // the binned one.
+        let mesh = wavy_grid(2, 0.0);
+        let s = KdSettings::BALANCED;
+        let mut u = uniform(9);
+        let mut bld = builder_for(&s, &mesh, 8.0);
+        for round in 0..300 {
+            let n = 13 + (u() * 600.0) as usize;
+            let grid = if round % 2 == 0 { 16.0 } else { 4096.0 };
+            let snap = |x: f32| (x * grid).round() / grid;
+            let b = Aabb {
+                min: Vec3::new(-4.0, -2.0, -1.0),
+                max: Vec3::new(4.0, 2.0, 1.0),
+            };
+            let refs: Vec<Ref> = (0..n as u32)
+                .map(|tri| {
+                    let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
+                    for a in 0..3 {
+                        let (m, e) = (b.min[a], b.max[a] - b.min[a]);
+                        // Small references, so that the cut has events near it.
+                        let x = snap(m + u() * e);
+                        let y = snap((x + (u() - 0.5) * e * 0.1).clamp(m, m + e));
+                        (lo[a], hi[a]) = (x.min(y), x.max(y));
+                    }
+                    Ref {
+                        lo,
+                        tri,
+                        hi,
+                        _pad: 0,
+                    }
+                })
+                .collect();
+            let binned = bld.binned_split(&refs, &b).expect("a binned cut");
+            let refined = bld.refine_split(&refs, &b, binned);
+            assert!(refined.cost <= binned.cost, "round {round}");
+            let a = binned.axis;
+            assert_eq!(refined.axis, a, "round {round}: the binned cut's axis");
+            let half = (b.max[a] - b.min[a]) / s.bins as f32;
+            let (w0, w1) = (binned.pos - half, binned.pos + half);
+            let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
+            let sah = AxisCost::new(&s, &b, a, inv_sa, bld.unit);
+            let moved: Vec<(f32, f32)> = refs
+                .iter()
+                .map(|r| (bld.clear_of(r.lo[a], -1.0), bld.clear_of(r.hi[a], 1.0)))
+                .collect();
+            let mut cheapest = binned.cost;
+            for &p in moved.iter().flat_map(|(l, h)| [l, h]) {
+                if p < w0 || p > w1 || !bld.thick_enough(&b, a, p) {
+                    continue;
+                }
+                let nl = moved.iter().filter(|m| m.0 < p).count();
+                let nr = moved.iter().filter(|m| m.1 > p).count();
+                let c = sah.at(p, nl as f32, nr as f32);
+                cheapest = cheapest.min(c);
+                if p == refined.pos {
+                    assert_eq!(c, refined.cost, "round {round}: the cut's own cost");
+                }
+            }
+            assert_eq!(refined.cost, cheapest, "round {round}, {n} references");
         }
     }
 

@@ -39,8 +39,9 @@ struct Args {
     /// Kernel: mono, packet4, packet8, packet16, packet32, packet64 or auto
     #[arg(long, default_value = "auto")]
     kernel: String,
-    /// kd-tree preset: fast, balanced or quality (about twice balanced's build time for
-    /// 1-11% faster rays), or rebuild
+    /// kd-tree preset: fast, balanced or quality (refines every node's cut, where
+    /// balanced refines those of up to 4096 triangles: more build time for about the same
+    /// rays), or rebuild
     #[arg(long, default_value = "balanced", value_parser = common::parse_preset)]
     preset: quadray::accel::KdSettings,
     /// Samples per pixel along each axis (n x n stratified), 1 to 16

@@ -162,13 +162,15 @@ impl KdSettings {
         ..Self::BALANCED
     };
     /// Slower builds for static scenes: every binned node refines its cut, not only those of
-    /// up to 4096 references. Measured at stop 45 (docs/measurements.md): lower SAH costs
-    /// than BALANCED's (bathroom 76.1 against 76.8, kitchen 74.4 against 74.7) for about a
-    /// sixth more build instructions and a fifth more nodes. Until stop 44 this preset ran
-    /// the exact event sweep on nodes of up to 256 references, with 64 bins above; the
-    /// refined cuts give a lower cost than that did (bathroom 78.1, kitchen 75.6) in less
-    /// time, and with them the exact sweep lowers it no further. The ECS builds it in the
-    /// background for meshes that stay unchanged (`AccelSettings::refine`).
+    /// up to 4096 references. Lower SAH costs than BALANCED's (bathroom 76.1 against 76.8,
+    /// kitchen 74.4 against 74.7) for a fifth more nodes, but its rays are BALANCED's
+    /// within the host's noise: both trees in one process at stop 45 (`bench --preset
+    /// quality --versus refine=4096`, interleaved, one and two threads), QUALITY over
+    /// BALANCED 0.97-1.11x, median 1.00x. Until stop 44 this preset ran the exact event
+    /// sweep on nodes of up to 256 references, with 64 bins above; the refined cuts give a
+    /// lower cost than that did (bathroom 78.1, kitchen 75.6), and with them the exact
+    /// sweep lowers it no further. The ECS builds it in the background for meshes that stay
+    /// unchanged (`AccelSettings::refine`).
     pub const QUALITY: KdSettings = KdSettings {
         refine_below: u32::MAX,
         ..Self::BALANCED
@@ -1838,6 +1840,57 @@ mod tests {
         }
     }
 
+    /// Rounding to a grid of `1 / coarse` in even rounds, so that many events share a
+    /// position, and of `1 / 4096` in odd ones.
+    fn on_grid(round: usize, coarse: f32) -> impl Fn(f32) -> f32 {
+        let grid = if round % 2 == 0 { coarse } else { 4096.0 };
+        move |x| (x * grid).round() / grid
+    }
+
+    /// `n` references, each with the bounds `bounds(axis)` gives on each axis.
+    fn refs_from(n: usize, mut bounds: impl FnMut(usize) -> (f32, f32)) -> Vec<Ref> {
+        (0..n as u32)
+            .map(|tri| {
+                let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
+                for a in 0..3 {
+                    (lo[a], hi[a]) = bounds(a);
+                }
+                Ref {
+                    lo,
+                    tri,
+                    hi,
+                    _pad: 0,
+                }
+            })
+            .collect()
+    }
+
+    /// Every split event across `axis` that leaves both cells thick enough, with its cost
+    /// counted directly: left, the references whose moved bounds start below it; right,
+    /// those ending above it.
+    fn counted_events(bld: &Builder, b: &Aabb, axis: usize, refs: &[Ref]) -> Vec<(f32, f32)> {
+        let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
+        let sah = AxisCost::new(bld.s, b, axis, inv_sa, bld.unit);
+        let moved: Vec<(f32, f32)> = refs
+            .iter()
+            .map(|r| {
+                (
+                    bld.clear_of(r.lo[axis], -1.0),
+                    bld.clear_of(r.hi[axis], 1.0),
+                )
+            })
+            .collect();
+        let events = moved.iter().flat_map(|&(l, h)| [l, h]);
+        events
+            .filter(|&p| bld.thick_enough(b, axis, p))
+            .map(|p| {
+                let nl = moved.iter().filter(|m| m.0 < p).count();
+                let nr = moved.iter().filter(|m| m.1 > p).count();
+                (p, sah.at(p, nl as f32, nr as f32))
+            })
+            .collect()
+    }
+
     #[test]
     fn the_exact_sweep_finds_the_cheapest_cut_over_every_event() {
         // Against a count of every candidate directly: on each axis, each reference's
@@ -1849,43 +1902,19 @@ mod tests {
         let mut bld = builder_for(&s, &mesh, 8.0);
         for round in 0..300 {
             let n = 13 + (u() * 280.0) as usize;
-            let grid = if round % 2 == 0 { 8.0 } else { 4096.0 };
-            let snap = |x: f32| (x * grid).round() / grid;
+            let snap = on_grid(round, 8.0);
             let b = Aabb {
                 min: Vec3::splat(-4.0),
                 max: Vec3::splat(4.0),
             };
-            let refs: Vec<Ref> = (0..n as u32)
-                .map(|tri| {
-                    let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
-                    for a in 0..3 {
-                        let (x, y) = (snap(u() * 8.0 - 4.0), snap(u() * 8.0 - 4.0));
-                        (lo[a], hi[a]) = (x.min(y), x.max(y));
-                    }
-                    Ref {
-                        lo,
-                        tri,
-                        hi,
-                        _pad: 0,
-                    }
-                })
-                .collect();
+            let refs = refs_from(n, |_| {
+                let (x, y) = (snap(u() * 8.0 - 4.0), snap(u() * 8.0 - 4.0));
+                (x.min(y), x.max(y))
+            });
             let cut = bld.exact_split(&refs, &b).expect("a cut");
-            let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
             let mut cheapest = f32::INFINITY;
             for a in 0..3 {
-                let sah = AxisCost::new(&s, &b, a, inv_sa, bld.unit);
-                let moved: Vec<(f32, f32)> = refs
-                    .iter()
-                    .map(|r| (bld.clear_of(r.lo[a], -1.0), bld.clear_of(r.hi[a], 1.0)))
-                    .collect();
-                for &p in moved.iter().flat_map(|(l, h)| [l, h]) {
-                    if !bld.thick_enough(&b, a, p) {
-                        continue;
-                    }
-                    let nl = moved.iter().filter(|m| m.0 < p).count();
-                    let nr = moved.iter().filter(|m| m.1 > p).count();
-                    let c = sah.at(p, nl as f32, nr as f32);
+                for (p, c) in counted_events(&bld, &b, a, &refs) {
                     cheapest = cheapest.min(c);
                     if a == cut.axis && p == cut.pos {
                         assert_eq!(c, cut.cost, "round {round}: the cut's own cost");
@@ -1906,52 +1935,31 @@ mod tests {
         let mut u = uniform(9);
         let mut bld = builder_for(&s, &mesh, 8.0);
         for round in 0..300 {
-            let n = 13 + (u() * 600.0) as usize;
-            let grid = if round % 2 == 0 { 16.0 } else { 4096.0 };
-            let snap = |x: f32| (x * grid).round() / grid;
             let b = Aabb {
                 min: Vec3::new(-4.0, -2.0, -1.0),
                 max: Vec3::new(4.0, 2.0, 1.0),
             };
-            let refs: Vec<Ref> = (0..n as u32)
-                .map(|tri| {
-                    let (mut lo, mut hi) = ([0.0f32; 3], [0.0f32; 3]);
-                    for a in 0..3 {
-                        let (m, e) = (b.min[a], b.max[a] - b.min[a]);
-                        // Small references, so that the cut has events near it.
-                        let x = snap(m + u() * e);
-                        let y = snap((x + (u() - 0.5) * e * 0.1).clamp(m, m + e));
-                        (lo[a], hi[a]) = (x.min(y), x.max(y));
-                    }
-                    Ref {
-                        lo,
-                        tri,
-                        hi,
-                        _pad: 0,
-                    }
-                })
-                .collect();
+            let snap = on_grid(round, 16.0);
+            // Small references, so that the cut has events near it.
+            let refs = refs_from(13 + (u() * 600.0) as usize, |a| {
+                let (m, e) = (b.min[a], b.max[a] - b.min[a]);
+                let x = snap(m + u() * e);
+                let y = snap((x + (u() - 0.5) * e * 0.1).clamp(m, m + e));
+                (x.min(y), x.max(y))
+            });
+            let n = refs.len();
             let binned = bld.binned_split(&refs, &b).expect("a binned cut");
             let refined = bld.refine_split(&refs, &b, binned);
             assert!(refined.cost <= binned.cost, "round {round}");
             let a = binned.axis;
             assert_eq!(refined.axis, a, "round {round}: the binned cut's axis");
             let half = (b.max[a] - b.min[a]) / s.bins as f32;
-            let (w0, w1) = (binned.pos - half, binned.pos + half);
-            let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
-            let sah = AxisCost::new(&s, &b, a, inv_sa, bld.unit);
-            let moved: Vec<(f32, f32)> = refs
-                .iter()
-                .map(|r| (bld.clear_of(r.lo[a], -1.0), bld.clear_of(r.hi[a], 1.0)))
-                .collect();
+            let window = binned.pos - half..=binned.pos + half;
             let mut cheapest = binned.cost;
-            for &p in moved.iter().flat_map(|(l, h)| [l, h]) {
-                if p < w0 || p > w1 || !bld.thick_enough(&b, a, p) {
+            for (p, c) in counted_events(&bld, &b, a, &refs) {
+                if !window.contains(&p) {
                     continue;
                 }
-                let nl = moved.iter().filter(|m| m.0 < p).count();
-                let nr = moved.iter().filter(|m| m.1 > p).count();
-                let c = sah.at(p, nl as f32, nr as f32);
                 cheapest = cheapest.min(c);
                 if p == refined.pos {
                     assert_eq!(c, refined.cost, "round {round}: the cut's own cost");

@@ -1843,7 +1843,7 @@ mod tests {
     /// Rounding to a grid of `1 / coarse` in even rounds, so that many events share a
     /// position, and of `1 / 4096` in odd ones.
     fn on_grid(round: usize, coarse: f32) -> impl Fn(f32) -> f32 {
-        let grid = if round % 2 == 0 { coarse } else { 4096.0 };
+        let grid = if round.is_multiple_of(2) { coarse } else { 4096.0 };
         move |x| (x * grid).round() / grid
     }
 

@@ -911,6 +911,17 @@ impl<'a> Builder<'a> {
         p + side * (2.0 * self.min_cell(p))
     }
 
+    /// `r`'s bounds across `axis` moved off its corners, outwards ([`Self::clear_of`]):
+    /// the start and end events of the exact and refining sweeps, so that no reference is
+    /// ever planar.
+    #[inline]
+    fn moved_bounds(&self, r: &Ref, axis: usize) -> (f32, f32) {
+        (
+            self.clear_of(r.lo[axis], -1.0),
+            self.clear_of(r.hi[axis], 1.0),
+        )
+    }
+
     /// The thinnest cell allowed at coordinate `p` ([`MIN_CELL`] of its size and the mesh's).
     #[inline]
     fn min_cell(&self, p: f32) -> f32 {
@@ -1142,8 +1153,9 @@ impl<'a> Builder<'a> {
             starts.clear();
             ends.clear();
             for r in refs {
-                starts.push(order_key(self.clear_of(r.lo[a], -1.0)));
-                ends.push(order_key(self.clear_of(r.hi[a], 1.0)));
+                let (lo, hi) = self.moved_bounds(r, a);
+                starts.push(order_key(lo));
+                ends.push(order_key(hi));
             }
             starts.sort_unstable();
             ends.sort_unstable();
@@ -1175,8 +1187,8 @@ impl<'a> Builder<'a> {
         ends.resize(n + 1, 0);
         let (mut starts_below, mut ends_below, mut ns, mut ne) = (0, 0, 0, 0);
         for r in refs {
-            let s_key = order_key(self.clear_of(r.lo[a], -1.0));
-            let e_key = order_key(self.clear_of(r.hi[a], 1.0));
+            let (lo, hi) = self.moved_bounds(r, a);
+            let (s_key, e_key) = (order_key(lo), order_key(hi));
             starts_below += (s_key < k0) as usize;
             ends_below += (e_key < k0) as usize;
             // Written every time and kept when inside the window, without a branch: which
@@ -1843,7 +1855,11 @@ mod tests {
     /// Rounding to a grid of `1 / coarse` in even rounds, so that many events share a
     /// position, and of `1 / 4096` in odd ones.
     fn on_grid(round: usize, coarse: f32) -> impl Fn(f32) -> f32 {
-        let grid = if round.is_multiple_of(2) { coarse } else { 4096.0 };
+        let grid = if round.is_multiple_of(2) {
+            coarse
+        } else {
+            4096.0
+        };
         move |x| (x * grid).round() / grid
     }
 
@@ -1871,15 +1887,7 @@ mod tests {
     fn counted_events(bld: &Builder, b: &Aabb, axis: usize, refs: &[Ref]) -> Vec<(f32, f32)> {
         let inv_sa = 1.0 / b.scaled_surface_area(bld.unit);
         let sah = AxisCost::new(bld.s, b, axis, inv_sa, bld.unit);
-        let moved: Vec<(f32, f32)> = refs
-            .iter()
-            .map(|r| {
-                (
-                    bld.clear_of(r.lo[axis], -1.0),
-                    bld.clear_of(r.hi[axis], 1.0),
-                )
-            })
-            .collect();
+        let moved: Vec<(f32, f32)> = refs.iter().map(|r| bld.moved_bounds(r, axis)).collect();
         let events = moved.iter().flat_map(|&(l, h)| [l, h]);
         events
             .filter(|&p| bld.thick_enough(b, axis, p))

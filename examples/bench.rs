@@ -117,6 +117,10 @@ struct Args {
     /// references bin about this many of them (0: every reference)
     #[arg(long)]
     bin_sample: Option<u32>,
+    /// Override the preset's collapse threshold: subtrees of at most this many references
+    /// that cost at least a leaf by the plain SAH become that leaf (0: none)
+    #[arg(long)]
+    collapse: Option<u32>,
     /// Override the preset's deepest leaf (0: `8 + 0.9 log2(N)`)
     #[arg(long)]
     max_depth: Option<u32>,
@@ -192,6 +196,7 @@ fn set_setting(kd: &mut KdSettings, key: &str, value: &str) -> Result<(), String
         "bins" => kd.bins = value.parse().map_err(|e| bad(&e))?,
         "exact" => kd.exact_below = value.parse().map_err(|e| bad(&e))?,
         "refine" => kd.refine_below = value.parse().map_err(|e| bad(&e))?,
+        "collapse" => kd.collapse_below = value.parse().map_err(|e| bad(&e))?,
         "longest-axis-only" => kd.longest_axis_only = value.parse().map_err(|e| bad(&e))?,
         "clip-from" => kd.clip_from = value.parse().map_err(|e| bad(&e))?,
         "bin-sample" => kd.bin_sample = value.parse().map_err(|e| bad(&e))?,
@@ -561,6 +566,7 @@ fn run(args: Args) -> Result<(), String> {
         ("bins", args.bins.map(|v| v.to_string())),
         ("exact", args.exact.map(|v| v.to_string())),
         ("refine", args.refine.map(|v| v.to_string())),
+        ("collapse", args.collapse.map(|v| v.to_string())),
         ("clip-from", args.clip_from.map(|v| v.to_string())),
         ("bin-sample", args.bin_sample.map(|v| v.to_string())),
         (

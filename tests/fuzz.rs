@@ -171,7 +171,7 @@ fn kd_settings() -> impl Strategy<Value = KdSettings> {
             ],
             count(),
             count(),
-            (count(), count()),
+            (count(), count(), count()),
         ),
         (
             any::<bool>(),
@@ -184,7 +184,7 @@ fn kd_settings() -> impl Strategy<Value = KdSettings> {
         .prop_map(
             |(
                 (traversal_cost, intersection_cost, empty_bonus),
-                (max_depth, leaf_size, bins, (exact_below, refine_below)),
+                (max_depth, leaf_size, bins, (exact_below, refine_below, collapse_below)),
                 (watertight, longest_axis_only, clip_from, bin_sample, treelet_min_nodes),
             )| KdSettings {
                 traversal_cost,
@@ -195,6 +195,7 @@ fn kd_settings() -> impl Strategy<Value = KdSettings> {
                 bins,
                 exact_below,
                 refine_below,
+                collapse_below,
                 watertight,
                 longest_axis_only,
                 clip_from,

@@ -49,6 +49,12 @@ pub struct KdSettings {
     /// an exact sweep over the split events within one bin of it, on its axis, takes the
     /// cheapest event there when that costs less. 0 keeps the bin boundaries.
     pub refine_below: u32,
+    /// Subtrees of at most this many references are collapsed into one leaf when, built,
+    /// they cost at least as much as that leaf by the SAH without the empty-space bonus.
+    /// Each cut was chosen on its own, with the bonus, against its sides taken as leaves;
+    /// below small nodes those cuts often add steps that the plain cost says do not pay.
+    /// 0 keeps every subtree.
+    pub collapse_below: u32,
     /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)
     /// and have every kernel use it on this tree, instead of Wald's projection test.
     pub watertight: bool,
@@ -110,6 +116,7 @@ impl KdSettings {
         // Refined cuts lower the SAH cost as the exact sweep does, for a fraction of its
         // time: see docs/measurements.md, stop 45.
         refine_below: 4096,
+        collapse_below: 16,
         watertight: false,
         longest_axis_only: false,
         clip_from: 0,
@@ -133,6 +140,7 @@ impl KdSettings {
         leaf_size: 2,
         traversal_cost: 4.0,
         refine_below: 0,
+        collapse_below: 0,
         ..Self::BALANCED
     };
     /// Builds for meshes rebuilt every frame (deforming characters, cloth): high traversal
@@ -159,6 +167,7 @@ impl KdSettings {
         clip_from: 256,
         bin_sample: 128,
         refine_below: 0,
+        collapse_below: 0,
         ..Self::BALANCED
     };
     /// Slower builds for static scenes: every binned node refines its cut, not only those of
@@ -372,6 +381,8 @@ struct Builder<'a> {
     scratch: Vec<Ref>,
     /// Where a partition sets straddling references aside for clipping.
     straddlers: Vec<Ref>,
+    /// The triangle ids of the nodes being built that may be collapsed, as a stack.
+    collapsible: Vec<u32>,
     /// Scale of the whole mesh, for the thinnest cell allowed.
     scale: f32,
     /// The power of two areas are taken at ([`Aabb::scaled_surface_area`]), from `scale`.
@@ -457,6 +468,9 @@ impl KdTree {
         } else {
             0.0
         };
+        // A collapsed subtree is cut off the ends of this thread's arrays, so it must never
+        // have been built on two threads.
+        s.collapse_below = s.collapse_below.min(2 * PARALLEL_MIN_REFS as u32 - 1);
 
         // Step 1: precompute the Wald records; keep the triangles that can be hit. Large
         // meshes take this in one slice of triangles per thread.
@@ -636,6 +650,7 @@ impl<'a> Builder<'a> {
             stack: work.stack,
             scratch: work.left,
             straddlers: work.strad,
+            collapsible: Vec::new(),
             scale,
             unit: area_unit(scale),
             sah: 0.0,
@@ -689,6 +704,50 @@ impl<'a> Builder<'a> {
             self.make_leaf(node, &bounds, start, depth);
             return;
         };
+        if n <= self.s.collapse_below as usize {
+            self.split_or_collapse(node, bounds, start, depth, split);
+        } else {
+            self.split_node(node, bounds, start, depth, split);
+        }
+    }
+
+    /// Splits `node` and builds both sides, then makes it one leaf instead if the subtree
+    /// costs at least as much as that leaf (see [`KdSettings::collapse_below`]).
+    fn split_or_collapse(
+        &mut self,
+        node: usize,
+        bounds: Aabb,
+        start: usize,
+        depth: u32,
+        split: Split,
+    ) {
+        let ids = self.collapsible.len();
+        self.collapsible
+            .extend(self.stack[start..].iter().map(|r| r.tri));
+        let n = self.collapsible.len() - ids;
+        let (nodes, tris, sah) = (self.nodes.len(), self.leaf_tris.len(), self.sah);
+        let (leaves, empty, deepest) = (self.leaves, self.empty_leaves, self.max_depth_seen);
+        self.split_node(node, bounds, start, depth, split);
+        let leaf_sah =
+            (bounds.scaled_surface_area(self.unit) * self.s.intersection_cost) as f64 * n as f64;
+        if self.sah - sah >= leaf_sah {
+            // Everything the subtree added is at the ends of the arrays (it was built here,
+            // on this thread: such small nodes never split across threads).
+            self.nodes.truncate(nodes);
+            self.leaf_tris.truncate(tris);
+            self.nodes[node] = KdNode::leaf(tris as u32, n as u32);
+            self.leaf_tris.extend_from_slice(&self.collapsible[ids..]);
+            self.sah = sah + leaf_sah;
+            self.leaves = leaves + 1;
+            self.empty_leaves = empty;
+            self.max_depth_seen = deepest.max(depth);
+        }
+        self.collapsible.truncate(ids);
+    }
+
+    /// Cuts `node` by `split`, partitions its references and builds both sides.
+    fn split_node(&mut self, node: usize, bounds: Aabb, start: usize, depth: u32, split: Split) {
+        let n = self.stack.len() - start;
 
         // Partition: a reference goes to each side its clipped bounds reach; one lying in the
         // plane goes to both, so no ray along the plane can miss it. Each reference gives at
@@ -1731,10 +1790,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_cost_summed_during_the_build_is_the_cost_of_the_finished_tree() {
-        let mut f = uniform(7);
-        // Small scattered triangles, some long thin ones, and a planar cluster.
+    /// Small scattered triangles, some long thin ones, and a planar cluster.
+    fn scattered(seed: u32) -> Mesh {
+        let mut f = uniform(seed);
         let mut pos = Vec::new();
         let mut idx = Vec::new();
         for i in 0..3000u32 {
@@ -1751,7 +1809,12 @@ mod tests {
             pos.extend(p);
             idx.push([3 * i, 3 * i + 1, 3 * i + 2]);
         }
-        let mesh = Mesh::try_new(pos, idx, None, None, vec![]).expect("valid mesh");
+        Mesh::try_new(pos, idx, None, None, vec![]).expect("valid mesh")
+    }
+
+    #[test]
+    fn the_cost_summed_during_the_build_is_the_cost_of_the_finished_tree() {
+        let mesh = scattered(7);
         for s in [
             KdSettings::BALANCED,
             KdSettings::FAST,
@@ -1768,6 +1831,68 @@ mod tests {
         }
         let empty = KdTree::build(&Mesh::default());
         assert_eq!(empty.stats().sah_cost, empty.compute_sah());
+    }
+
+    /// The plain SAH cost (times the root's area) of the subtree at node `i` with box `b`,
+    /// and the triangles its leaves hold; every inner node holding at most `small` of them
+    /// pushes its cost and the cost of one leaf of them onto `out`.
+    fn subtree_costs(
+        t: &KdTree,
+        i: usize,
+        b: Aabb,
+        small: usize,
+        out: &mut Vec<(f64, f64)>,
+    ) -> (f64, std::collections::BTreeSet<u32>) {
+        let unit = area_unit(t.bounds.diagonal());
+        let (n, area) = (t.nodes[i], b.scaled_surface_area(unit) as f64);
+        let s = &t.settings;
+        if n.is_leaf() {
+            let ids = &t.leaf_tris[n.leaf_offset()..n.leaf_offset() + n.leaf_count()];
+            return (
+                area * s.intersection_cost as f64 * ids.len() as f64,
+                ids.iter().copied().collect(),
+            );
+        }
+        let (lb, rb) = split_box(&b, n.axis(), n.split());
+        let (lc, mut ids) = subtree_costs(t, n.first_child(), lb, small, out);
+        let (rc, right) = subtree_costs(t, n.first_child() + 1, rb, small, out);
+        ids.extend(right);
+        let cost = area * s.traversal_cost as f64 + lc + rc;
+        if ids.len() <= small {
+            out.push((cost, area * s.intersection_cost as f64 * ids.len() as f64));
+        }
+        (cost, ids)
+    }
+
+    #[test]
+    fn no_small_subtree_left_costs_as_much_as_one_leaf_of_its_triangles() {
+        let mesh = scattered(11);
+        let small = KdSettings::BALANCED.collapse_below as usize;
+        let kept = KdTree::build_with(
+            &mesh,
+            &KdSettings {
+                collapse_below: 0,
+                ..KdSettings::BALANCED
+            },
+        );
+        let collapsed = KdTree::build(&mesh);
+        collapsed.validate(&mesh).expect("a valid tree");
+        let mut costs = Vec::new();
+        subtree_costs(&kept, 0, kept.bounds, small, &mut costs);
+        let dear = costs.iter().filter(|(sub, leaf)| sub >= leaf).count();
+        // The check below can fail: the greedy build leaves such subtrees.
+        assert!(dear > 10, "{dear} of {} small subtrees", costs.len());
+        costs.clear();
+        subtree_costs(&collapsed, 0, collapsed.bounds, small, &mut costs);
+        assert!(costs.len() > 100);
+        for (sub, leaf) in &costs {
+            assert!(
+                sub < leaf,
+                "a subtree costing {sub} against a leaf's {leaf}"
+            );
+        }
+        assert!(collapsed.stats().sah_cost < kept.stats().sah_cost);
+        assert!(collapsed.stats().nodes < kept.stats().nodes);
     }
 
     /// A builder over `mesh` for calling its split searches directly.

@@ -53,7 +53,10 @@ pub struct KdSettings {
     /// they cost at least as much as that leaf by the SAH without the empty-space bonus.
     /// Each cut was chosen on its own, with the bonus, against its sides taken as leaves;
     /// below small nodes those cuts often add steps that the plain cost says do not pay.
-    /// 0 keeps every subtree.
+    /// 0 keeps every subtree. BALANCED's 16 took a tenth of kitchen's and bathroom's nodes
+    /// off (a sixth of the small scenes'), and its trees traced as the uncollapsed ones
+    /// did, packets 1-2% faster and mono 1% slower (medians, both trees in one process;
+    /// docs/measurements.md, stop 46). 256 collapsed little more and traced the same.
     pub collapse_below: u32,
     /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)
     /// and have every kernel use it on this tree, instead of Wald's projection test.
@@ -102,9 +105,9 @@ pub const TREELET_PAIRS: usize = 8;
 pub const DEPTH_PER_DOUBLING: f32 = 0.9;
 
 impl KdSettings {
-    /// The default: binned SAH with 32 bins at every level, traversal cost twice the
-    /// intersection cost (packets pay less per triangle than per node); the lowest SAH
-    /// cost of the binned presets. One core: bathroom 0.65 s, kitchen 2.3 s.
+    /// The default: binned SAH with 32 bins at every level, cuts refined near the best
+    /// boundary, small subtrees that do not pay collapsed, traversal cost twice the
+    /// intersection cost (packets pay less per triangle than per node).
     pub const BALANCED: KdSettings = KdSettings {
         traversal_cost: 2.0,
         intersection_cost: 1.0,

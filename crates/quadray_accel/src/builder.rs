@@ -52,10 +52,10 @@ pub struct KdSettings {
     /// Subtrees of at most this many references are collapsed into one leaf when, built,
     /// they cost at least as much as that leaf by the SAH without the empty-space bonus.
     /// Each cut was chosen on its own, with the bonus, against its sides taken as leaves;
-    /// below small nodes those cuts often add steps that the plain cost says do not pay.
-    /// 0 keeps every subtree. BALANCED's 16 took a tenth of kitchen's and bathroom's nodes
-    /// off (a sixth of the small scenes'), and its trees traced as the uncollapsed ones
-    /// did, packets 1-2% faster and mono 1% slower (medians, both trees in one process;
+    /// in small nodes the bonus buys cuts of empty space that the plain cost says do not
+    /// pay. 0 keeps every subtree. BALANCED's 16 took 10-13% of the interiors' nodes off
+    /// (15-24% of the small scenes'), and its trees traced about as the uncollapsed ones
+    /// did: packets 1-2% faster and mono 1% slower (medians, both trees in one process;
     /// docs/measurements.md, stop 46). 256 collapsed little more and traced the same.
     pub collapse_below: u32,
     /// Keep the triangles' corners for the watertight test (Woop, Benthin and Wald 2013)

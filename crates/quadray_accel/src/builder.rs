@@ -662,13 +662,19 @@ impl<'a> Builder<'a> {
         }
     }
 
+    /// The SAH cost of a leaf of `n` references in `bounds`, times the root's area: what
+    /// [`Self::make_leaf`] adds to the tree's cost, and what a subtree is held against to
+    /// be collapsed.
+    fn leaf_cost(&self, bounds: &Aabb, n: usize) -> f64 {
+        (bounds.scaled_surface_area(self.unit) * self.s.intersection_cost) as f64 * n as f64
+    }
+
     /// Makes `node` a leaf of the references from `start` to the top of the stack, and pops
     /// them.
     fn make_leaf(&mut self, node: usize, bounds: &Aabb, start: usize, depth: u32) {
         let off = self.leaf_tris.len() as u32;
+        self.sah += self.leaf_cost(bounds, self.stack.len() - start);
         let refs = &self.stack[start..];
-        self.sah += (bounds.scaled_surface_area(self.unit) * self.s.intersection_cost) as f64
-            * refs.len() as f64;
         self.leaf_tris.extend(refs.iter().map(|r| r.tri));
         self.nodes[node] = KdNode::leaf(off, refs.len() as u32);
         self.leaves += 1;
@@ -731,8 +737,7 @@ impl<'a> Builder<'a> {
         let (nodes, tris, sah) = (self.nodes.len(), self.leaf_tris.len(), self.sah);
         let (leaves, empty, deepest) = (self.leaves, self.empty_leaves, self.max_depth_seen);
         self.split_node(node, bounds, start, depth, split);
-        let leaf_sah =
-            (bounds.scaled_surface_area(self.unit) * self.s.intersection_cost) as f64 * n as f64;
+        let leaf_sah = self.leaf_cost(&bounds, n);
         if self.sah - sah >= leaf_sah {
             // Everything the subtree added is at the ends of the arrays (it was built here,
             // on this thread: such small nodes never split across threads).

@@ -3,7 +3,7 @@
 
 use std::mem::MaybeUninit;
 
-use quadray_accel::{KdTree, WaldTriangle};
+use quadray_accel::{Aabb, KdTree, WaldTriangle};
 
 use crate::Hit;
 use crate::work;
@@ -262,13 +262,10 @@ pub(crate) fn woop_test(
     Some((t, vv / det, w / det))
 }
 
-/// Entry and exit of the ray with the tree's box, clipped to `(tmin, tmax)`.
+/// Entry and exit of the ray with a box (slab test), clipped to `(tmin, tmax)`; the box
+/// is missed when entry > exit. `b` must not be empty.
 #[inline(always)]
-fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
-    let b = tree.clip_bounds();
-    if b.is_empty() {
-        return None;
-    }
+pub(crate) fn slab(b: &Aabb, r: &MonoRay, tmax: f32) -> (f32, f32) {
     let (mut tn, mut tf) = (r.tmin, tmax);
     for a in 0..3 {
         let t0 = (b.min[a] - r.o[a]) * r.rcp[a];
@@ -277,6 +274,17 @@ fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
         tn = if lo > tn { lo } else { tn };
         tf = if hi < tf { hi } else { tf };
     }
+    (tn, tf)
+}
+
+/// Entry and exit of the ray with the tree's box, clipped to `(tmin, tmax)`.
+#[inline(always)]
+fn clip_root(tree: &KdTree, r: &MonoRay, tmax: f32) -> Option<(f32, f32)> {
+    let b = tree.clip_bounds();
+    if b.is_empty() {
+        return None;
+    }
+    let (tn, tf) = slab(&b, r, tmax);
     if tn <= tf { Some((tn, tf)) } else { None }
 }
 

@@ -498,13 +498,6 @@ fn box_hit(b: &Aabb, r: &MonoRay, tmax: f32) -> bool {
     if b.is_empty() {
         return false;
     }
-    let (mut tn, mut tf) = (r.tmin, tmax);
-    for a in 0..3 {
-        let t0 = (b.min[a] - r.o[a]) * r.rcp[a];
-        let t1 = (b.max[a] - r.o[a]) * r.rcp[a];
-        let (lo, hi) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
-        tn = if lo > tn { lo } else { tn };
-        tf = if hi < tf { hi } else { tf };
-    }
+    let (tn, tf) = mono::slab(b, r, tmax);
     tn <= tf
 }
